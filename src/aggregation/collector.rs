@@ -1,0 +1,295 @@
+//! One round of gated collection.
+
+use serde::{Deserialize, Serialize};
+
+use super::{AggregationPolicy, Controller, FrameUncertainty, GateInput, RoundStats};
+use crate::dataset::{Dataset, Episode, Frame};
+use crate::env::{Environment, Event};
+use crate::error::{check_finite, check_len, check_positive};
+use crate::expert::Expert;
+use crate::policy::Policy;
+use crate::rng::{episode_seed, rng_from_seed};
+use crate::uncertainty::{Samples, UncertaintyEstimator, UncertaintyScore};
+use crate::{Error, Result};
+
+/// When a round of collection stops.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Budget {
+    /// Stop as soon as this many new labels were recorded (`B` in Algorithm 1).
+    /// `None` collects for the whole frame budget (equal collection time).
+    pub labels: Option<usize>,
+    /// Stop after this many frames whatever the labels: collection time, and
+    /// the guarantee that a gate which never labels still terminates.
+    pub frames: usize,
+    /// Truncate an episode after this many steps (on top of the environment's own limit).
+    pub max_episode_steps: Option<usize>,
+}
+
+impl Budget {
+    /// Up to `labels` labels within at most `frames` frames.
+    pub fn labels(labels: usize, frames: usize) -> Self {
+        Budget {
+            labels: Some(labels),
+            frames,
+            max_episode_steps: None,
+        }
+    }
+
+    /// Exactly `frames` frames of collection.
+    pub fn frames(frames: usize) -> Self {
+        Budget {
+            labels: None,
+            frames,
+            max_episode_steps: None,
+        }
+    }
+
+    /// Checks every field.
+    pub fn validate(&self) -> Result<()> {
+        check_positive("frames", self.frames)?;
+        if let Some(labels) = self.labels {
+            check_positive("labels", labels)?;
+        }
+        if let Some(steps) = self.max_episode_steps {
+            check_positive("max_episode_steps", steps)?;
+        }
+        Ok(())
+    }
+}
+
+/// Rolls out a policy under a gate, records the labelled frames, and accounts
+/// for the expert's effort. One call is one round of collection.
+pub struct Collector<'a, E, X> {
+    env: &'a mut E,
+    expert: &'a mut X,
+}
+
+/// A policy's estimator and score, used together.
+pub type UncertaintyPair<'a> = (&'a mut dyn UncertaintyEstimator, &'a dyn UncertaintyScore);
+
+impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
+    /// A collector over `env` with `expert` as labeller.
+    pub fn new(env: &'a mut E, expert: &'a mut X) -> Self {
+        Collector { env, expert }
+    }
+
+    /// Collects one round into `dataset`.
+    ///
+    /// Episode `k` is reset with [`episode_seed`]`(seed, round, k)`, and the
+    /// gate's and estimator's randomness derive from the same seed, so a round
+    /// is reproducible. Each finished episode is added to `dataset` at once; on
+    /// an error the episode in flight is added up to its last good frame and
+    /// the error returned, so no collected label is lost.
+    #[allow(clippy::too_many_arguments)]
+    pub fn collect(
+        &mut self,
+        policy: &mut dyn Policy,
+        mut uncertainty: Option<UncertaintyPair<'_>>,
+        gate: &mut dyn AggregationPolicy,
+        budget: &Budget,
+        round: usize,
+        seed: u64,
+        dataset: &mut Dataset,
+    ) -> Result<RoundStats> {
+        budget.validate()?;
+        if gate.uses_uncertainty() && uncertainty.is_none() {
+            return Err(Error::MissingUncertainty {
+                gate: gate.name().into(),
+            });
+        }
+        let action_dim = self.env.action_dim();
+        let mut stats = RoundStats {
+            round,
+            ..RoundStats::default()
+        };
+        let mut next_id = dataset.episodes().iter().map(|e| e.id + 1).max().unwrap_or(0);
+
+        'episodes: while !budget_spent(budget, &stats) {
+            let seed_e = episode_seed(seed, round, stats.episodes);
+            let mut rng = rng_from_seed(seed_e ^ 0x5EED);
+            let mut observation = self.env.reset(seed_e)?;
+            self.expert.reset(seed_e);
+            policy.reset(seed_e);
+            gate.begin_episode(seed_e);
+            let mut episode = Episode {
+                id: next_id,
+                round,
+                seed: seed_e,
+                ..Episode::default()
+            };
+            next_id += 1;
+            stats.episodes += 1;
+            let mut previous: Option<Controller> = None;
+            let mut previous_samples: Option<Samples> = None;
+            let feature_dim = observation.features.len();
+
+            for step in 0.. {
+                let frame = self.frame(
+                    &mut *policy,
+                    uncertainty.as_mut(),
+                    &mut *gate,
+                    &mut observation,
+                    &mut previous_samples,
+                    (round, step, previous, action_dim, feature_dim),
+                    &mut rng,
+                );
+                let (decision_frame, outcome) = match frame {
+                    Ok(x) => x,
+                    Err(e) => {
+                        finish(&mut stats, dataset, episode)?;
+                        return Err(e);
+                    }
+                };
+                let controller = decision_frame.controller;
+                if previous.is_some_and(|p| p != controller) {
+                    stats.switches += 1;
+                }
+                if previous != Some(controller) {
+                    self.expert.on_control_change(controller == Controller::Expert);
+                }
+                previous = Some(controller);
+                stats.frames += 1;
+                episode.visited += 1;
+                match controller {
+                    Controller::Agent => stats.agent_frames += 1,
+                    Controller::Expert => stats.expert_frames += 1,
+                }
+                if outcome.perturbed {
+                    stats.perturbed_frames += 1;
+                }
+                if let Some(frame) = outcome.labelled {
+                    episode.push(frame);
+                    stats.labels += 1;
+                }
+                for event in &outcome.events {
+                    match event {
+                        Event::Infraction(kind) => {
+                            stats.infractions += 1;
+                            *stats.infractions_by_kind.entry(kind.to_string()).or_default() += 1;
+                            episode.infractions += 1;
+                        }
+                        Event::Progress { meters } => stats.distance_m += meters,
+                        Event::GoalReached => {}
+                    }
+                }
+                let truncated_here = budget.max_episode_steps.is_some_and(|m| step + 1 >= m);
+                if outcome.done || truncated_here || budget_spent(budget, &stats) {
+                    finish(&mut stats, dataset, episode)?;
+                    continue 'episodes;
+                }
+            }
+        }
+        Ok(stats)
+    }
+
+    /// One frame: query agent, expert and estimator, ask the gate, step.
+    #[allow(clippy::too_many_arguments)]
+    fn frame(
+        &mut self,
+        policy: &mut dyn Policy,
+        uncertainty: Option<&mut UncertaintyPair<'_>>,
+        gate: &mut dyn AggregationPolicy,
+        observation: &mut crate::env::Observation,
+        previous_samples: &mut Option<Samples>,
+        (round, step, previous, action_dim, feature_dim): (
+            usize,
+            usize,
+            Option<Controller>,
+            usize,
+            usize,
+        ),
+        rng: &mut crate::rng::UailRng,
+    ) -> Result<(super::Decision, FrameOutcome)> {
+        let at = |what: &str| format!("{what} at round {round}, step {step}");
+        check_len(|| at("observation features"), feature_dim, observation.features.len())?;
+        check_finite(|| at("observation features"), &observation.features)?;
+        let agent_action = policy.act(observation)?;
+        check_len(|| at("agent action"), action_dim, agent_action.len())?;
+        check_finite(|| at("agent action"), &agent_action)?;
+        let expert_action = self.expert.act(self.env)?;
+        check_len(|| at("expert action"), action_dim, expert_action.len())?;
+        check_finite(|| at("expert action"), &expert_action)?;
+
+        let mut score = None;
+        let mut samples = None;
+        if gate.uses_uncertainty() {
+            if let Some((estimator, scorer)) = uncertainty {
+                let s = estimator.sample(observation, rng)?;
+                let u = scorer.score(&s, previous_samples.as_ref())?;
+                if !u.is_finite() {
+                    return Err(Error::NonFinite {
+                        what: at("uncertainty score"),
+                        index: 0,
+                        value: u,
+                    });
+                }
+                score = Some(u);
+                samples = Some(s);
+            }
+        }
+        let input = GateInput {
+            round,
+            episode_step: step,
+            observation,
+            agent_action: &agent_action,
+            expert_action: &expert_action,
+            uncertainty: samples
+                .as_ref()
+                .zip(score)
+                .map(|(samples, score)| FrameUncertainty { samples, score }),
+            previous,
+        };
+        let decision = gate.decide(&input, rng)?;
+        let executed = match (&decision.perturbation, decision.controller) {
+            (Some(action), _) => action.clone(),
+            (None, Controller::Agent) => agent_action,
+            (None, Controller::Expert) => expert_action.clone(),
+        };
+        check_len(|| at("executed action"), action_dim, executed.len())?;
+        check_finite(|| at("executed action"), &executed)?;
+        let result = self.env.step(&executed)?;
+        let new_observation = result.observation;
+        let old_observation = std::mem::replace(observation, new_observation);
+        *previous_samples = samples;
+        let labelled = decision.label.then(|| Frame {
+            observation: old_observation,
+            label: expert_action,
+            executed,
+            controller: decision.controller,
+            uncertainty: score,
+            episode: 0,
+            step,
+        });
+        let outcome = FrameOutcome {
+            labelled,
+            perturbed: decision.perturbation.is_some(),
+            events: result.events,
+            done: result.terminated || result.truncated,
+        };
+        Ok((decision, outcome))
+    }
+}
+
+struct FrameOutcome {
+    labelled: Option<Frame>,
+    perturbed: bool,
+    events: Vec<Event>,
+    done: bool,
+}
+
+fn budget_spent(budget: &Budget, stats: &RoundStats) -> bool {
+    stats.frames >= budget.frames || budget.labels.is_some_and(|b| stats.labels >= b)
+}
+
+/// Closes an episode; only episodes with labelled frames enter the dataset
+/// (the others live on in the round's statistics).
+fn finish(stats: &mut RoundStats, dataset: &mut Dataset, episode: Episode) -> Result<()> {
+    if episode.infractions > 0 {
+        stats.episodes_with_infraction += 1;
+    }
+    if episode.frames.is_empty() {
+        return Ok(());
+    }
+    dataset.push_episode(episode)
+}

@@ -1,0 +1,194 @@
+//! Aggregation policies (the gate) and the generic data-aggregation loop.
+//!
+//! Every algorithm of the DAgger family differs in one decision taken at each
+//! frame: given the learner's action, the expert's action and (when the
+//! algorithm uses it) the learner's uncertainty, **who drives**, **what is
+//! executed** (possibly a perturbation, as in DART), and **whether the expert's
+//! action is recorded as a label**. [`AggregationPolicy`] is that decision; the
+//! rest — rolling out, labelling, training, accounting for the expert's effort
+//! — is shared by [`Collector`] (one round of collection) and [`Aggregator`]
+//! (Algorithm 1 of the paper: train on `D`, roll out with the gate until `B` new
+//! labels, aggregate, repeat `E` times).
+//!
+//! A gate of your own is a few lines:
+//!
+//! ```
+//! use uail::aggregation::{AggregationPolicy, Controller, Decision, GateInput};
+//! use uail::rng::UailRng;
+//!
+//! /// The expert takes over whenever the learner would steer hard.
+//! struct HardSteerGate;
+//!
+//! impl AggregationPolicy for HardSteerGate {
+//!     fn name(&self) -> &str { "hard-steer" }
+//!     fn decide(&mut self, input: &GateInput<'_>, _rng: &mut UailRng) -> uail::Result<Decision> {
+//!         let controller = if input.agent_action[0].abs() > 0.5 {
+//!             Controller::Expert
+//!         } else {
+//!             Controller::Agent
+//!         };
+//!         // Label only the frames the expert drove, as HG-DAgger does.
+//!         Ok(Decision::new(controller).with_label(controller == Controller::Expert))
+//!     }
+//! }
+//! ```
+
+mod behavior_cloning;
+mod collector;
+mod dagger;
+mod runner;
+mod stats;
+mod uail;
+
+pub use behavior_cloning::BehaviorCloning;
+pub use collector::{Budget, Collector};
+pub use dagger::{BetaSchedule, Dagger};
+pub use runner::{AggregationConfig, Aggregator, Outcome};
+pub use stats::RoundStats;
+pub use uail::{Uail, UailConfig};
+
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::Dataset;
+use crate::env::{Action, Observation};
+use crate::policy::Policy;
+use crate::rng::UailRng;
+use crate::uncertainty::{Samples, UncertaintyEstimator, UncertaintyScore};
+use crate::Result;
+
+/// Who is driving a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Controller {
+    /// The learner's policy.
+    Agent,
+    /// The expert (the human, in the paper).
+    Expert,
+}
+
+/// The learner's uncertainty at one frame.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameUncertainty<'a> {
+    /// The estimator's samples.
+    pub samples: &'a Samples,
+    /// The per-frame score (`U` in the paper).
+    pub score: f64,
+}
+
+/// Everything a gate may look at for one frame.
+#[derive(Debug, Clone, Copy)]
+pub struct GateInput<'a> {
+    /// Aggregation round, from 0.
+    pub round: usize,
+    /// Step within the episode, from 0.
+    pub episode_step: usize,
+    /// What the learner sees.
+    pub observation: &'a Observation,
+    /// The learner's action `π(s_t)`.
+    pub agent_action: &'a [f32],
+    /// The expert's action `π*(s_t)`.
+    pub expert_action: &'a [f32],
+    /// The learner's uncertainty, present when the gate
+    /// [uses it](AggregationPolicy::uses_uncertainty).
+    pub uncertainty: Option<FrameUncertainty<'a>>,
+    /// Who drove the previous frame (`None` at an episode's first frame).
+    pub previous: Option<Controller>,
+}
+
+/// What a gate decided for one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    /// Who drives.
+    pub controller: Controller,
+    /// When set, executed instead of the controller's action (a documented
+    /// perturbation of it, such as DART's noise). The label stays the clean
+    /// expert action.
+    pub perturbation: Option<Action>,
+    /// Whether the expert's action is recorded as this frame's label.
+    pub label: bool,
+}
+
+impl Decision {
+    /// `controller` drives its own action and the frame is labelled.
+    pub fn new(controller: Controller) -> Self {
+        Decision {
+            controller,
+            perturbation: None,
+            label: true,
+        }
+    }
+
+    /// Sets whether the frame is labelled.
+    pub fn with_label(mut self, label: bool) -> Self {
+        self.label = label;
+        self
+    }
+
+    /// Executes `action` instead of the controller's own.
+    pub fn perturbed(mut self, action: Action) -> Self {
+        self.perturbation = Some(action);
+        self
+    }
+}
+
+/// What a gate may use to prepare a round: the data so far and the freshly
+/// trained policy and estimator (SafeDAgger trains its classifier here, UAIL
+/// can set its threshold from a target rate).
+pub struct RoundContext<'a> {
+    /// Aggregation round, from 0.
+    pub round: usize,
+    /// The aggregated dataset the policy was trained on.
+    pub dataset: &'a Dataset,
+    /// This round's policy.
+    pub policy: &'a mut dyn Policy,
+    /// This round's estimator, when one is configured.
+    pub estimator: Option<&'a mut dyn UncertaintyEstimator>,
+    /// The uncertainty score, when one is configured.
+    pub score: Option<&'a dyn UncertaintyScore>,
+    /// Seed for anything random the preparation does.
+    pub seed: u64,
+}
+
+/// The gate of a data-aggregation algorithm. See the [module docs](self).
+pub trait AggregationPolicy {
+    /// A short name for tables and logs.
+    fn name(&self) -> &str;
+
+    /// Whether [`decide`](Self::decide) needs [`GateInput::uncertainty`]; the
+    /// loop only runs the estimator when it does.
+    fn uses_uncertainty(&self) -> bool {
+        false
+    }
+
+    /// Called once per round, after training and before collection.
+    fn prepare_round(&mut self, context: RoundContext<'_>) -> Result<()> {
+        let _ = context;
+        Ok(())
+    }
+
+    /// Called at the start of each episode (clear windows and hysteresis here).
+    fn begin_episode(&mut self, seed: u64) {
+        let _ = seed;
+    }
+
+    /// Decides one frame; all randomness from `rng`.
+    fn decide(&mut self, input: &GateInput<'_>, rng: &mut UailRng) -> Result<Decision>;
+}
+
+impl<G: AggregationPolicy + ?Sized> AggregationPolicy for Box<G> {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+    fn uses_uncertainty(&self) -> bool {
+        (**self).uses_uncertainty()
+    }
+    fn prepare_round(&mut self, context: RoundContext<'_>) -> Result<()> {
+        (**self).prepare_round(context)
+    }
+    fn begin_episode(&mut self, seed: u64) {
+        (**self).begin_episode(seed)
+    }
+    fn decide(&mut self, input: &GateInput<'_>, rng: &mut UailRng) -> Result<Decision> {
+        (**self).decide(input, rng)
+    }
+}

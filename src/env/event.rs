@@ -1,0 +1,43 @@
+//! Per-step events that metrics read.
+
+use serde::{Deserialize, Serialize};
+
+/// Something that happened during one environment step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Event {
+    /// A traffic infraction, counted once per occurrence (the environment
+    /// suppresses repeats of a continuing infraction, as CARLA's benchmark does).
+    Infraction(InfractionKind),
+    /// Distance travelled along the route during the step, in metres.
+    Progress {
+        /// Metres.
+        meters: f64,
+    },
+    /// The episode's goal was reached.
+    GoalReached,
+}
+
+/// The kinds of infraction the paper records (CARLA CoRL2017 definitions), plus
+/// a free-form kind for user environments.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum InfractionKind {
+    /// Contact with another vehicle or an obstacle.
+    Collision,
+    /// Driving (partly) in the oncoming lane.
+    OppositeLane,
+    /// Driving (partly) off the road: onto the curb or sidewalk.
+    Offroad,
+    /// Any other failure a user's environment reports.
+    Other(String),
+}
+
+impl std::fmt::Display for InfractionKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            InfractionKind::Collision => f.write_str("collision"),
+            InfractionKind::OppositeLane => f.write_str("opposite_lane"),
+            InfractionKind::Offroad => f.write_str("offroad"),
+            InfractionKind::Other(name) => f.write_str(name),
+        }
+    }
+}

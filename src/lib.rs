@@ -1,0 +1,52 @@
+//! # uail — active imitation learning by data aggregation
+//!
+//! `uail` implements *Uncertainty-Aware Data Aggregation for Deep Imitation
+//! Learning* (Cui, Isele, Niekum & Fujimura, ICRA 2019) and the DAgger family
+//! it is compared with, as swappable parts:
+//!
+//! | part | trait | module |
+//! |---|---|---|
+//! | the task | [`Environment`](env::Environment) | [`env`] |
+//! | the demonstrator | [`Expert`](expert::Expert) | [`expert`] |
+//! | the learner | [`Policy`](policy::Policy), [`Learner`](policy::Learner) | [`policy`] |
+//! | "does it know?" | [`UncertaintyEstimator`](uncertainty::UncertaintyEstimator), [`UncertaintyScore`](uncertainty::UncertaintyScore) | [`uncertainty`] |
+//! | the gate | [`AggregationPolicy`](aggregation::AggregationPolicy) | [`aggregation`] |
+//! | the data | [`Dataset`](dataset::Dataset) | [`dataset`] |
+//!
+//! [`Aggregator`](aggregation::Aggregator) runs the paper's Algorithm 1 over
+//! any combination of them.
+//!
+//! ```
+//! use uail::aggregation::{AggregationConfig, Aggregator, Budget, Uail, UailConfig};
+//! use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+//! use uail::policy::LinearLearner;
+//! use uail::uncertainty::{Bootstrap, SampleVariance};
+//!
+//! let mut aggregator = Aggregator::new(
+//!     PointLane::new(PointLaneConfig::default())?,
+//!     PointLaneExpert::default(),
+//!     LinearLearner::default(),
+//!     Uail::new(UailConfig { eta: 0.05, window: 5 })?,
+//! )
+//! .with_uncertainty(Bootstrap::new(LinearLearner::default(), 5)?, SampleVariance);
+//! let mut dataset = aggregator.demonstrations(Budget::frames(200), 7)?;
+//! let config = AggregationConfig { rounds: 2, budget: Budget::labels(200, 2_000), ..Default::default() };
+//! let outcome = aggregator.run(&mut dataset, &config)?;
+//! println!("expert drove {:.0}% of round 2", 100.0 * outcome.rounds[1].expert_share());
+//! # Ok::<(), uail::Error>(())
+//! ```
+#![warn(missing_docs)]
+
+pub mod aggregation;
+pub mod cli;
+pub mod dataset;
+pub mod env;
+pub mod error;
+pub mod eval;
+pub mod expert;
+pub mod policy;
+pub mod rng;
+pub mod testing;
+pub mod uncertainty;
+
+pub use error::{Error, Result};
