@@ -50,3 +50,8 @@ pub mod testing;
 pub mod uncertainty;
 
 pub use error::{Error, Result};
+
+// Runs the README's example as a doc test.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

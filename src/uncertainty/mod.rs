@@ -47,7 +47,7 @@ impl Samples {
         if dim == 0 {
             return Err(Error::invalid("dim", 0, "must be >= 1"));
         }
-        if values.is_empty() || values.len() % dim != 0 {
+        if values.is_empty() || !values.len().is_multiple_of(dim) {
             return Err(Error::DimensionMismatch {
                 what: format!("samples of a {dim}-dimensional action"),
                 expected: dim * (values.len() / dim).max(1),

@@ -1,0 +1,234 @@
+//! Bad configurations and bad values give errors that name what is wrong.
+
+use uail::aggregation::{
+    AggregationConfig, Aggregator, BehaviorCloning, Budget, Dagger, Uail, UailConfig,
+};
+use uail::dataset::Dataset;
+use uail::env::{Observation, PointLane, PointLaneConfig, PointLaneExpert};
+use uail::expert::Expert;
+use uail::policy::{Learner, LinearLearner, Policy};
+use uail::uncertainty::Bootstrap;
+use uail::Error;
+
+fn env() -> PointLane {
+    PointLane::new(PointLaneConfig::default()).unwrap()
+}
+
+fn demonstrations() -> Dataset {
+    Aggregator::new(
+        env(),
+        PointLaneExpert::default(),
+        LinearLearner::default(),
+        BehaviorCloning,
+    )
+    .demonstrations(Budget::frames(300), 0)
+    .unwrap()
+}
+
+fn field(err: Error) -> &'static str {
+    match err {
+        Error::InvalidParameter { name, .. } => name,
+        other => panic!("expected InvalidParameter, got {other:?}"),
+    }
+}
+
+#[test]
+fn out_of_range_parameters_name_their_field() {
+    assert_eq!(
+        field(Bootstrap::new(LinearLearner::default(), 0).unwrap_err()),
+        "members"
+    );
+    assert_eq!(
+        field(Bootstrap::new(LinearLearner::default(), 1).unwrap_err()),
+        "members"
+    );
+    assert_eq!(
+        field(
+            Uail::new(UailConfig {
+                eta: -0.5,
+                window: 5
+            })
+            .unwrap_err()
+        ),
+        "eta"
+    );
+    assert_eq!(
+        field(
+            Uail::new(UailConfig {
+                eta: f64::NAN,
+                window: 5
+            })
+            .unwrap_err()
+        ),
+        "eta"
+    );
+    assert_eq!(
+        field(
+            Uail::new(UailConfig {
+                eta: 1.0,
+                window: 0
+            })
+            .unwrap_err()
+        ),
+        "window"
+    );
+    assert_eq!(
+        field(Dagger::stochastic_mixing(1.4).unwrap_err()),
+        "agent_share"
+    );
+    assert_eq!(
+        field(
+            LinearLearner { alpha: -1.0 }
+                .fit(&demonstrations(), 0)
+                .unwrap_err()
+        ),
+        "alpha"
+    );
+
+    let mut aggregator = Aggregator::new(
+        env(),
+        PointLaneExpert::default(),
+        LinearLearner::default(),
+        BehaviorCloning,
+    );
+    let mut dataset = demonstrations();
+    for (config, name) in [
+        (
+            AggregationConfig {
+                rounds: 0,
+                ..Default::default()
+            },
+            "rounds",
+        ),
+        (
+            AggregationConfig {
+                budget: Budget::frames(0),
+                ..Default::default()
+            },
+            "frames",
+        ),
+        (
+            AggregationConfig {
+                budget: Budget::labels(0, 10),
+                ..Default::default()
+            },
+            "labels",
+        ),
+    ] {
+        assert_eq!(
+            field(aggregator.run(&mut dataset, &config).unwrap_err()),
+            name
+        );
+    }
+}
+
+#[test]
+fn a_gate_needing_uncertainty_without_an_estimator_is_refused() {
+    let gate = Uail::new(UailConfig::default()).unwrap();
+    let mut aggregator = Aggregator::new(
+        env(),
+        PointLaneExpert::default(),
+        LinearLearner::default(),
+        gate,
+    );
+    let err = aggregator
+        .run(&mut demonstrations(), &AggregationConfig::default())
+        .unwrap_err();
+    assert!(
+        matches!(err, Error::MissingUncertainty { ref gate } if gate == "uail"),
+        "{err}"
+    );
+}
+
+#[test]
+fn an_empty_initial_dataset_is_refused() {
+    let mut aggregator = Aggregator::new(
+        env(),
+        PointLaneExpert::default(),
+        LinearLearner::default(),
+        BehaviorCloning,
+    );
+    let err = aggregator
+        .run(&mut Dataset::new(), &AggregationConfig::default())
+        .unwrap_err();
+    assert!(matches!(err, Error::EmptyDataset { .. }));
+}
+
+/// A learner whose policies answer with two action components for a 1-D task.
+struct WideLearner;
+#[derive(Debug)]
+struct WidePolicy;
+impl Policy for WidePolicy {
+    fn act(&mut self, _: &Observation) -> uail::Result<Vec<f32>> {
+        Ok(vec![0.0, 0.0])
+    }
+}
+impl Learner for WideLearner {
+    type Model = WidePolicy;
+    fn fit(&mut self, _: &Dataset, _: u64) -> uail::Result<WidePolicy> {
+        Ok(WidePolicy)
+    }
+}
+
+#[test]
+fn an_action_of_the_wrong_dimension_is_an_error_at_its_step() {
+    let mut aggregator = Aggregator::new(
+        env(),
+        PointLaneExpert::default(),
+        WideLearner,
+        BehaviorCloning,
+    );
+    let err = aggregator
+        .run(&mut demonstrations(), &AggregationConfig::default())
+        .unwrap_err();
+    match err {
+        Error::DimensionMismatch {
+            what,
+            expected: 1,
+            got: 2,
+        } => {
+            assert_eq!(what, "agent action at round 0, step 0")
+        }
+        other => panic!("unexpected {other:?}"),
+    }
+}
+
+/// An expert that turns to NaN after a number of calls.
+struct FailingExpert {
+    calls: usize,
+    fail_at: usize,
+}
+impl Expert<PointLane> for FailingExpert {
+    fn act(&mut self, env: &PointLane) -> uail::Result<Vec<f32>> {
+        self.calls += 1;
+        if self.calls > self.fail_at {
+            Ok(vec![f32::NAN])
+        } else {
+            PointLaneExpert::default().act(env)
+        }
+    }
+}
+
+#[test]
+fn a_nan_from_the_expert_stops_collection_without_losing_frames() {
+    let expert = FailingExpert {
+        calls: 0,
+        fail_at: 450,
+    };
+    let mut aggregator = Aggregator::new(env(), expert, LinearLearner::default(), BehaviorCloning);
+    let mut dataset = demonstrations();
+    let d0 = dataset.len();
+    let config = AggregationConfig {
+        rounds: 1,
+        budget: Budget::labels(1_000, 2_000),
+        ..Default::default()
+    };
+    let err = aggregator.run(&mut dataset, &config).unwrap_err();
+    assert!(
+        matches!(&err, Error::NonFinite { what, .. } if what == "expert action at round 0, step 50"),
+        "{err}"
+    );
+    // Two full 200-step episodes plus the 50 good frames of the third are kept.
+    assert_eq!(dataset.len(), d0 + 450);
+    assert!(dataset.frames().all(|f| f.label[0].is_finite()));
+}
