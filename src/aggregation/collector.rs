@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{AggregationPolicy, Controller, FrameUncertainty, GateInput, RoundStats};
-use crate::dataset::{Dataset, Episode, Frame};
+use crate::dataset::{Episode, EpisodeSink, Frame};
 use crate::env::{Environment, Event};
 use crate::error::{check_finite, check_len, check_positive};
 use crate::expert::Expert;
@@ -74,23 +74,48 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
         Collector { env, expert }
     }
 
-    /// Collects one round into `dataset`.
+    /// Collects one round into `sink` (a [`Dataset`](crate::dataset::Dataset),
+    /// a [`DatasetWriter`](crate::dataset::DatasetWriter), or both through a
+    /// [`Tee`](crate::dataset::Tee)).
     ///
     /// Episode `k` is reset with [`episode_seed`]`(seed, round, k)`, and the
     /// gate's and estimator's randomness derive from the same seed, so a round
-    /// is reproducible. Each finished episode is added to `dataset` at once; on
-    /// an error the episode in flight is added up to its last good frame and
-    /// the error returned, so no collected label is lost.
+    /// is reproducible. Each finished episode goes to the sink at once; on an
+    /// error the episode in flight is handed over up to its last good frame
+    /// and the error returned, so no collected label is lost.
     #[allow(clippy::too_many_arguments)]
     pub fn collect(
+        &mut self,
+        policy: &mut dyn Policy,
+        uncertainty: Option<UncertaintyPair<'_>>,
+        gate: &mut dyn AggregationPolicy,
+        budget: &Budget,
+        round: usize,
+        seed: u64,
+        sink: &mut dyn EpisodeSink,
+    ) -> Result<RoundStats> {
+        let fresh = RoundStats {
+            round,
+            ..RoundStats::default()
+        };
+        self.resume(policy, uncertainty, gate, budget, seed, fresh, sink)
+    }
+
+    /// Continues a round from `progress`, the statistics of the episodes it
+    /// already finished (as saved by a [`DatasetWriter`](crate::dataset::DatasetWriter)).
+    /// Episode seeds depend only on the episode index, so with the same
+    /// policy, gate and seed the result equals an uninterrupted run's, frame
+    /// for frame.
+    #[allow(clippy::too_many_arguments)]
+    pub fn resume(
         &mut self,
         policy: &mut dyn Policy,
         mut uncertainty: Option<UncertaintyPair<'_>>,
         gate: &mut dyn AggregationPolicy,
         budget: &Budget,
-        round: usize,
         seed: u64,
-        dataset: &mut Dataset,
+        progress: RoundStats,
+        sink: &mut dyn EpisodeSink,
     ) -> Result<RoundStats> {
         budget.validate()?;
         if gate.uses_uncertainty() && uncertainty.is_none() {
@@ -98,17 +123,10 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
                 gate: gate.name().into(),
             });
         }
+        let round = progress.round;
         let action_dim = self.env.action_dim();
-        let mut stats = RoundStats {
-            round,
-            ..RoundStats::default()
-        };
-        let mut next_id = dataset
-            .episodes()
-            .iter()
-            .map(|e| e.id + 1)
-            .max()
-            .unwrap_or(0);
+        let mut stats = progress;
+        let mut next_id = sink.next_episode_id();
 
         'episodes: while !budget_spent(budget, &stats) {
             let seed_e = episode_seed(seed, round, stats.episodes);
@@ -142,7 +160,7 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
                 let (decision_frame, outcome) = match frame {
                     Ok(x) => x,
                     Err(e) => {
-                        finish(&mut stats, dataset, episode)?;
+                        finish(&mut stats, sink, episode)?;
                         return Err(e);
                     }
                 };
@@ -184,7 +202,7 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
                 }
                 let truncated_here = budget.max_episode_steps.is_some_and(|m| step + 1 >= m);
                 if outcome.done || truncated_here || budget_spent(budget, &stats) {
-                    finish(&mut stats, dataset, episode)?;
+                    finish(&mut stats, sink, episode)?;
                     continue 'episodes;
                 }
             }
@@ -295,14 +313,10 @@ fn budget_spent(budget: &Budget, stats: &RoundStats) -> bool {
     stats.frames >= budget.frames || budget.labels.is_some_and(|b| stats.labels >= b)
 }
 
-/// Closes an episode; only episodes with labelled frames enter the dataset
-/// (the others live on in the round's statistics).
-fn finish(stats: &mut RoundStats, dataset: &mut Dataset, episode: Episode) -> Result<()> {
+/// Closes an episode and hands it to the sink with the updated statistics.
+fn finish(stats: &mut RoundStats, sink: &mut dyn EpisodeSink, episode: Episode) -> Result<()> {
     if episode.infractions > 0 {
         stats.episodes_with_infraction += 1;
     }
-    if episode.frames.is_empty() {
-        return Ok(());
-    }
-    dataset.push_episode(episode)
+    sink.accept(episode, stats)
 }

@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{AggregationPolicy, Budget, Collector, RoundContext, RoundStats};
-use crate::dataset::Dataset;
+use crate::dataset::{Dataset, EpisodeSink};
 use crate::env::Environment;
 use crate::error::check_positive;
 use crate::expert::Expert;
@@ -166,7 +166,7 @@ where
             &budget,
             usize::MAX,
             seed,
-            &mut dataset,
+            &mut dataset as &mut dyn EpisodeSink,
         )?;
         Ok(dataset)
     }
@@ -226,7 +226,7 @@ where
                 &config.budget,
                 round,
                 config.seed,
-                dataset,
+                &mut *dataset as &mut dyn EpisodeSink,
             )?;
             rounds.push(stats);
             last_model = Some(model);

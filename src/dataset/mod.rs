@@ -27,8 +27,12 @@
 //! ```
 
 mod episode;
+mod sink;
+mod store;
 
 pub use episode::{Episode, Frame};
+pub use sink::{EpisodeSink, Tee};
+pub use store::{DatasetWriter, EpisodeEntry, Manifest, SCHEMA_VERSION};
 
 use rand::Rng;
 
