@@ -232,3 +232,72 @@ fn a_nan_from_the_expert_stops_collection_without_losing_frames() {
     assert_eq!(dataset.len(), d0 + 450);
     assert!(dataset.frames().all(|f| f.label[0].is_finite()));
 }
+
+/// An expert that answers NaN on every 37th call.
+struct FlakyExpert(usize);
+impl Expert<PointLane> for FlakyExpert {
+    fn act(&mut self, env: &PointLane) -> uail::Result<Vec<f32>> {
+        self.0 += 1;
+        if self.0 % 37 == 0 {
+            Ok(vec![f32::NAN])
+        } else {
+            PointLaneExpert::default().act(env)
+        }
+    }
+}
+
+#[test]
+fn bad_values_can_be_dropped_instead() {
+    use uail::aggregation::{Collector, OnBadValue};
+    let mut env = env();
+    let mut expert = FlakyExpert(0);
+    let mut policy = LinearLearner::default().fit(&demonstrations(), 0).unwrap();
+    let mut dataset = Dataset::new();
+    let stats = Collector::new(&mut env, &mut expert)
+        .on_bad_value(OnBadValue::DropFrame)
+        .collect(&mut policy, None, &mut BehaviorCloning, &Budget::frames(1_000), 0, 5, &mut dataset)
+        .unwrap();
+    assert!(stats.dropped_frames > 0);
+    assert_eq!(stats.frames + stats.dropped_frames, 1_000);
+    assert_eq!(dataset.len(), stats.labels);
+    assert!(dataset.frames().all(|f| f.label[0].is_finite()));
+}
+
+/// A PointLane whose observation grows a feature after ten steps.
+struct GrowingObservation(PointLane, usize);
+impl uail::env::Environment for GrowingObservation {
+    fn action_dim(&self) -> usize {
+        1
+    }
+    fn reset(&mut self, seed: u64) -> uail::Result<Observation> {
+        self.1 = 0;
+        self.0.reset(seed)
+    }
+    fn step(&mut self, action: &[f32]) -> uail::Result<uail::env::Step> {
+        self.1 += 1;
+        let mut step = self.0.step(action)?;
+        if self.1 >= 10 {
+            step.observation.features.push(0.0);
+        }
+        Ok(step)
+    }
+}
+impl Expert<GrowingObservation> for PointLaneExpert {
+    fn act(&mut self, env: &GrowingObservation) -> uail::Result<Vec<f32>> {
+        Expert::<PointLane>::act(self, &env.0)
+    }
+}
+
+#[test]
+fn an_observation_that_changes_size_mid_episode_is_an_error_at_its_step() {
+    use uail::aggregation::Collector;
+    let mut env = GrowingObservation(env(), 0);
+    let mut expert = PointLaneExpert::default();
+    let mut policy = LinearLearner::default().fit(&demonstrations(), 0).unwrap();
+    let mut dataset = Dataset::new();
+    let err = Collector::new(&mut env, &mut expert)
+        .collect(&mut policy, None, &mut BehaviorCloning, &Budget::frames(100), 0, 5, &mut dataset)
+        .unwrap_err();
+    assert_eq!(err.to_string(), "dimension mismatch in observation features at round 0, step 10: expected 3, got 4");
+    assert_eq!(dataset.len(), 10);
+}

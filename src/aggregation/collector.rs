@@ -63,6 +63,20 @@ impl Budget {
 pub struct Collector<'a, E, X> {
     env: &'a mut E,
     expert: &'a mut X,
+    on_bad_value: OnBadValue,
+}
+
+/// What the collector does when an observation, an action or a score is NaN,
+/// infinite, or of the wrong size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnBadValue {
+    /// Stop with an error naming the value and the step (the default).
+    #[default]
+    Fail,
+    /// Drop the frame, end its episode there (the state behind a bad value is
+    /// not to be trusted), count it in [`RoundStats::dropped_frames`], and go on.
+    DropFrame,
 }
 
 /// A policy's estimator and score, used together.
@@ -71,7 +85,17 @@ pub type UncertaintyPair<'a> = (&'a mut dyn UncertaintyEstimator, &'a dyn Uncert
 impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
     /// A collector over `env` with `expert` as labeller.
     pub fn new(env: &'a mut E, expert: &'a mut X) -> Self {
-        Collector { env, expert }
+        Collector {
+            env,
+            expert,
+            on_bad_value: OnBadValue::Fail,
+        }
+    }
+
+    /// Sets what happens on a bad value (see [`OnBadValue`]).
+    pub fn on_bad_value(mut self, policy: OnBadValue) -> Self {
+        self.on_bad_value = policy;
+        self
     }
 
     /// Collects one round into `sink` (a [`Dataset`](crate::dataset::Dataset),
@@ -159,6 +183,11 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
                 );
                 let (decision_frame, outcome) = match frame {
                     Ok(x) => x,
+                    Err(e) if self.on_bad_value == OnBadValue::DropFrame && is_bad_value(&e) => {
+                        stats.dropped_frames += 1;
+                        finish(&mut stats, sink, episode)?;
+                        continue 'episodes;
+                    }
                     Err(e) => {
                         finish(&mut stats, sink, episode)?;
                         return Err(e);
@@ -309,8 +338,12 @@ struct FrameOutcome {
     done: bool,
 }
 
+fn is_bad_value(error: &Error) -> bool {
+    matches!(error, Error::NonFinite { .. } | Error::DimensionMismatch { .. })
+}
+
 fn budget_spent(budget: &Budget, stats: &RoundStats) -> bool {
-    stats.frames >= budget.frames || budget.labels.is_some_and(|b| stats.labels >= b)
+    stats.frames + stats.dropped_frames >= budget.frames || budget.labels.is_some_and(|b| stats.labels >= b)
 }
 
 /// Closes an episode and hands it to the sink with the updated statistics.

@@ -41,7 +41,7 @@ mod stats;
 mod uail;
 
 pub use behavior_cloning::BehaviorCloning;
-pub use collector::{Budget, Collector};
+pub use collector::{Budget, Collector, OnBadValue};
 pub use dagger::{BetaSchedule, Dagger};
 pub use runner::{AggregationConfig, Aggregator, Outcome};
 pub use stats::RoundStats;

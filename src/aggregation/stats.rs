@@ -33,6 +33,9 @@ pub struct RoundStats {
     pub infractions_by_kind: BTreeMap<String, usize>,
     /// Episodes with at least one infraction.
     pub episodes_with_infraction: usize,
+    /// Frames dropped for a bad value (see [`OnBadValue`](super::OnBadValue)).
+    #[serde(default)]
+    pub dropped_frames: usize,
     /// Distance driven, metres (from [`Event::Progress`](crate::env::Event::Progress)).
     pub distance_m: f64,
 }
@@ -68,6 +71,7 @@ impl RoundStats {
             *self.infractions_by_kind.entry(kind.clone()).or_default() += n;
         }
         self.episodes_with_infraction += other.episodes_with_infraction;
+        self.dropped_frames += other.dropped_frames;
         self.distance_m += other.distance_m;
     }
 }
