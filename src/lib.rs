@@ -45,6 +45,7 @@ pub mod error;
 pub mod eval;
 pub mod expert;
 pub mod policy;
+pub mod report;
 pub mod rng;
 pub mod testing;
 pub mod uncertainty;

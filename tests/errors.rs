@@ -238,7 +238,7 @@ struct FlakyExpert(usize);
 impl Expert<PointLane> for FlakyExpert {
     fn act(&mut self, env: &PointLane) -> uail::Result<Vec<f32>> {
         self.0 += 1;
-        if self.0 % 37 == 0 {
+        if self.0.is_multiple_of(37) {
             Ok(vec![f32::NAN])
         } else {
             PointLaneExpert::default().act(env)
@@ -255,7 +255,15 @@ fn bad_values_can_be_dropped_instead() {
     let mut dataset = Dataset::new();
     let stats = Collector::new(&mut env, &mut expert)
         .on_bad_value(OnBadValue::DropFrame)
-        .collect(&mut policy, None, &mut BehaviorCloning, &Budget::frames(1_000), 0, 5, &mut dataset)
+        .collect(
+            &mut policy,
+            None,
+            &mut BehaviorCloning,
+            &Budget::frames(1_000),
+            0,
+            5,
+            &mut dataset,
+        )
         .unwrap();
     assert!(stats.dropped_frames > 0);
     assert_eq!(stats.frames + stats.dropped_frames, 1_000);
@@ -296,8 +304,19 @@ fn an_observation_that_changes_size_mid_episode_is_an_error_at_its_step() {
     let mut policy = LinearLearner::default().fit(&demonstrations(), 0).unwrap();
     let mut dataset = Dataset::new();
     let err = Collector::new(&mut env, &mut expert)
-        .collect(&mut policy, None, &mut BehaviorCloning, &Budget::frames(100), 0, 5, &mut dataset)
+        .collect(
+            &mut policy,
+            None,
+            &mut BehaviorCloning,
+            &Budget::frames(100),
+            0,
+            5,
+            &mut dataset,
+        )
         .unwrap_err();
-    assert_eq!(err.to_string(), "dimension mismatch in observation features at round 0, step 10: expected 3, got 4");
+    assert_eq!(
+        err.to_string(),
+        "dimension mismatch in observation features at round 0, step 10: expected 3, got 4"
+    );
     assert_eq!(dataset.len(), 10);
 }

@@ -339,11 +339,15 @@ struct FrameOutcome {
 }
 
 fn is_bad_value(error: &Error) -> bool {
-    matches!(error, Error::NonFinite { .. } | Error::DimensionMismatch { .. })
+    matches!(
+        error,
+        Error::NonFinite { .. } | Error::DimensionMismatch { .. }
+    )
 }
 
 fn budget_spent(budget: &Budget, stats: &RoundStats) -> bool {
-    stats.frames + stats.dropped_frames >= budget.frames || budget.labels.is_some_and(|b| stats.labels >= b)
+    stats.frames + stats.dropped_frames >= budget.frames
+        || budget.labels.is_some_and(|b| stats.labels >= b)
 }
 
 /// Closes an episode and hands it to the sink with the updated statistics.

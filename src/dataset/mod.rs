@@ -32,7 +32,7 @@ mod store;
 
 pub use episode::{Episode, Frame};
 pub use sink::{EpisodeSink, Tee};
-pub use store::{DatasetWriter, EpisodeEntry, Manifest, SCHEMA_VERSION};
+pub use store::{decode_episode, DatasetWriter, EpisodeEntry, Manifest, SCHEMA_VERSION};
 
 use rand::Rng;
 

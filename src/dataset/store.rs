@@ -14,7 +14,7 @@
 //! names the file and the fault. The schema is documented in `docs/DATASET.md`.
 
 use std::fs::{self, File};
-use std::io::{BufReader, BufWriter, Write};
+use std::io::{BufReader, BufWriter, Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
 use ndarray::{Array1, Array2, Array4, Ix1, Ix2, Ix4, OwnedRepr};
@@ -433,31 +433,48 @@ fn read_episode(path: &Path, entry: &EpisodeEntry, manifest: &Manifest) -> Resul
     };
     let file =
         File::open(path).map_err(|e| invalid(format!("cannot open episode {}: {e}", entry.id)))?;
-    let mut npz = NpzReader::new(BufReader::new(file))
-        .map_err(|e| invalid(format!("not an npz archive: {e}")))?;
+    decode(BufReader::new(file), entry, manifest).map_err(invalid)
+}
+
+/// Decodes and validates one episode file's bytes against its manifest entry
+/// (what [`Dataset::load`] does for each file; public for fuzzing and for
+/// reading episodes from elsewhere than a directory).
+pub fn decode_episode(bytes: &[u8], entry: &EpisodeEntry, manifest: &Manifest) -> Result<Episode> {
+    decode(std::io::Cursor::new(bytes), entry, manifest).map_err(|reason| Error::InvalidFile {
+        path: PathBuf::from(&entry.file),
+        reason,
+    })
+}
+
+fn decode<R: Read + Seek>(
+    reader: R,
+    entry: &EpisodeEntry,
+    manifest: &Manifest,
+) -> std::result::Result<Episode, String> {
+    let mut npz = NpzReader::new(reader).map_err(|e| format!("not an npz archive: {e}"))?;
     let t = entry.frames;
     let f = manifest.feature_dim.unwrap_or(0);
     let a = manifest.action_dim.unwrap_or(0);
 
-    let observations: Array2<f32> = array2(&mut npz, "observations", [t, f]).map_err(invalid)?;
-    let labels: Array2<f32> = array2(&mut npz, "labels", [t, a]).map_err(invalid)?;
-    let executed: Array2<f32> = array2(&mut npz, "executed", [t, a]).map_err(invalid)?;
-    let commands: Array1<u8> = array1(&mut npz, "commands", t).map_err(invalid)?;
-    let controller: Array1<u8> = array1(&mut npz, "controller", t).map_err(invalid)?;
-    let uncertainty: Array1<f64> = array1(&mut npz, "uncertainty", t).map_err(invalid)?;
-    let has_uncertainty: Array1<u8> = array1(&mut npz, "has_uncertainty", t).map_err(invalid)?;
-    let steps: Array1<u64> = array1(&mut npz, "steps", t).map_err(invalid)?;
+    let observations: Array2<f32> = array2(&mut npz, "observations", [t, f])?;
+    let labels: Array2<f32> = array2(&mut npz, "labels", [t, a])?;
+    let executed: Array2<f32> = array2(&mut npz, "executed", [t, a])?;
+    let commands: Array1<u8> = array1(&mut npz, "commands", t)?;
+    let controller: Array1<u8> = array1(&mut npz, "controller", t)?;
+    let uncertainty: Array1<f64> = array1(&mut npz, "uncertainty", t)?;
+    let has_uncertainty: Array1<u8> = array1(&mut npz, "has_uncertainty", t)?;
+    let steps: Array1<u64> = array1(&mut npz, "steps", t)?;
     let images: Option<Array4<u8>> = match manifest.image_shape {
         Some([c, h, w]) => {
             let images: Array4<u8> = npz
                 .by_name::<OwnedRepr<u8>, Ix4>("images")
-                .map_err(|e| invalid(format!("array `images`: {e}")))?;
+                .map_err(|e| format!("array `images`: {e}"))?;
             if images.shape() != [t, c, h, w] {
-                return Err(invalid(format!(
+                return Err(format!(
                     "array `images` has shape {:?}, manifest says {:?}",
                     images.shape(),
                     [t, c, h, w]
-                )));
+                ));
             }
             Some(images)
         }
@@ -477,18 +494,18 @@ fn read_episode(path: &Path, entry: &EpisodeEntry, manifest: &Manifest) -> Resul
             0 => Controller::Agent,
             1 => Controller::Expert,
             other => {
-                return Err(invalid(format!(
+                return Err(format!(
                     "array `controller` holds {other} at frame {i}; expected 0 or 1"
-                )))
+                ))
             }
         };
         let uncertainty = match has_uncertainty[i] {
             0 => None,
             1 => Some(uncertainty[i]),
             other => {
-                return Err(invalid(format!(
+                return Err(format!(
                     "array `has_uncertainty` holds {other} at frame {i}; expected 0 or 1"
-                )))
+                ))
             }
         };
         let image = images.as_ref().map(|images| {
@@ -502,7 +519,7 @@ fn read_episode(path: &Path, entry: &EpisodeEntry, manifest: &Manifest) -> Resul
             }
         });
         let step = usize::try_from(steps[i])
-            .map_err(|_| invalid(format!("step {} does not fit in usize", steps[i])))?;
+            .map_err(|_| format!("step {} does not fit in usize", steps[i]))?;
         episode.push(Frame {
             observation: Observation {
                 features: observations.row(i).to_vec(),
@@ -520,8 +537,8 @@ fn read_episode(path: &Path, entry: &EpisodeEntry, manifest: &Manifest) -> Resul
     Ok(episode)
 }
 
-fn array2<T: ndarray_npy::ReadableElement>(
-    npz: &mut NpzReader<BufReader<File>>,
+fn array2<T: ndarray_npy::ReadableElement, R: Read + Seek>(
+    npz: &mut NpzReader<R>,
     name: &str,
     shape: [usize; 2],
 ) -> std::result::Result<Array2<T>, String> {
@@ -538,8 +555,8 @@ fn array2<T: ndarray_npy::ReadableElement>(
     Ok(array)
 }
 
-fn array1<T: ndarray_npy::ReadableElement>(
-    npz: &mut NpzReader<BufReader<File>>,
+fn array1<T: ndarray_npy::ReadableElement, R: Read + Seek>(
+    npz: &mut NpzReader<R>,
     name: &str,
     len: usize,
 ) -> std::result::Result<Array1<T>, String> {
