@@ -34,23 +34,39 @@
 //! ```
 
 mod behavior_cloning;
+mod calibration;
+mod classifier;
 mod collector;
 mod dagger;
+mod dart;
+//mod ensemble_dagger;
+//mod hg_dagger;
+//mod lazy_dagger;
 mod runner;
+mod safe_dagger;
 mod stats;
+//mod thrifty_dagger;
 mod uail;
 
 pub use behavior_cloning::BehaviorCloning;
+pub use calibration::{discrepancy, quantile_threshold, windowed_scores, HeldOut};
+pub use classifier::LogisticClassifier;
 pub use collector::{Budget, Collector};
 pub use dagger::{BetaSchedule, Dagger};
+pub use dart::{Dart, DartNoise, GaussianNoise, HeadingNoise};
+//pub use ensemble_dagger::{EnsembleDagger, EnsembleDaggerConfig};
+//pub use hg_dagger::{HgDagger, HgDaggerConfig};
+//pub use lazy_dagger::{LazyDagger, LazyDaggerConfig};
 pub use runner::{AggregationConfig, Aggregator, Outcome};
+pub use safe_dagger::{SafeDagger, SafeDaggerConfig};
 pub use stats::RoundStats;
+//pub use thrifty_dagger::{ThriftyCounters, ThriftyDagger, ThriftyDaggerConfig};
 pub use uail::{Uail, UailConfig};
 
 use serde::{Deserialize, Serialize};
 
 use crate::dataset::Dataset;
-use crate::env::{Action, Observation};
+use crate::env::{Action, Event, Observation};
 use crate::policy::Policy;
 use crate::rng::UailRng;
 use crate::uncertainty::{Samples, UncertaintyEstimator, UncertaintyScore};
@@ -149,6 +165,23 @@ pub struct RoundContext<'a> {
     pub seed: u64,
 }
 
+/// What happened when a decided frame was executed; given to
+/// [`AggregationPolicy::observe`] right after the environment stepped.
+///
+/// Gates that learn from outcomes (ThriftyDAgger's success critic) read it;
+/// the others ignore it.
+#[derive(Debug, Clone, Copy)]
+pub struct StepFeedback<'a> {
+    /// The action the environment executed.
+    pub executed: &'a [f32],
+    /// The step's events (infractions, progress, goal).
+    pub events: &'a [Event],
+    /// The episode ended inside the task.
+    pub terminated: bool,
+    /// The environment cut the episode short.
+    pub truncated: bool,
+}
+
 /// The gate of a data-aggregation algorithm. See the [module docs](self).
 pub trait AggregationPolicy {
     /// A short name for tables and logs.
@@ -173,6 +206,12 @@ pub trait AggregationPolicy {
 
     /// Decides one frame; all randomness from `rng`.
     fn decide(&mut self, input: &GateInput<'_>, rng: &mut UailRng) -> Result<Decision>;
+
+    /// Told the outcome of the frame just decided, after the environment
+    /// stepped (default: ignored).
+    fn observe(&mut self, feedback: &StepFeedback<'_>) {
+        let _ = feedback;
+    }
 }
 
 impl<G: AggregationPolicy + ?Sized> AggregationPolicy for Box<G> {
@@ -190,5 +229,8 @@ impl<G: AggregationPolicy + ?Sized> AggregationPolicy for Box<G> {
     }
     fn decide(&mut self, input: &GateInput<'_>, rng: &mut UailRng) -> Result<Decision> {
         (**self).decide(input, rng)
+    }
+    fn observe(&mut self, feedback: &StepFeedback<'_>) {
+        (**self).observe(feedback)
     }
 }

@@ -4,9 +4,11 @@ use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
-use super::{AggregationPolicy, Controller, Decision, GateInput};
-use crate::error::{check_non_negative, check_positive};
-use crate::rng::UailRng;
+use super::{
+    windowed_scores, AggregationPolicy, Controller, Decision, GateInput, HeldOut, RoundContext,
+};
+use crate::error::{check_non_negative, check_positive, check_probability};
+use crate::rng::{rng_from_seed, UailRng};
 use crate::{Error, Result};
 
 /// Parameters of [`Uail`].
@@ -44,23 +46,67 @@ impl UailConfig {
 /// expert's action is the label of *every* frame. Ties hand over, so η = 0
 /// always hands over and η = ∞ never does. The window restarts with each
 /// episode.
+///
+/// η is either given ([`UailConfig::eta`]) or derived each round from a target
+/// expert-control rate ([`with_target_rate`](Self::with_target_rate)): in
+/// [`prepare_round`](AggregationPolicy::prepare_round) the round's estimator
+/// scores every frame of the [`HeldOut`] data as it would online
+/// ([`windowed_scores`]) and η becomes the quantile above which that share of
+/// windowed scores lies ([`quantile_threshold`](super::quantile_threshold)).
+/// Collection visits states the learner knows less well than its calibration
+/// data, so the realised expert share is usually above the target.
+///
+/// ```
+/// use uail::aggregation::{HeldOut, Uail, UailConfig};
+///
+/// // The expert should drive about 20% of the frames; window T = 5.
+/// let gate = Uail::new(UailConfig { eta: 0.0, window: 5 })?.with_target_rate(0.2, HeldOut::Training)?;
+/// assert_eq!(gate.target_rate(), Some(0.2));
+/// # Ok::<(), uail::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct Uail {
     config: UailConfig,
+    target: Option<(f64, HeldOut)>,
+    eta: f64,
     window: VecDeque<f64>,
 }
 
 impl Uail {
-    /// A UAIL gate.
+    /// A UAIL gate with the given η.
     pub fn new(config: UailConfig) -> Result<Self> {
         config.validate()?;
         let window = VecDeque::with_capacity(config.window);
-        Ok(Uail { config, window })
+        Ok(Uail {
+            eta: config.eta,
+            config,
+            target: None,
+            window,
+        })
+    }
+
+    /// Derives η each round so that the expert would drive `rate` of the
+    /// frames of `held_out` (`config.eta` is used only until the first round
+    /// is prepared).
+    pub fn with_target_rate(mut self, rate: f64, held_out: HeldOut) -> Result<Self> {
+        check_probability("target_rate", rate)?;
+        self.target = Some((rate, held_out));
+        Ok(self)
     }
 
     /// The configuration.
     pub fn config(&self) -> &UailConfig {
         &self.config
+    }
+
+    /// The η in use this round (the given one, or the derived one).
+    pub fn eta(&self) -> f64 {
+        self.eta
+    }
+
+    /// The target expert-control rate, when η is derived.
+    pub fn target_rate(&self) -> Option<f64> {
+        self.target.as_ref().map(|(rate, _)| *rate)
     }
 
     /// The current windowed sum.
@@ -78,6 +124,29 @@ impl AggregationPolicy for Uail {
         true
     }
 
+    fn prepare_round(&mut self, context: RoundContext<'_>) -> Result<()> {
+        let Some((rate, held_out)) = &self.target else {
+            return Ok(());
+        };
+        let (Some(estimator), Some(score)) = (context.estimator, context.score) else {
+            return Err(Error::MissingUncertainty {
+                gate: self.name().into(),
+            });
+        };
+        let data = held_out.pick(context.dataset);
+        let mut rng = rng_from_seed(context.seed);
+        let scores = windowed_scores(data, estimator, score, self.config.window, &mut rng)?;
+        match super::quantile_threshold(&scores, *rate)? {
+            Some(eta) => {
+                self.eta = eta;
+                Ok(())
+            }
+            None => Err(Error::EmptyDataset {
+                what: "Uail target-rate calibration (held-out data)",
+            }),
+        }
+    }
+
     fn begin_episode(&mut self, _seed: u64) {
         self.window.clear();
     }
@@ -92,7 +161,7 @@ impl AggregationPolicy for Uail {
             self.window.pop_front();
         }
         self.window.push_back(uncertainty.score);
-        let controller = if self.windowed() >= self.config.eta {
+        let controller = if self.windowed() >= self.eta {
             Controller::Expert
         } else {
             Controller::Agent
@@ -111,7 +180,11 @@ mod tests {
 
     #[test]
     fn hands_over_when_the_window_sum_reaches_eta() {
-        let mut gate = Uail::new(UailConfig { eta: 1.0, window: 3 }).unwrap();
+        let mut gate = Uail::new(UailConfig {
+            eta: 1.0,
+            window: 3,
+        })
+        .unwrap();
         let samples = Samples::new(1, vec![0.0]).unwrap();
         let obs = Observation::default();
         let mut rng = rng_from_seed(0);
@@ -122,7 +195,10 @@ mod tests {
                 observation: &obs,
                 agent_action: &[0.0],
                 expert_action: &[0.0],
-                uncertainty: Some(FrameUncertainty { samples: &samples, score }),
+                uncertainty: Some(FrameUncertainty {
+                    samples: &samples,
+                    score,
+                }),
                 previous: None,
             };
             gate.decide(&input, &mut rng).unwrap().controller
@@ -135,10 +211,90 @@ mod tests {
     }
 
     #[test]
+    fn target_rate_sets_eta_from_held_out_scores() {
+        use crate::dataset::{Dataset, Episode, Frame};
+        use crate::uncertainty::{SampleVariance, UncertaintyEstimator};
+
+        // Samples {0, x}: per-frame variance x²/2, with x = step / 10.
+        struct Echo;
+        impl UncertaintyEstimator for Echo {
+            fn num_samples(&self) -> usize {
+                2
+            }
+            fn sample(&mut self, o: &Observation, _: &mut UailRng) -> Result<Samples> {
+                Samples::new(1, vec![0.0, o.features[0]])
+            }
+        }
+        let mut e = Episode::new(0);
+        for step in 0..100 {
+            e.push(Frame::expert(
+                Observation::from_features(vec![step as f32 / 10.0]),
+                vec![0.0],
+                step,
+            ));
+        }
+        let held = Dataset::from_episodes([e]).unwrap();
+        let mut gate = Uail::new(UailConfig {
+            eta: 0.0,
+            window: 1,
+        })
+        .unwrap()
+        .with_target_rate(0.1, HeldOut::Given(held.clone()))
+        .unwrap();
+        let mut policy = crate::policy::LinearPolicy {
+            weights: vec![vec![0.0]],
+            bias: vec![0.0],
+        };
+        gate.prepare_round(RoundContext {
+            round: 0,
+            dataset: &held,
+            policy: &mut policy,
+            estimator: Some(&mut Echo),
+            score: Some(&SampleVariance),
+            seed: 0,
+        })
+        .unwrap();
+        // The top 10 frames (steps 90..99) reach η = 9.0² / 2.
+        assert!((gate.eta() - 81.0 / 2.0).abs() < 1e-3, "eta {}", gate.eta());
+        // Without an estimator the derivation is impossible.
+        let err = gate
+            .prepare_round(RoundContext {
+                round: 1,
+                dataset: &held,
+                policy: &mut policy,
+                estimator: None,
+                score: None,
+                seed: 0,
+            })
+            .unwrap_err();
+        assert!(matches!(err, Error::MissingUncertainty { .. }));
+        assert!(matches!(
+            Uail::new(UailConfig::default())
+                .unwrap()
+                .with_target_rate(1.5, HeldOut::Training),
+            Err(Error::InvalidParameter {
+                name: "target_rate",
+                ..
+            })
+        ));
+    }
+
+    #[test]
     fn bad_parameters_name_the_field() {
-        let err = Uail::new(UailConfig { eta: -1.0, window: 5 }).unwrap_err();
+        let err = Uail::new(UailConfig {
+            eta: -1.0,
+            window: 5,
+        })
+        .unwrap_err();
         assert!(matches!(err, Error::InvalidParameter { name: "eta", .. }));
-        let err = Uail::new(UailConfig { eta: 1.0, window: 0 }).unwrap_err();
-        assert!(matches!(err, Error::InvalidParameter { name: "window", .. }));
+        let err = Uail::new(UailConfig {
+            eta: 1.0,
+            window: 0,
+        })
+        .unwrap_err();
+        assert!(matches!(
+            err,
+            Error::InvalidParameter { name: "window", .. }
+        ));
     }
 }
