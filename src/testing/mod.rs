@@ -1,1 +1,35 @@
-//! placeholder
+//! Conformance testing for aggregation policies, your own included.
+//!
+//! [`check_gate`] runs gates through the generic loop ([`Aggregator::run`](crate::aggregation::Aggregator::run))
+//! on a small test bed (the [`PointLane`](crate::env::PointLane) task, a linear learner, a bootstrap
+//! ensemble for gates that use uncertainty), records every frame, and checks
+//! the rules any data-aggregation algorithm must keep: labels are the expert's
+//! actions, the executed action is the agent's, the expert's or the gate's
+//! declared perturbation, labels land exactly where the gate asked, the label
+//! budget is exact, the effort accounting adds up, and the same seed replays
+//! the same run. [`check_never_hands_over`], [`check_always_hands_over`] and
+//! [`check_equivalent`] pin the degenerate settings of a threshold (UAIL with
+//! η = ∞ or 0, DAgger with β = 1 as behaviour cloning). The [`strategies`]
+//! feed proptest.
+//!
+//! ```
+//! use uail::aggregation::Dagger;
+//! use uail::testing::{check_gate, ConformanceConfig};
+//!
+//! let report = check_gate(|| Dagger::stochastic_mixing(0.4).unwrap(), &ConformanceConfig::default())
+//!     .map_err(|e| e.to_string())?;
+//! assert!(report.labels > 0);
+//! # Ok::<(), String>(())
+//! ```
+//!
+//! See `docs/CUSTOM_GATE.md` for a walk-through with a gate of your own.
+
+mod conformance;
+mod recording;
+pub mod strategies;
+
+pub use conformance::{
+    check_always_hands_over, check_equivalent, check_gate, check_never_hands_over, check_recording,
+    record, ConformanceConfig, ConformanceError, ConformanceReport, Recording,
+};
+pub use recording::{EpisodeRecord, FrameRecord};

@@ -1,0 +1,287 @@
+//! Every built-in gate passes the conformance suite, the degenerate settings
+//! degenerate, and broken gates are caught.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use proptest::prelude::*;
+use uail::aggregation::{
+    AggregationPolicy, BehaviorCloning, BetaSchedule, Controller, Dagger, Dart, Decision,
+    GateInput, GaussianNoise, HeadingNoise, HeldOut, SafeDagger, SafeDaggerConfig, Uail,
+    UailConfig,
+};
+use uail::rng::UailRng;
+use uail::testing::strategies::{conformance_configs, uail_configs};
+use uail::testing::{
+    check_always_hands_over, check_equivalent, check_gate, check_never_hands_over,
+    ConformanceConfig, ConformanceError,
+};
+
+/// Every built-in gate, by name, as a boxed factory.
+pub fn builtin_gates() -> Vec<(&'static str, Box<dyn Fn() -> Box<dyn AggregationPolicy>>)> {
+    vec![
+        ("bc", Box::new(|| Box::new(BehaviorCloning))),
+        (
+            "dagger-mixing",
+            Box::new(|| Box::new(Dagger::stochastic_mixing(0.4).unwrap())),
+        ),
+        (
+            "dagger-linear",
+            Box::new(|| Box::new(Dagger::new(BetaSchedule::Linear { rounds: 2 }).unwrap())),
+        ),
+        (
+            "dart-heading",
+            Box::new(|| Box::new(Dart::heading(HeadingNoise::default()).unwrap())),
+        ),
+        (
+            "dart-heading-held",
+            Box::new(|| {
+                Box::new(
+                    Dart::heading(HeadingNoise {
+                        hold: 5,
+                        ..Default::default()
+                    })
+                    .unwrap(),
+                )
+            }),
+        ),
+        (
+            "dart-gaussian",
+            Box::new(|| {
+                Box::new(Dart::gaussian(GaussianNoise::default(), HeldOut::Training).unwrap())
+            }),
+        ),
+        (
+            "safe-dagger",
+            Box::new(|| {
+                Box::new(
+                    SafeDagger::new(SafeDaggerConfig {
+                        tau: 0.02,
+                        threshold: 0.3,
+                        ..Default::default()
+                    })
+                    .unwrap(),
+                )
+            }),
+        ),
+        (
+            "uail",
+            Box::new(|| {
+                Box::new(
+                    Uail::new(UailConfig {
+                        eta: 2e-4,
+                        window: 5,
+                    })
+                    .unwrap(),
+                )
+            }),
+        ),
+        (
+            "uail-target",
+            Box::new(|| {
+                Box::new(
+                    Uail::new(UailConfig {
+                        eta: 0.0,
+                        window: 5,
+                    })
+                    .unwrap()
+                    .with_target_rate(0.25, HeldOut::Training)
+                    .unwrap(),
+                )
+            }),
+        ),
+    ]
+}
+
+#[test]
+fn every_builtin_gate_passes_on_the_default_bed() {
+    for (name, make) in builtin_gates() {
+        let report = check_gate(&*make, &ConformanceConfig::default())
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert!(report.frames > 0, "{name}");
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
+
+    #[test]
+    fn every_builtin_gate_passes_on_random_beds(config in conformance_configs()) {
+        for (name, make) in builtin_gates() {
+            if let Err(e) = check_gate(&*make, &config) {
+                prop_assert!(false, "{name} on {config:?}: {e}");
+            }
+        }
+    }
+
+    #[test]
+    fn uail_passes_at_any_threshold(uail in uail_configs(), config in conformance_configs()) {
+        let make = || Uail::new(uail.clone()).unwrap();
+        if let Err(e) = check_gate(make, &config) {
+            prop_assert!(false, "{uail:?}: {e}");
+        }
+    }
+}
+
+#[test]
+fn extremes_degenerate_to_the_right_algorithm() {
+    let config = ConformanceConfig::default();
+    let never = check_never_hands_over(
+        || {
+            Uail::new(UailConfig {
+                eta: f64::INFINITY,
+                window: 5,
+            })
+            .unwrap()
+        },
+        &config,
+    )
+    .unwrap();
+    assert!(never.total().agent_frames > 0);
+    check_always_hands_over(
+        || {
+            Uail::new(UailConfig {
+                eta: 0.0,
+                window: 5,
+            })
+            .unwrap()
+        },
+        &config,
+    )
+    .unwrap();
+    check_never_hands_over(
+        || Dagger::new(BetaSchedule::Constant(0.0)).unwrap(),
+        &config,
+    )
+    .unwrap();
+    check_always_hands_over(
+        || Dagger::new(BetaSchedule::Constant(1.0)).unwrap(),
+        &config,
+    )
+    .unwrap();
+    check_equivalent(
+        || Dagger::new(BetaSchedule::Constant(1.0)).unwrap(),
+        || BehaviorCloning,
+        &config,
+    )
+    .unwrap();
+    // And the suite can tell gates apart: mixing is not behaviour cloning.
+    assert!(check_equivalent(
+        || Dagger::stochastic_mixing(0.4).unwrap(),
+        || BehaviorCloning,
+        &config
+    )
+    .is_err());
+    assert!(check_always_hands_over(|| Dagger::stochastic_mixing(0.4).unwrap(), &config).is_err());
+}
+
+#[test]
+fn dagger_mixing_is_per_frame_not_per_episode() {
+    // Pinned granularity: one Bernoulli draw per frame (imitation's per-env,
+    // per-step semantics), so an episode mixes both controllers.
+    let rec = uail::testing::record(
+        &mut || Dagger::stochastic_mixing(0.4).unwrap(),
+        &ConformanceConfig::default(),
+    )
+    .unwrap();
+    let mixed = rec
+        .episodes
+        .iter()
+        .filter(|e| {
+            let agent = e
+                .frames
+                .iter()
+                .filter(|f| f.decision.controller == Controller::Agent)
+                .count();
+            agent > 0 && agent < e.frames.len()
+        })
+        .count();
+    assert_eq!(
+        mixed,
+        rec.episodes.iter().filter(|e| e.frames.len() >= 20).count()
+    );
+    let share = rec.total().agent_frames as f64 / rec.total().frames as f64;
+    assert!((share - 0.4).abs() < 0.08, "agent share {share}");
+}
+
+/// A gate with state that leaks across runs: non-reproducible.
+struct Leaky;
+static CALLS: AtomicU64 = AtomicU64::new(0);
+impl AggregationPolicy for Leaky {
+    fn name(&self) -> &str {
+        "leaky"
+    }
+    fn decide(&mut self, _: &GateInput<'_>, _: &mut UailRng) -> uail::Result<Decision> {
+        let n = CALLS.fetch_add(1, Ordering::Relaxed);
+        Ok(Decision::new(if n % 7 == 3 {
+            Controller::Expert
+        } else {
+            Controller::Agent
+        }))
+    }
+}
+
+/// A legal oddity the suite must accept: labels every third frame, and on odd
+/// steps executes a declared perturbation (half the expert's action).
+struct Honest;
+impl AggregationPolicy for Honest {
+    fn name(&self) -> &str {
+        "honest"
+    }
+    fn decide(&mut self, input: &GateInput<'_>, _: &mut UailRng) -> uail::Result<Decision> {
+        let d = Decision::new(Controller::Agent).with_label(input.episode_step % 3 == 0);
+        Ok(if input.episode_step % 2 == 1 {
+            d.perturbed(input.expert_action.iter().map(|a| a * 0.5).collect())
+        } else {
+            d
+        })
+    }
+}
+
+#[test]
+fn broken_gates_are_caught() {
+    let config = ConformanceConfig::default();
+    match check_gate(|| Leaky, &config) {
+        Err(ConformanceError::Violation { rule, .. }) => {
+            assert!(rule.contains("same seed"), "{rule}")
+        }
+        other => panic!("leaky gate passed: {other:?}"),
+    }
+    check_gate(|| Honest, &config).unwrap();
+    // A perturbation of the wrong length is refused by the loop, and reported.
+    struct WrongLength;
+    impl AggregationPolicy for WrongLength {
+        fn name(&self) -> &str {
+            "wrong-length"
+        }
+        fn decide(&mut self, _: &GateInput<'_>, _: &mut UailRng) -> uail::Result<Decision> {
+            Ok(Decision::new(Controller::Expert).perturbed(vec![0.0, 0.0]))
+        }
+    }
+    assert!(matches!(
+        check_gate(|| WrongLength, &config),
+        Err(ConformanceError::Run { .. })
+    ));
+}
+
+#[test]
+fn the_label_budget_check_bites() {
+    // A recording edited after the fact must fail the checks it breaks.
+    let config = ConformanceConfig::default();
+    let mut rec =
+        uail::testing::record(&mut || Dagger::stochastic_mixing(0.4).unwrap(), &config).unwrap();
+    uail::testing::check_recording(&rec, &config).unwrap();
+    rec.rounds[0].labels += 1;
+    let err = uail::testing::check_recording(&rec, &config).unwrap_err();
+    assert!(err.to_string().contains("label budget"), "{err}");
+
+    let mut rec =
+        uail::testing::record(&mut || Dagger::stochastic_mixing(0.4).unwrap(), &config).unwrap();
+    rec.episodes[0].executed[3][0] += 0.5;
+    let err = uail::testing::check_recording(&rec, &config).unwrap_err();
+    assert!(err.to_string().contains("executed action"), "{err}");
+
+    let mut rec =
+        uail::testing::record(&mut || Dagger::stochastic_mixing(0.4).unwrap(), &config).unwrap();
+    rec.episodes[0].expert_calls[2][0] += 0.5;
+    assert!(uail::testing::check_recording(&rec, &config).is_err());
+}
