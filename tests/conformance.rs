@@ -16,8 +16,11 @@ use uail::testing::{
     ConformanceConfig, ConformanceError,
 };
 
+/// Builds a fresh gate for each run.
+type GateFactory = Box<dyn Fn() -> Box<dyn AggregationPolicy>>;
+
 /// Every built-in gate, by name, as a boxed factory.
-pub fn builtin_gates() -> Vec<(&'static str, Box<dyn Fn() -> Box<dyn AggregationPolicy>>)> {
+pub fn builtin_gates() -> Vec<(&'static str, GateFactory)> {
     vec![
         ("bc", Box::new(|| Box::new(BehaviorCloning))),
         (

@@ -1,0 +1,164 @@
+//! HG-DAgger, EnsembleDAgger, LazyDAgger and ThriftyDAgger through the
+//! generic loop on PointLane: each gate's rule holds frame by frame.
+
+use uail::aggregation::{
+    discrepancy, AggregationConfig, Aggregator, Budget, Controller, EnsembleDagger,
+    EnsembleDaggerConfig, HgDagger, HgDaggerConfig, LazyDagger, LazyDaggerConfig, ThriftyDagger,
+    ThriftyDaggerConfig,
+};
+use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+use uail::policy::LinearLearner;
+use uail::testing::{record, ConformanceConfig, Recording};
+use uail::uncertainty::{Bootstrap, SampleVariance};
+
+fn bed() -> ConformanceConfig {
+    ConformanceConfig {
+        rounds: 3,
+        labels: 400,
+        frames: 800,
+        max_episode_steps: Some(200),
+        ..ConformanceConfig::default()
+    }
+}
+
+fn controllers(rec: &Recording) -> (usize, usize) {
+    let t = rec.total();
+    (t.agent_frames, t.expert_frames)
+}
+
+#[test]
+fn hg_dagger_takes_over_on_the_margin_and_labels_only_its_frames() {
+    let config = HgDaggerConfig {
+        takeover_margin: 0.05,
+        handback_margin: 0.02,
+        handback_frames: 3,
+    };
+    let rec = record(&mut || HgDagger::new(config.clone()).unwrap(), &bed()).unwrap();
+    let (agent, expert) = controllers(&rec);
+    assert!(agent > 0 && expert > 0, "agent {agent}, expert {expert}");
+    for e in &rec.episodes {
+        for w in e.frames.windows(2) {
+            let gap = discrepancy(&w[1].agent_action, &w[1].expert_action).sqrt();
+            if w[0].decision.controller == Controller::Agent
+                && w[1].decision.controller == Controller::Expert
+            {
+                assert!(gap > config.takeover_margin, "took over at gap {gap}");
+            }
+            if w[0].decision.controller == Controller::Expert
+                && w[1].decision.controller == Controller::Agent
+            {
+                assert!(gap <= config.handback_margin, "handed back at gap {gap}");
+            }
+        }
+        assert!(e
+            .frames
+            .iter()
+            .all(|f| f.decision.label == (f.decision.controller == Controller::Expert)));
+    }
+}
+
+#[test]
+fn ensemble_dagger_lets_the_novice_act_only_when_both_tests_pass() {
+    for label_all in [true, false] {
+        let config = EnsembleDaggerConfig {
+            tau: 0.05,
+            chi: 1e-4,
+            label_all,
+        };
+        let rec = record(&mut || EnsembleDagger::new(config.clone()).unwrap(), &bed()).unwrap();
+        let (agent, expert) = controllers(&rec);
+        assert!(agent > 0 && expert > 0, "agent {agent}, expert {expert}");
+        for f in rec.frames() {
+            let gap = discrepancy(&f.agent_action, &f.expert_action).sqrt();
+            let score = f.score.expect("ensemble-dagger gets a score");
+            let novice = gap <= config.tau && score <= config.chi;
+            assert_eq!(f.decision.controller == Controller::Agent, novice);
+            assert_eq!(f.decision.label, label_all || !novice);
+        }
+    }
+}
+
+#[test]
+fn lazy_dagger_switches_back_only_below_the_strict_bound() {
+    let config = LazyDaggerConfig {
+        tau_sup: 1e-4,
+        threshold: 0.3,
+        noise: 0.1,
+        ..Default::default()
+    };
+    let back = config.tau_sup * config.tau_auto * 4.0;
+    let rec = record(&mut || LazyDagger::new(config.clone()).unwrap(), &bed()).unwrap();
+    let (agent, expert) = controllers(&rec);
+    assert!(agent > 0 && expert > 0, "agent {agent}, expert {expert}");
+    for e in &rec.episodes {
+        for w in e.frames.windows(2) {
+            if w[0].decision.controller == Controller::Expert
+                && w[1].decision.controller == Controller::Agent
+            {
+                assert!(discrepancy(&w[1].agent_action, &w[1].expert_action) < back);
+            }
+        }
+        for f in &e.frames {
+            let expert = f.decision.controller == Controller::Expert;
+            assert_eq!(f.decision.label, expert);
+            // Noise only on the expert's frames, within [-1, 1].
+            assert_eq!(f.decision.perturbation.is_some(), expert);
+            if let Some(p) = &f.decision.perturbation {
+                assert!(p.iter().all(|v| v.abs() <= 1.0));
+            }
+        }
+    }
+}
+
+#[test]
+fn thrifty_dagger_learns_a_critic_once_it_has_seen_failures() {
+    // A noisy-sensor lane where a linear learner from 100 frames does leave the lane.
+    let env_config = PointLaneConfig {
+        observation_noise: 0.8,
+        curvature_amplitude: 2.5,
+        ..PointLaneConfig::default()
+    };
+    let gate = ThriftyDagger::new(ThriftyDaggerConfig {
+        target_rate: 0.1,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut a = Aggregator::new(
+        PointLane::new(env_config).unwrap(),
+        PointLaneExpert::default(),
+        LinearLearner::default(),
+        gate,
+    )
+    .with_uncertainty(
+        Bootstrap::new(LinearLearner::default(), 5).unwrap(),
+        SampleVariance,
+    );
+    let mut d = a.demonstrations(Budget::frames(100), 0).unwrap();
+    let cfg = AggregationConfig {
+        rounds: 3,
+        budget: Budget::frames(2_000),
+        train_final: false,
+        seed: 0,
+    };
+    let out = a.run(&mut d, &cfg).unwrap();
+    let total = out.total();
+    assert!(
+        total.infractions > 0,
+        "the bed must produce failures: {total:?}"
+    );
+    let gate = a.gate();
+    assert!(gate.has_critic(), "failures seen but no critic");
+    let c = gate.counters();
+    assert!(c.to_novel > 0, "{c:?}");
+    // Every hand-over and hand-back is a switch, except a hand-over at an
+    // episode's first frame (no previous controller).
+    let counted = c.to_novel + c.to_risk + c.back;
+    assert!(
+        counted >= total.switches && counted <= total.switches + total.episodes,
+        "{c:?} vs {total:?}"
+    );
+    assert_eq!(total.labels, total.expert_frames);
+    let (delta_h, delta_r, beta_h, beta_r) = gate.thresholds();
+    assert!(delta_h.is_finite() && delta_r > 0.0);
+    assert!((0.0..=1.0).contains(&beta_h) && (0.0..=1.0).contains(&beta_r));
+}
