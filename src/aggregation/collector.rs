@@ -309,6 +309,12 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
         check_len(|| at("executed action"), action_dim, executed.len())?;
         check_finite(|| at("executed action"), &executed)?;
         let result = self.env.step(&executed)?;
+        gate.observe(&super::StepFeedback {
+            executed: &executed,
+            events: &result.events,
+            terminated: result.terminated,
+            truncated: result.truncated,
+        });
         let new_observation = result.observation;
         let old_observation = std::mem::replace(observation, new_observation);
         *previous_samples = samples;
