@@ -95,7 +95,11 @@ pub enum Error {
 
 impl Error {
     /// Shorthand for [`Error::InvalidParameter`].
-    pub fn invalid(name: &'static str, value: impl std::fmt::Display, reason: &'static str) -> Self {
+    pub fn invalid(
+        name: &'static str,
+        value: impl std::fmt::Display,
+        reason: &'static str,
+    ) -> Self {
         Error::InvalidParameter {
             name,
             value: value.to_string(),
@@ -134,7 +138,11 @@ pub fn check_probability(name: &'static str, value: f64) -> Result<()> {
     if (0.0..=1.0).contains(&value) {
         Ok(())
     } else {
-        Err(Error::invalid(name, value, "must be a probability in [0, 1]"))
+        Err(Error::invalid(
+            name,
+            value,
+            "must be a probability in [0, 1]",
+        ))
     }
 }
 

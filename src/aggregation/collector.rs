@@ -103,7 +103,12 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
             round,
             ..RoundStats::default()
         };
-        let mut next_id = dataset.episodes().iter().map(|e| e.id + 1).max().unwrap_or(0);
+        let mut next_id = dataset
+            .episodes()
+            .iter()
+            .map(|e| e.id + 1)
+            .max()
+            .unwrap_or(0);
 
         'episodes: while !budget_spent(budget, &stats) {
             let seed_e = episode_seed(seed, round, stats.episodes);
@@ -146,7 +151,8 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
                     stats.switches += 1;
                 }
                 if previous != Some(controller) {
-                    self.expert.on_control_change(controller == Controller::Expert);
+                    self.expert
+                        .on_control_change(controller == Controller::Expert);
                 }
                 previous = Some(controller);
                 stats.frames += 1;
@@ -166,7 +172,10 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
                     match event {
                         Event::Infraction(kind) => {
                             stats.infractions += 1;
-                            *stats.infractions_by_kind.entry(kind.to_string()).or_default() += 1;
+                            *stats
+                                .infractions_by_kind
+                                .entry(kind.to_string())
+                                .or_default() += 1;
                             episode.infractions += 1;
                         }
                         Event::Progress { meters } => stats.distance_m += meters,
@@ -202,7 +211,11 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
         rng: &mut crate::rng::UailRng,
     ) -> Result<(super::Decision, FrameOutcome)> {
         let at = |what: &str| format!("{what} at round {round}, step {step}");
-        check_len(|| at("observation features"), feature_dim, observation.features.len())?;
+        check_len(
+            || at("observation features"),
+            feature_dim,
+            observation.features.len(),
+        )?;
         check_finite(|| at("observation features"), &observation.features)?;
         let agent_action = policy.act(observation)?;
         check_len(|| at("agent action"), action_dim, agent_action.len())?;

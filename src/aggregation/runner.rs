@@ -9,9 +9,7 @@ use crate::error::check_positive;
 use crate::expert::Expert;
 use crate::policy::Learner;
 use crate::rng::derive_seed;
-use crate::uncertainty::{
-    EstimatorBuilder, NoUncertainty, UncertaintyEstimator, UncertaintyScore,
-};
+use crate::uncertainty::{EstimatorBuilder, NoUncertainty, UncertaintyEstimator, UncertaintyScore};
 use crate::{Error, Result};
 
 /// Parameters of [`Aggregator::run`].
@@ -177,7 +175,11 @@ where
     /// which holds the initial demonstrations `D_0` (it must not be empty: the
     /// first round trains on it). On an error, every episode collected up to
     /// it is already in `dataset`.
-    pub fn run(&mut self, dataset: &mut Dataset, config: &AggregationConfig) -> Result<Outcome<L::Model>> {
+    pub fn run(
+        &mut self,
+        dataset: &mut Dataset,
+        config: &AggregationConfig,
+    ) -> Result<Outcome<L::Model>> {
         config.validate()?;
         if dataset.is_empty() {
             return Err(Error::EmptyDataset {
@@ -195,7 +197,9 @@ where
             let round_seed = derive_seed(config.seed, round as u64);
             let mut model = self.learner.fit(dataset, derive_seed(round_seed, 1))?;
             let mut estimator = match self.estimator.as_mut() {
-                Some(builder) => Some(builder.build(&model, dataset, derive_seed(round_seed, 2))?),
+                Some(builder) => {
+                    Some(builder.build(&model, dataset, derive_seed(round_seed, 2))?)
+                }
                 None => None,
             };
             let has_estimator = estimator.is_some();
@@ -203,13 +207,18 @@ where
                 round,
                 dataset,
                 policy: &mut model,
-                estimator: estimator.as_mut().map(|e| e as &mut dyn UncertaintyEstimator),
+                estimator: estimator
+                    .as_mut()
+                    .map(|e| e as &mut dyn UncertaintyEstimator),
                 score: has_estimator.then_some(&self.score as &dyn UncertaintyScore),
                 seed: derive_seed(round_seed, 3),
             })?;
-            let pair = estimator
-                .as_mut()
-                .map(|e| (e as &mut dyn UncertaintyEstimator, &self.score as &dyn UncertaintyScore));
+            let pair = estimator.as_mut().map(|e| {
+                (
+                    e as &mut dyn UncertaintyEstimator,
+                    &self.score as &dyn UncertaintyScore,
+                )
+            });
             let stats = Collector::new(&mut self.env, &mut self.expert).collect(
                 &mut model,
                 pair,

@@ -111,7 +111,11 @@ mod tests {
 
     #[test]
     fn hands_over_when_the_window_sum_reaches_eta() {
-        let mut gate = Uail::new(UailConfig { eta: 1.0, window: 3 }).unwrap();
+        let mut gate = Uail::new(UailConfig {
+            eta: 1.0,
+            window: 3,
+        })
+        .unwrap();
         let samples = Samples::new(1, vec![0.0]).unwrap();
         let obs = Observation::default();
         let mut rng = rng_from_seed(0);
@@ -122,7 +126,10 @@ mod tests {
                 observation: &obs,
                 agent_action: &[0.0],
                 expert_action: &[0.0],
-                uncertainty: Some(FrameUncertainty { samples: &samples, score }),
+                uncertainty: Some(FrameUncertainty {
+                    samples: &samples,
+                    score,
+                }),
                 previous: None,
             };
             gate.decide(&input, &mut rng).unwrap().controller
@@ -136,9 +143,20 @@ mod tests {
 
     #[test]
     fn bad_parameters_name_the_field() {
-        let err = Uail::new(UailConfig { eta: -1.0, window: 5 }).unwrap_err();
+        let err = Uail::new(UailConfig {
+            eta: -1.0,
+            window: 5,
+        })
+        .unwrap_err();
         assert!(matches!(err, Error::InvalidParameter { name: "eta", .. }));
-        let err = Uail::new(UailConfig { eta: 1.0, window: 0 }).unwrap_err();
-        assert!(matches!(err, Error::InvalidParameter { name: "window", .. }));
+        let err = Uail::new(UailConfig {
+            eta: 1.0,
+            window: 0,
+        })
+        .unwrap_err();
+        assert!(matches!(
+            err,
+            Error::InvalidParameter { name: "window", .. }
+        ));
     }
 }

@@ -76,7 +76,11 @@ impl Dataset {
             check_finite(|| format!("observation features at {}", at()), features)?;
             let dim = *action_dim.get_or_insert(frame.label.len());
             check_len(|| format!("label at {}", at()), dim, frame.label.len())?;
-            check_len(|| format!("executed action at {}", at()), dim, frame.executed.len())?;
+            check_len(
+                || format!("executed action at {}", at()),
+                dim,
+                frame.executed.len(),
+            )?;
             check_finite(|| format!("label at {}", at()), &frame.label)?;
             check_finite(|| format!("executed action at {}", at()), &frame.executed)?;
             if let Some(u) = frame.uncertainty {
@@ -206,6 +210,9 @@ mod tests {
         let (a, b) = d.split_episodes(0.3, 1).unwrap();
         assert_eq!(a.len() + b.len(), 50);
         assert_eq!(d.split_episodes(0.3, 1).unwrap(), (a, b));
-        assert!(matches!(Dataset::new().bootstrap(0), Err(Error::EmptyDataset { .. })));
+        assert!(matches!(
+            Dataset::new().bootstrap(0),
+            Err(Error::EmptyDataset { .. })
+        ));
     }
 }

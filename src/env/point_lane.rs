@@ -225,8 +225,11 @@ impl Default for PointLaneExpert {
 
 impl Expert<PointLane> for PointLaneExpert {
     fn act(&mut self, env: &PointLane) -> Result<Vec<f32>> {
-        let desired = -self.kp * env.offset() - self.kd * env.lateral_velocity() + env.curvature_push();
-        Ok(vec![(desired / env.config().max_accel).clamp(-1.0, 1.0) as f32])
+        let desired =
+            -self.kp * env.offset() - self.kd * env.lateral_velocity() + env.curvature_push();
+        Ok(vec![
+            (desired / env.config().max_accel).clamp(-1.0, 1.0) as f32
+        ])
     }
 }
 
@@ -234,7 +237,11 @@ impl Expert<PointLane> for PointLaneExpert {
 mod tests {
     use super::*;
 
-    fn rollout(env: &mut PointLane, seed: u64, mut act: impl FnMut(&PointLane) -> f32) -> (usize, usize) {
+    fn rollout(
+        env: &mut PointLane,
+        seed: u64,
+        mut act: impl FnMut(&PointLane) -> f32,
+    ) -> (usize, usize) {
         env.reset(seed).unwrap();
         let mut infractions = 0;
         let mut steps = 0;
@@ -264,7 +271,10 @@ mod tests {
             assert_eq!(infractions, 0, "expert left the lane in episode {seed}");
             zero_infractions += rollout(&mut env, seed, |_| 0.0).1;
         }
-        assert!(zero_infractions >= 10, "zero action left the lane only {zero_infractions} times");
+        assert!(
+            zero_infractions >= 10,
+            "zero action left the lane only {zero_infractions} times"
+        );
     }
 
     #[test]
@@ -282,8 +292,14 @@ mod tests {
     fn bad_actions_and_configs_are_errors() {
         let mut env = PointLane::new(PointLaneConfig::default()).unwrap();
         env.reset(0).unwrap();
-        assert!(matches!(env.step(&[0.0, 1.0]), Err(Error::DimensionMismatch { .. })));
-        assert!(matches!(env.step(&[f32::NAN]), Err(Error::NonFinite { .. })));
+        assert!(matches!(
+            env.step(&[0.0, 1.0]),
+            Err(Error::DimensionMismatch { .. })
+        ));
+        assert!(matches!(
+            env.step(&[f32::NAN]),
+            Err(Error::NonFinite { .. })
+        ));
         let bad = PointLaneConfig {
             dt: -0.1,
             ..PointLaneConfig::default()

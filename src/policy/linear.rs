@@ -41,7 +41,9 @@ impl Learner for LinearLearner {
     fn fit(&mut self, dataset: &Dataset, _seed: u64) -> Result<LinearPolicy> {
         check_non_negative("alpha", self.alpha)?;
         let (Some(features), Some(actions)) = (dataset.feature_dim(), dataset.action_dim()) else {
-            return Err(Error::EmptyDataset { what: "LinearLearner" });
+            return Err(Error::EmptyDataset {
+                what: "LinearLearner",
+            });
         };
         if dataset.len() <= features {
             return Err(Error::Model {
@@ -54,7 +56,13 @@ impl Learner for LinearLearner {
         }
         let rows: Vec<Vec<f64>> = dataset
             .frames()
-            .map(|f| f.observation.features.iter().map(|&v| f64::from(v)).collect())
+            .map(|f| {
+                f.observation
+                    .features
+                    .iter()
+                    .map(|&v| f64::from(v))
+                    .collect()
+            })
             .collect();
         let x = DenseMatrix::from_2d_vec(&rows).map_err(model_error)?;
         let mut weights = Vec::with_capacity(actions);
@@ -82,7 +90,11 @@ impl Policy for LinearPolicy {
     fn act(&mut self, observation: &Observation) -> Result<Action> {
         let x = &observation.features;
         let features = self.weights.first().map_or(0, Vec::len);
-        check_len(|| "LinearPolicy observation features".into(), features, x.len())?;
+        check_len(
+            || "LinearPolicy observation features".into(),
+            features,
+            x.len(),
+        )?;
         check_finite(|| "LinearPolicy observation features".into(), x)?;
         Ok(self
             .weights

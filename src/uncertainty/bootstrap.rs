@@ -22,7 +22,11 @@ impl<L: Learner> Bootstrap<L> {
     pub fn new(learner: L, members: usize) -> Result<Self> {
         check_positive("members", members)?;
         if members < 2 {
-            return Err(crate::Error::invalid("members", members, "an ensemble needs >= 2 members"));
+            return Err(crate::Error::invalid(
+                "members",
+                members,
+                "an ensemble needs >= 2 members",
+            ));
         }
         Ok(Bootstrap { learner, members })
     }

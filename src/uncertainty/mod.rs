@@ -22,11 +22,19 @@
 //! # Ok::<(), uail::Error>(())
 //! ```
 
+mod alternatives;
 mod bootstrap;
+mod paper_score;
 mod variance;
+mod window;
 
+pub use alternatives::{ControlDeviation, EnsembleDisagreement};
 pub use bootstrap::{Bootstrap, BootstrapEnsemble};
+pub use paper_score::{
+    mode_action, BinCount, Binning, ControlTerms, Histogram, PaperScore, PaperScoreConfig,
+};
 pub use variance::SampleVariance;
+pub use window::WindowedSum;
 
 use crate::dataset::Dataset;
 use crate::env::Observation;
