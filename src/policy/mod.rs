@@ -24,8 +24,10 @@
 //! ```
 
 mod linear;
+pub mod network;
 
 pub use linear::{LinearLearner, LinearPolicy};
+pub use network::{NetworkLearner, NetworkLearnerConfig, NetworkPolicy};
 
 use serde::{Deserialize, Serialize};
 

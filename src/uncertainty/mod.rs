@@ -24,12 +24,14 @@
 
 mod alternatives;
 mod bootstrap;
+mod mc_dropout;
 mod paper_score;
 mod variance;
 mod window;
 
 pub use alternatives::{ControlDeviation, EnsembleDisagreement};
 pub use bootstrap::{Bootstrap, BootstrapEnsemble};
+pub use mc_dropout::{McDropout, McDropoutBuilder};
 pub use paper_score::{
     mode_action, BinCount, Binning, ControlTerms, Histogram, PaperScore, PaperScoreConfig,
 };

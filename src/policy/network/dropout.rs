@@ -1,0 +1,182 @@
+//! Always-on dropout masks drawn from a caller-seeded generator.
+
+use rand::RngCore;
+
+use super::check_rate;
+use crate::rng::UailRng;
+use crate::Result;
+
+/// Where dropout acts and how hard: one rule per site (a layer's output).
+///
+/// Masks are inverted dropout: a kept unit is scaled by `1 / (1 - p)` so the
+/// deterministic pass (no mask) matches the masks' expectation. Each unit's
+/// keep decision compares 16 bits of the generator with `p`, so rates are
+/// quantised to multiples of 1/65536 (0.2 becomes 0.199997); the scale uses
+/// the quantised rate, keeping the expectation exact.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DropoutPlan {
+    sites: Vec<Site>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Site {
+    width: usize,
+    /// Drop when the 16-bit draw is below this (0: never drop).
+    threshold: u32,
+    scale: f32,
+}
+
+/// Masks of `rows` rows for every site of a [`DropoutPlan`]; sites with rate 0
+/// hold no values and mean "keep everything".
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Masks {
+    rows: usize,
+    widths: Vec<usize>,
+    sites: Vec<Vec<f32>>,
+    bytes: Vec<u8>,
+}
+
+impl DropoutPlan {
+    /// A plan from `(width, rate)` pairs; rates in [0, 1).
+    pub fn new(sites: &[(usize, f64)]) -> Result<Self> {
+        let sites = sites
+            .iter()
+            .map(|&(width, p)| {
+                check_rate("dropout rate", p)?;
+                let threshold = ((p * 65536.0).round() as u32).min(65535);
+                let scale = (65536.0 / f64::from(65536 - threshold)) as f32;
+                Ok(Site {
+                    width,
+                    threshold,
+                    scale,
+                })
+            })
+            .collect::<Result<_>>()?;
+        Ok(DropoutPlan { sites })
+    }
+
+    /// Number of sites.
+    pub fn len(&self) -> usize {
+        self.sites.len()
+    }
+
+    /// Whether the plan has no site.
+    pub fn is_empty(&self) -> bool {
+        self.sites.is_empty()
+    }
+
+    /// The rate actually applied at `site` (after quantisation).
+    pub fn rate(&self, site: usize) -> f64 {
+        f64::from(self.sites[site].threshold) / 65536.0
+    }
+
+    /// Masks for `rows` rows, all drawn from `rng`, site by site, row by row.
+    pub fn draw(&self, rows: usize, rng: &mut UailRng) -> Masks {
+        let mut masks = Masks::default();
+        self.draw_into(rows, rng, &mut masks);
+        masks
+    }
+
+    /// [`draw`](Self::draw) into existing buffers (no allocation once warm).
+    pub fn draw_into(&self, rows: usize, rng: &mut UailRng, masks: &mut Masks) {
+        masks.rows = rows;
+        masks.widths.clear();
+        masks.sites.resize_with(self.sites.len(), Vec::new);
+        for (site, values) in self.sites.iter().zip(masks.sites.iter_mut()) {
+            masks.widths.push(site.width);
+            values.clear();
+            if site.threshold == 0 {
+                continue;
+            }
+            let n = rows * site.width;
+            masks.bytes.resize(2 * n, 0);
+            rng.fill_bytes(&mut masks.bytes);
+            values.extend(masks.bytes.chunks_exact(2).map(|b| {
+                if u32::from(u16::from_le_bytes([b[0], b[1]])) < site.threshold {
+                    0.0
+                } else {
+                    site.scale
+                }
+            }));
+        }
+    }
+
+    /// Masks that keep everything (the deterministic pass).
+    pub fn identity(&self, rows: usize) -> Masks {
+        Masks {
+            rows,
+            widths: self.sites.iter().map(|s| s.width).collect(),
+            sites: vec![Vec::new(); self.sites.len()],
+            bytes: Vec::new(),
+        }
+    }
+}
+
+impl Masks {
+    /// Rows per site.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Number of sites.
+    pub fn len(&self) -> usize {
+        self.sites.len()
+    }
+
+    /// Whether there is no site.
+    pub fn is_empty(&self) -> bool {
+        self.sites.is_empty()
+    }
+
+    /// Width of `site`.
+    pub fn width(&self, site: usize) -> usize {
+        self.widths[site]
+    }
+
+    /// All `rows × width` values of `site`, or `None` when it keeps everything.
+    pub fn site(&self, site: usize) -> Option<&[f32]> {
+        let v = &self.sites[site];
+        (!v.is_empty()).then_some(v.as_slice())
+    }
+
+    /// Row `row` of `site`, or `None` when the site keeps everything.
+    pub fn row(&self, site: usize, row: usize) -> Option<&[f32]> {
+        let w = self.widths[site];
+        self.site(site).map(|v| &v[row * w..(row + 1) * w])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::rng_from_seed;
+
+    #[test]
+    fn rate_and_scale_match_the_plan() {
+        let plan = DropoutPlan::new(&[(1000, 0.2), (10, 0.0)]).unwrap();
+        let masks = plan.draw(100, &mut rng_from_seed(3));
+        let values = masks.site(0).unwrap();
+        let dropped = values.iter().filter(|&&v| v == 0.0).count() as f64 / values.len() as f64;
+        assert!((dropped - 0.2).abs() < 0.01, "{dropped}");
+        // Inverted dropout: the mean mask is 1.
+        let mean = values.iter().map(|&v| f64::from(v)).sum::<f64>() / values.len() as f64;
+        assert!((mean - 1.0).abs() < 0.02, "{mean}");
+        assert!(masks.site(1).is_none());
+        assert_eq!(masks.row(0, 3).unwrap().len(), 1000);
+        assert!(DropoutPlan::new(&[(3, 1.0)]).is_err());
+        assert!(DropoutPlan::new(&[(3, f64::NAN)]).is_err());
+    }
+
+    #[test]
+    fn same_seed_same_masks() {
+        let plan = DropoutPlan::new(&[(64, 0.5), (32, 0.3)]).unwrap();
+        assert_eq!(
+            plan.draw(20, &mut rng_from_seed(9)),
+            plan.draw(20, &mut rng_from_seed(9))
+        );
+        assert_ne!(
+            plan.draw(20, &mut rng_from_seed(9)),
+            plan.draw(20, &mut rng_from_seed(10))
+        );
+    }
+}
