@@ -40,6 +40,7 @@
 pub mod aggregation;
 pub mod cli;
 pub mod dataset;
+pub mod drive;
 pub mod env;
 pub mod error;
 pub mod eval;

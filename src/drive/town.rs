@@ -1,0 +1,657 @@
+//! A built town: lanes with Frenet geometry, junction connectors, a
+//! ground-type raster for infraction tests and the camera, and a coarse
+//! spatial index for nearest-lane queries.
+//!
+//! ```
+//! use uail::drive::Town;
+//! let town = Town::bundled("town2")?;
+//! assert!(town.road_length_m() > 1000.0);
+//! # Ok::<(), uail::Error>(())
+//! ```
+
+use std::path::Path;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use super::geometry::{wrap_angle, Segment, Vec2};
+use super::map::MapSpec;
+use crate::{Error, Result};
+
+/// Index of a lane in [`Town::lanes`].
+pub type LaneId = usize;
+
+/// The four axis directions, counter-clockwise from east.
+pub const DIRS: [Vec2; 4] = [
+    Vec2::new(1.0, 0.0),
+    Vec2::new(0.0, 1.0),
+    Vec2::new(-1.0, 0.0),
+    Vec2::new(0.0, -1.0),
+];
+
+/// How a junction connector turns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Turn {
+    /// Straight through.
+    Straight,
+    /// A left turn (the long arc, crossing the oncoming lane's path).
+    Left,
+    /// A right turn (the short arc).
+    Right,
+}
+
+/// What a lane is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum LaneKind {
+    /// One direction of a road between two nodes.
+    Road {
+        /// Road index.
+        road: usize,
+        /// Direction of travel (index into [`DIRS`]).
+        dir: usize,
+    },
+    /// A path through a node from an incoming to an outgoing road lane.
+    Connector {
+        /// The node.
+        node: usize,
+        /// Turn direction.
+        turn: Turn,
+        /// The incoming road lane.
+        from: LaneId,
+    },
+}
+
+/// One lane: a centreline segment and its successors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Lane {
+    /// Centreline.
+    pub seg: Segment,
+    /// Road lane or connector.
+    pub kind: LaneKind,
+    /// Lanes that may follow this one.
+    pub succ: Vec<LaneId>,
+    /// The node this lane drives towards (for road lanes) or through (connectors).
+    pub end_node: usize,
+}
+
+impl Lane {
+    /// Centreline length.
+    pub fn length(&self) -> f64 {
+        self.seg.length()
+    }
+}
+
+/// A node of the built town.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Node {
+    /// Name from the map file.
+    pub id: String,
+    /// Position.
+    pub pos: Vec2,
+    /// The road leaving in each direction of [`DIRS`], if any.
+    pub arms: [Option<usize>; 4],
+}
+
+impl Node {
+    /// Number of roads meeting here.
+    pub fn degree(&self) -> usize {
+        self.arms.iter().filter(|a| a.is_some()).count()
+    }
+    /// Whether the node is a junction (T or 4-way), where commands are issued.
+    pub fn is_junction(&self) -> bool {
+        self.degree() >= 3
+    }
+}
+
+/// Ground types in the raster. Road lanes store their direction so that the
+/// opposite-lane test can compare it with the car's heading.
+pub mod ground {
+    /// Buildings and everything beyond the sidewalk.
+    pub const BUILDING: u8 = 0;
+    /// Curb and sidewalk.
+    pub const SIDEWALK: u8 = 1;
+    /// Junction area (drivable, no lane direction).
+    pub const JUNCTION: u8 = 2;
+    /// Road lane driving towards direction `d` is `LANE + d`.
+    pub const LANE: u8 = 3;
+    /// Flag bit: a painted lane marking.
+    pub const MARK: u8 = 0x80;
+    /// Mask that removes the marking bit.
+    pub const KIND: u8 = 0x7f;
+}
+
+/// A square-cell raster of ground types covering the town.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Raster {
+    /// World position of the corner of cell (0, 0).
+    pub origin: Vec2,
+    /// Cell side in metres.
+    pub resolution: f64,
+    /// Columns.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// Row-major ground codes (see [`ground`]).
+    pub cells: Vec<u8>,
+}
+
+impl Raster {
+    /// The ground code at world point `p` ([`ground::BUILDING`] outside).
+    #[inline]
+    pub fn at(&self, p: Vec2) -> u8 {
+        let inv = 1.0 / self.resolution;
+        let cx = ((p.x - self.origin.x) * inv).floor();
+        let cy = ((p.y - self.origin.y) * inv).floor();
+        if cx < 0.0 || cy < 0.0 {
+            return ground::BUILDING;
+        }
+        let (cx, cy) = (cx as usize, cy as usize);
+        if cx >= self.width || cy >= self.height {
+            return ground::BUILDING;
+        }
+        self.cells[cy * self.width + cx]
+    }
+
+    /// Whether `p` lies inside the raster.
+    pub fn contains(&self, p: Vec2) -> bool {
+        let q = p - self.origin;
+        q.x >= 0.0
+            && q.y >= 0.0
+            && q.x < self.width as f64 * self.resolution
+            && q.y < self.height as f64 * self.resolution
+    }
+}
+
+/// A point where a route may start or end: a lane and a distance along it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LanePoint {
+    /// The lane.
+    pub lane: LaneId,
+    /// Metres along it.
+    pub s: f64,
+}
+
+/// A built town. Cheap to share between environments through `Arc`.
+#[derive(Debug, Clone)]
+pub struct Town {
+    /// Town name.
+    pub name: String,
+    /// Lane width in metres.
+    pub lane_width: f64,
+    /// Sidewalk width.
+    pub sidewalk_width: f64,
+    /// Junction half size.
+    pub junction_half_size: f64,
+    /// Nodes.
+    pub nodes: Vec<Node>,
+    /// Roads as `(from node, to node, lane from→to, lane to→from)`.
+    pub roads: Vec<(usize, usize, LaneId, LaneId)>,
+    /// All lanes: road lanes first, then connectors.
+    pub lanes: Vec<Lane>,
+    /// Ground raster (0.25 m cells).
+    pub raster: Raster,
+    /// Spawn points (start and goal candidates) on road lanes.
+    pub spawn_points: Vec<LanePoint>,
+    grid: LaneGrid,
+}
+
+#[derive(Debug, Clone)]
+struct LaneGrid {
+    origin: Vec2,
+    cell: f64,
+    width: usize,
+    height: usize,
+    lanes: Vec<Vec<LaneId>>,
+}
+
+const TOWN1: &str = include_str!("../../assets/towns/town1.map");
+const TOWN2: &str = include_str!("../../assets/towns/town2.map");
+
+/// Names of the bundled towns.
+pub const BUNDLED_TOWNS: [&str; 2] = ["town1", "town2"];
+
+impl Town {
+    /// A bundled town: `town1` (training) or `town2` (novel test town).
+    pub fn bundled(name: &str) -> Result<Self> {
+        let text = match name {
+            "town1" => TOWN1,
+            "town2" => TOWN2,
+            _ => {
+                return Err(Error::invalid(
+                    "town",
+                    name,
+                    "unknown town (bundled: town1, town2; or load a map file)",
+                ))
+            }
+        };
+        Town::parse(text, format!("assets/towns/{name}.map"))
+    }
+
+    /// A bundled town or, if `name` is not one, a map file at that path.
+    pub fn named_or_file(name: &str) -> Result<Arc<Self>> {
+        if BUNDLED_TOWNS.contains(&name) {
+            Ok(Arc::new(Town::bundled(name)?))
+        } else {
+            Ok(Arc::new(Town::load(name)?))
+        }
+    }
+
+    /// Loads a map file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self> {
+        Town::build(&MapSpec::load(path)?)
+    }
+
+    /// Parses and builds map text (`path` names it in errors).
+    pub fn parse(text: &str, path: impl AsRef<Path>) -> Result<Self> {
+        Town::build(&MapSpec::parse(text, path)?)
+    }
+
+    /// Builds lanes, connectors, raster and index from a parsed map.
+    pub fn build(spec: &MapSpec) -> Result<Self> {
+        let w = spec.lane_width;
+        let j = spec.junction_half_size;
+        let mut nodes: Vec<Node> = spec
+            .nodes
+            .iter()
+            .map(|n| Node {
+                id: n.id.clone(),
+                pos: n.pos,
+                arms: [None; 4],
+            })
+            .collect();
+        let dir_of = |d: Vec2| -> usize {
+            if d.x.abs() > d.y.abs() {
+                if d.x > 0.0 {
+                    0
+                } else {
+                    2
+                }
+            } else if d.y > 0.0 {
+                1
+            } else {
+                3
+            }
+        };
+        let mut lanes: Vec<Lane> = Vec::new();
+        let mut roads = Vec::new();
+        for (ri, &(a, b)) in spec.roads.iter().enumerate() {
+            let (pa, pb) = (nodes[a].pos, nodes[b].pos);
+            let d = dir_of(pb - pa);
+            nodes[a].arms[d] = Some(ri);
+            nodes[b].arms[(d + 2) % 4] = Some(ri);
+            let mut ids = [0; 2];
+            for (k, (from, to, dir)) in [(a, b, d), (b, a, (d + 2) % 4)].into_iter().enumerate() {
+                let u = DIRS[dir];
+                let right = u.perp() * -1.0;
+                let p0 = nodes[from].pos + u * j + right * (0.5 * w);
+                let p1 = nodes[to].pos - u * j + right * (0.5 * w);
+                ids[k] = lanes.len();
+                lanes.push(Lane {
+                    seg: Segment::line(p0, p1),
+                    kind: LaneKind::Road { road: ri, dir },
+                    succ: Vec::new(),
+                    end_node: to,
+                });
+            }
+            roads.push((a, b, ids[0], ids[1]));
+        }
+        let n_road_lanes = lanes.len();
+        // Connectors: from every lane arriving at a node to every lane leaving it
+        // in another direction (no U-turns).
+        for n in 0..nodes.len() {
+            for lin in 0..n_road_lanes {
+                let LaneKind::Road { dir: hin, .. } = lanes[lin].kind else {
+                    continue;
+                };
+                if lanes[lin].end_node != n {
+                    continue;
+                }
+                for lout in 0..n_road_lanes {
+                    let LaneKind::Road { road, dir: hout } = lanes[lout].kind else {
+                        continue;
+                    };
+                    let (ra, rb, _, _) = roads[road];
+                    let starts_here = lanes[lout].end_node != n && (ra == n || rb == n);
+                    if !starts_here {
+                        continue;
+                    }
+                    let turn = match (hout + 4 - hin) % 4 {
+                        0 => Turn::Straight,
+                        1 => Turn::Left,
+                        3 => Turn::Right,
+                        _ => continue,
+                    };
+                    let start = lanes[lin].seg.position(lanes[lin].length(), 0.0);
+                    let psi = lanes[lin].seg.heading(0.0);
+                    let seg = match turn {
+                        Turn::Straight => Segment::line(start, lanes[lout].seg.position(0.0, 0.0)),
+                        Turn::Left => {
+                            Segment::arc(start, psi, j + 0.5 * w, std::f64::consts::FRAC_PI_2)
+                        }
+                        Turn::Right => {
+                            Segment::arc(start, psi, j - 0.5 * w, -std::f64::consts::FRAC_PI_2)
+                        }
+                    };
+                    let end = seg.position(seg.length(), 0.0);
+                    debug_assert!((end - lanes[lout].seg.position(0.0, 0.0)).norm() < 1e-6);
+                    let id = lanes.len();
+                    lanes.push(Lane {
+                        seg,
+                        kind: LaneKind::Connector {
+                            node: n,
+                            turn,
+                            from: lin,
+                        },
+                        succ: vec![lout],
+                        end_node: n,
+                    });
+                    lanes[lin].succ.push(id);
+                }
+            }
+        }
+        let raster = build_raster(spec, &nodes, &lanes, n_road_lanes);
+        let grid = LaneGrid::build(&lanes, &raster);
+        let mut spawn_points = Vec::new();
+        for (id, lane) in lanes.iter().enumerate().take(n_road_lanes) {
+            let len = lane.length();
+            let k = if len > 70.0 { 3 } else { 2 };
+            for i in 0..k {
+                spawn_points.push(LanePoint {
+                    lane: id,
+                    s: len * (i + 1) as f64 / (k + 1) as f64,
+                });
+            }
+        }
+        Ok(Town {
+            name: spec.name.clone(),
+            lane_width: w,
+            sidewalk_width: spec.sidewalk_width,
+            junction_half_size: j,
+            nodes,
+            roads,
+            lanes,
+            raster,
+            spawn_points,
+            grid,
+        })
+    }
+
+    /// Total length of road (each two-way road once, node to node), in metres.
+    pub fn road_length_m(&self) -> f64 {
+        self.roads
+            .iter()
+            .map(|&(a, b, _, _)| (self.nodes[b].pos - self.nodes[a].pos).norm())
+            .sum()
+    }
+
+    /// Whether lane `id` is a connector inside a junction (T or 4-way).
+    pub fn junction_turn(&self, id: LaneId) -> Option<(usize, Turn)> {
+        match self.lanes[id].kind {
+            LaneKind::Connector { node, turn, .. } if self.nodes[node].is_junction() => {
+                Some((node, turn))
+            }
+            _ => None,
+        }
+    }
+
+    /// The lane nearest to `p` whose direction agrees with `heading` best,
+    /// with the Frenet coordinates of `p` on it. `None` far from all roads.
+    pub fn nearest_lane(&self, p: Vec2, heading: f64) -> Option<(LaneId, f64, f64)> {
+        let cell = self.grid.cell_of(p)?;
+        let mut best: Option<(f64, LaneId, f64, f64)> = None;
+        for &id in &self.grid.lanes[cell] {
+            let seg = &self.lanes[id].seg;
+            let (s, r) = seg.local(p);
+            let len = seg.length();
+            let sc = s.clamp(0.0, len);
+            let cost = r.abs() + (s - sc).abs() + 2.0 * wrap_angle(heading - seg.heading(sc)).abs();
+            if best.is_none_or(|b| cost < b.0) {
+                best = Some((cost, id, s, r));
+            }
+        }
+        best.map(|(_, id, s, r)| (id, s, r))
+    }
+
+    /// Ground code at `p` (see [`ground`]).
+    #[inline]
+    pub fn ground(&self, p: Vec2) -> u8 {
+        self.raster.at(p) & ground::KIND
+    }
+}
+
+impl LaneGrid {
+    fn build(lanes: &[Lane], raster: &Raster) -> Self {
+        let cell = 8.0;
+        let origin = raster.origin;
+        let width = (raster.width as f64 * raster.resolution / cell).ceil() as usize + 1;
+        let height = (raster.height as f64 * raster.resolution / cell).ceil() as usize + 1;
+        let mut cells: Vec<Vec<LaneId>> = vec![Vec::new(); width * height];
+        for (id, lane) in lanes.iter().enumerate() {
+            let n = (lane.length() / 1.0).ceil() as usize + 1;
+            for i in 0..=n {
+                let s = lane.length() * i as f64 / n as f64;
+                let p = lane.seg.position(s, 0.0);
+                let cx = ((p.x - origin.x) / cell).floor() as i64;
+                let cy = ((p.y - origin.y) / cell).floor() as i64;
+                // Neighbours too, so any point within one cell of a lane sees it.
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        let (x, y) = (cx + dx, cy + dy);
+                        if x >= 0 && y >= 0 && (x as usize) < width && (y as usize) < height {
+                            let list = &mut cells[y as usize * width + x as usize];
+                            if !list.contains(&id) {
+                                list.push(id);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        LaneGrid {
+            origin,
+            cell,
+            width,
+            height,
+            lanes: cells,
+        }
+    }
+
+    fn cell_of(&self, p: Vec2) -> Option<usize> {
+        let cx = ((p.x - self.origin.x) / self.cell).floor();
+        let cy = ((p.y - self.origin.y) / self.cell).floor();
+        if cx < 0.0 || cy < 0.0 || cx >= self.width as f64 || cy >= self.height as f64 {
+            return None;
+        }
+        Some(cy as usize * self.width + cx as usize)
+    }
+}
+
+fn build_raster(spec: &MapSpec, nodes: &[Node], lanes: &[Lane], n_road_lanes: usize) -> Raster {
+    use ground::*;
+    let w = spec.lane_width;
+    let j = spec.junction_half_size;
+    let sw = spec.sidewalk_width;
+    let margin = j + sw + 8.0;
+    let (mut lo, mut hi) = (
+        Vec2::new(f64::INFINITY, f64::INFINITY),
+        Vec2::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
+    );
+    for n in nodes {
+        lo = Vec2::new(lo.x.min(n.pos.x), lo.y.min(n.pos.y));
+        hi = Vec2::new(hi.x.max(n.pos.x), hi.y.max(n.pos.y));
+    }
+    let res = 0.25;
+    let origin = Vec2::new(lo.x - margin, lo.y - margin);
+    let width = ((hi.x - lo.x + 2.0 * margin) / res).ceil() as usize;
+    let height = ((hi.y - lo.y + 2.0 * margin) / res).ceil() as usize;
+    let mut cells = vec![BUILDING; width * height];
+    let prio = |c: u8| match c & KIND {
+        BUILDING => 0,
+        SIDEWALK => 1,
+        _ => 2,
+    };
+    // Paints cells whose centres lie in the world box [a, b] with `f`.
+    let mut paint = |a: Vec2, b: Vec2, f: &dyn Fn(Vec2) -> u8| {
+        let x0 = (((a.x - origin.x) / res).floor().max(0.0)) as usize;
+        let y0 = (((a.y - origin.y) / res).floor().max(0.0)) as usize;
+        let x1 = (((b.x - origin.x) / res).ceil() as usize).min(width);
+        let y1 = (((b.y - origin.y) / res).ceil() as usize).min(height);
+        for cy in y0..y1 {
+            for cx in x0..x1 {
+                let p = Vec2::new(
+                    origin.x + (cx as f64 + 0.5) * res,
+                    origin.y + (cy as f64 + 0.5) * res,
+                );
+                let c = f(p);
+                let old = &mut cells[cy * width + cx];
+                if prio(c) > prio(*old) {
+                    *old = c;
+                }
+            }
+        }
+    };
+    for lane in lanes.iter().take(n_road_lanes) {
+        let LaneKind::Road { dir, .. } = lane.kind else {
+            continue;
+        };
+        let seg = lane.seg;
+        let len = seg.length();
+        let p0 = seg.position(0.0, 0.0);
+        let p1 = seg.position(len, 0.0);
+        let pad = 0.5 * w + w + sw;
+        let a = Vec2::new(p0.x.min(p1.x) - pad, p0.y.min(p1.y) - pad);
+        let b = Vec2::new(p0.x.max(p1.x) + pad, p0.y.max(p1.y) + pad);
+        // Each lane paints its own half of the road plus its curb side.
+        paint(a, b, &|p| {
+            let (s, r) = seg.local(p);
+            if !(0.0..=len).contains(&s) {
+                return BUILDING;
+            }
+            if (-0.5 * w..=0.5 * w).contains(&r) {
+                let mut c = LANE + dir as u8;
+                // Dashed centre line on the left edge of the lane.
+                if r > 0.5 * w - 0.13 && (s % 6.0) < 3.0 {
+                    c |= MARK;
+                }
+                c
+            } else if r < -0.5 * w && r >= -0.5 * w - sw {
+                SIDEWALK
+            } else {
+                BUILDING
+            }
+        });
+    }
+    for n in nodes {
+        let c = n.pos;
+        let arms = n.arms;
+        let pad = j + sw;
+        paint(
+            Vec2::new(c.x - pad, c.y - pad),
+            Vec2::new(c.x + pad, c.y + pad),
+            &|p| {
+                let d = p - c;
+                if d.x.abs() > j || d.y.abs() > j {
+                    return SIDEWALK;
+                }
+                if junction_drivable(d, &arms, w, j) {
+                    JUNCTION
+                } else {
+                    SIDEWALK
+                }
+            },
+        );
+    }
+    Raster {
+        origin,
+        resolution: res,
+        width,
+        height,
+        cells,
+    }
+}
+
+/// Whether offset `d` from a node centre (inside its junction square) is
+/// drivable: the centre square, the strips of existing arms, and the corners
+/// between two existing arms outside a curb fillet of radius `j - w`.
+fn junction_drivable(d: Vec2, arms: &[Option<usize>; 4], w: f64, j: f64) -> bool {
+    let (ax, ay) = (d.x.abs(), d.y.abs());
+    let east = arms[0].is_some();
+    let north = arms[1].is_some();
+    let west = arms[2].is_some();
+    let south = arms[3].is_some();
+    let hx = if d.x >= 0.0 { east } else { west };
+    let hy = if d.y >= 0.0 { north } else { south };
+    if ax <= w && ay <= w {
+        return true;
+    }
+    if ay <= w {
+        return hx;
+    }
+    if ax <= w {
+        return hy;
+    }
+    hx && hy && (Vec2::new(j - ax, j - ay)).norm() > j - w
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bundled_towns_build_with_sizes_from_the_issue() {
+        let t1 = Town::bundled("town1").unwrap();
+        let t2 = Town::bundled("town2").unwrap();
+        assert!(
+            (2000.0..=3000.0).contains(&t1.road_length_m()),
+            "{}",
+            t1.road_length_m()
+        );
+        assert!(
+            (1000.0..=1500.0).contains(&t2.road_length_m()),
+            "{}",
+            t2.road_length_m()
+        );
+        for t in [&t1, &t2] {
+            // Every lane continues somewhere.
+            assert!(t.lanes.iter().all(|l| !l.succ.is_empty()));
+            assert!(t.nodes.iter().any(|n| n.degree() == 3));
+        }
+    }
+
+    #[test]
+    fn lanes_are_on_their_own_ground() {
+        let t = Town::bundled("town2").unwrap();
+        for lane in &t.lanes {
+            for k in 0..=10 {
+                let s = lane.length() * k as f64 / 10.0;
+                let g = t.ground(lane.seg.position(s, 0.0));
+                assert!(g >= ground::JUNCTION, "lane centre on ground {g}");
+                if let LaneKind::Road { dir, .. } = lane.kind {
+                    if s > 0.5 && s < lane.length() - 0.5 {
+                        assert_eq!(g, ground::LANE + dir as u8);
+                        // The other lane of the road is 4 m to the left.
+                        let left = t.ground(lane.seg.position(s, t.lane_width));
+                        assert_eq!(left, ground::LANE + ((dir + 2) % 4) as u8);
+                        let curb = t.ground(lane.seg.position(s, -0.5 * t.lane_width - 1.0));
+                        assert_eq!(curb, ground::SIDEWALK);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn nearest_lane_finds_the_lane_with_the_right_heading() {
+        let t = Town::bundled("town1").unwrap();
+        for (id, lane) in t.lanes.iter().enumerate() {
+            let s = 0.5 * lane.length();
+            let p = lane.seg.position(s, 0.3);
+            let (found, s2, r2) = t.nearest_lane(p, lane.seg.heading(s)).unwrap();
+            if matches!(lane.kind, LaneKind::Road { .. }) {
+                assert_eq!(found, id);
+                assert!((s2 - s).abs() < 1e-6 && (r2 - 0.3).abs() < 1e-6);
+            }
+        }
+    }
+}

@@ -1,0 +1,409 @@
+//! NPC traffic: cars that follow lanes through junctions with the
+//! Intelligent Driver Model (Treiber 2000) and a junction yield rule.
+//!
+//! Longitudinal control: `a = a_max [1 − (v/v0)^δ − (d*/d)²]` with
+//! `d* = d0 + T v + v Δv / (2 √(a_max b))`, where the leader is the nearest car
+//! (NPC or ego) in a corridor along the car's planned lanes. Yield rule: a
+//! junction (T or 4-way) is held by the cars of one incoming lane at a time;
+//! a car claims it when it is within braking distance of the entry and the
+//! junction is free (or held by its own lane's group), otherwise it stops at
+//! the entry line. Claims are processed in a fixed order (ego first, then
+//! NPCs by index), so traffic is deterministic. The ego claims on reaching
+//! the claim distance whoever drives it, so NPCs also yield to a learner.
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use super::geometry::{wrap_angle, Vec2};
+use super::town::{LaneId, LaneKind, Town};
+use crate::rng::UailRng;
+
+/// Intelligent Driver Model and NPC behaviour parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IdmParams {
+    /// Maximum acceleration `a` (m/s²).
+    pub accel: f64,
+    /// Comfortable deceleration `b` (m/s²).
+    pub decel: f64,
+    /// Minimum gap `d0` between bumpers (m).
+    pub min_gap: f64,
+    /// Time headway `T` (s).
+    pub headway: f64,
+    /// Exponent `δ`.
+    pub delta: f64,
+    /// Lowest and highest desired speed, drawn per car (m/s).
+    pub speed_range: (f64, f64),
+    /// Lateral acceleration allowed in turns (m/s²); sets turn speeds.
+    pub lateral_accel: f64,
+}
+
+impl Default for IdmParams {
+    fn default() -> Self {
+        IdmParams {
+            accel: 2.0,
+            decel: 3.0,
+            min_gap: 3.0,
+            headway: 1.2,
+            delta: 4.0,
+            speed_range: (6.0, 8.5),
+            lateral_accel: 2.0,
+        }
+    }
+}
+
+/// One NPC car.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Npc {
+    /// Current lane.
+    pub lane: LaneId,
+    /// Metres along it.
+    pub s: f64,
+    /// Speed (m/s).
+    pub speed: f64,
+    /// Desired speed (m/s).
+    pub v0: f64,
+    /// The next two lanes it will take.
+    pub plan: [LaneId; 2],
+    /// Centre position.
+    pub pos: Vec2,
+    /// Heading.
+    pub heading: f64,
+    /// The junction node it holds, if any.
+    pub holds: Option<usize>,
+}
+
+/// All NPCs of an episode plus the junction claims.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Traffic {
+    /// The cars.
+    pub cars: Vec<Npc>,
+    /// Per node: bit 0 = ego, bit `i + 1` = NPC `i`.
+    pub holders: Vec<u64>,
+    /// Per node: the incoming road lane whose cars hold it.
+    pub group: Vec<LaneId>,
+    accel: Vec<f64>,
+}
+
+/// Most NPCs an episode can have (one bit each in a junction claim mask).
+pub const MAX_NPCS: usize = 62;
+
+/// Car body length and width used for NPCs (same as the ego's default).
+pub const CAR_LENGTH: f64 = 4.5;
+/// Car body width.
+pub const CAR_WIDTH: f64 = 2.0;
+
+/// The ego as NPCs see it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EgoView {
+    /// Centre position.
+    pub pos: Vec2,
+    /// Heading.
+    pub heading: f64,
+    /// Speed.
+    pub speed: f64,
+}
+
+/// Distance at which a car going at `v` claims a junction (braking at 2.5
+/// m/s² plus 6 m).
+pub fn claim_distance(v: f64) -> f64 {
+    v * v / 5.0 + 6.0
+}
+
+impl Traffic {
+    /// No cars.
+    pub fn empty(town: &Town) -> Self {
+        Traffic {
+            cars: Vec::new(),
+            holders: vec![0; town.nodes.len()],
+            group: vec![usize::MAX; town.nodes.len()],
+            accel: Vec::new(),
+        }
+    }
+
+    /// Spawns `count` cars on road lanes, at least 12 m from each other and
+    /// 15 m from `keep_clear` (the ego's start), drawing everything from `rng`.
+    pub fn spawn(
+        town: &Town,
+        count: usize,
+        params: &IdmParams,
+        keep_clear: Vec2,
+        rng: &mut UailRng,
+    ) -> Self {
+        let mut traffic = Traffic::empty(town);
+        let road_lanes: Vec<LaneId> = (0..town.lanes.len())
+            .filter(|&l| matches!(town.lanes[l].kind, LaneKind::Road { .. }))
+            .collect();
+        let mut tries = 0;
+        while traffic.cars.len() < count.min(MAX_NPCS) && tries < 200 * count.max(1) {
+            tries += 1;
+            let lane = road_lanes[rng.random_range(0..road_lanes.len())];
+            let len = town.lanes[lane].length();
+            let s = rng.random_range(3.0..(len - 3.0).max(3.5));
+            let pos = town.lanes[lane].seg.position(s, 0.0);
+            if (pos - keep_clear).norm() < 15.0
+                || traffic.cars.iter().any(|c| (c.pos - pos).norm() < 12.0)
+            {
+                continue;
+            }
+            let v0 = rng.random_range(params.speed_range.0..=params.speed_range.1);
+            let first = pick(town, lane, rng);
+            let second = pick(town, first, rng);
+            traffic.cars.push(Npc {
+                lane,
+                s,
+                speed: 0.5 * v0,
+                v0,
+                plan: [first, second],
+                pos,
+                heading: town.lanes[lane].seg.heading(s),
+                holds: None,
+            });
+        }
+        traffic.accel = vec![0.0; traffic.cars.len()];
+        traffic
+    }
+
+    /// Whether `bit`'s owner may claim node `n` coming from road lane `from`.
+    pub fn can_claim(&self, n: usize, bit: u64, from: LaneId) -> bool {
+        let h = self.holders[n] & !bit;
+        h == 0 || self.group[n] == from
+    }
+
+    /// Adds `bit` to the holders of node `n` (group `from` if it was free).
+    pub fn claim(&mut self, n: usize, bit: u64, from: LaneId) {
+        if self.holders[n] & !bit == 0 {
+            self.group[n] = from;
+        }
+        self.holders[n] |= bit;
+    }
+
+    /// Removes `bit` from node `n`'s holders.
+    pub fn release(&mut self, n: usize, bit: u64) {
+        self.holders[n] &= !bit;
+    }
+
+    /// Resizes internal buffers after cars were added by hand.
+    pub fn reset_buffers(&mut self) {
+        self.accel.resize(self.cars.len(), 0.0);
+    }
+
+    /// Advances all NPCs by `dt` seconds around the ego.
+    pub fn step(
+        &mut self,
+        town: &Town,
+        params: &IdmParams,
+        ego: EgoView,
+        dt: f64,
+        rng: &mut UailRng,
+    ) {
+        let n = self.cars.len();
+        self.accel.resize(n, 0.0);
+        // 1. Junction claims, in index order.
+        for i in 0..n {
+            let car = self.cars[i];
+            let bit = 1u64 << (i + 1);
+            if car.holds.is_some() {
+                continue;
+            }
+            if let Some((node, from, dist)) = approaching_junction(town, &car) {
+                if dist <= claim_distance(car.speed) && self.can_claim(node, bit, from) {
+                    self.claim(node, bit, from);
+                    self.cars[i].holds = Some(node);
+                }
+            } else if let LaneKind::Connector { node, from, .. } = town.lanes[car.lane].kind {
+                // Inside a junction without a claim (spawned or overshot): take it.
+                if town.nodes[node].is_junction() {
+                    self.claim(node, bit, from);
+                    self.cars[i].holds = Some(node);
+                }
+            }
+        }
+        // 2. Accelerations from the state at the start of the step.
+        for i in 0..n {
+            self.accel[i] = self.idm_accel(town, params, i, ego);
+        }
+        // 3. Integration along lanes.
+        for i in 0..n {
+            let bit = 1u64 << (i + 1);
+            let car = &mut self.cars[i];
+            let v1 = (car.speed + self.accel[i] * dt).max(0.0);
+            car.s += 0.5 * (car.speed + v1) * dt;
+            car.speed = v1;
+            while car.s > town.lanes[car.lane].length() {
+                car.s -= town.lanes[car.lane].length();
+                car.lane = car.plan[0];
+                car.plan[0] = car.plan[1];
+                car.plan[1] = pick(town, car.plan[0], rng);
+            }
+            if let Some(node) = car.holds {
+                // Released once the whole body has left the junction area.
+                if matches!(town.lanes[car.lane].kind, LaneKind::Road { .. })
+                    && town.lanes[car.lane].end_node != node
+                    && car.s > 0.5 * CAR_LENGTH + 1.0
+                {
+                    self.holders[node] &= !bit;
+                    car.holds = None;
+                }
+            }
+            let seg = &town.lanes[car.lane].seg;
+            car.pos = seg.position(car.s, 0.0);
+            car.heading = seg.heading(car.s);
+        }
+    }
+
+    fn idm_accel(&self, town: &Town, p: &IdmParams, i: usize, ego: EgoView) -> f64 {
+        let car = &self.cars[i];
+        let path = [car.lane, car.plan[0], car.plan[1]];
+        let mut v0 = car.v0;
+        let mut gap = f64::INFINITY;
+        let mut lead_speed = 0.0;
+        // Slow down for turns ahead: v² ≤ v_turn² + 2 b d.
+        let mut offset = -car.s;
+        for (k, &lane) in path.iter().enumerate() {
+            let kappa = town.lanes[lane].seg.curvature().abs();
+            if kappa > 0.0 {
+                let v_turn = (p.lateral_accel / kappa).sqrt();
+                let d = offset.max(0.0);
+                let v_allowed = (v_turn * v_turn + 2.0 * 0.6 * p.decel * d).sqrt();
+                v0 = v0.min(v_allowed);
+            }
+            // Stop at the entry line of a junction this car does not hold.
+            if k > 0 {
+                if let LaneKind::Connector { node, .. } = town.lanes[lane].kind {
+                    if town.nodes[node].is_junction() && car.holds != Some(node) {
+                        let d = offset - 1.0 - 0.5 * CAR_LENGTH;
+                        if d < gap {
+                            gap = d.max(0.01);
+                            lead_speed = 0.0;
+                        }
+                        break;
+                    }
+                }
+            }
+            offset += town.lanes[lane].length();
+            if offset > 45.0 {
+                break;
+            }
+        }
+        // Leaders in the corridor along the path.
+        let mut consider = |pos: Vec2, heading: f64, speed: f64, is_ego: bool| {
+            if (pos - car.pos).norm2() > 45.0 * 45.0 {
+                return;
+            }
+            let mut offset = -car.s;
+            for &lane in &path {
+                let seg = &town.lanes[lane].seg;
+                let len = seg.length();
+                let (s, r) = seg.local(pos);
+                if s >= -0.5 && s <= len + 0.5 {
+                    let lateral = if is_ego { 2.6 } else { 2.2 };
+                    let aligned =
+                        is_ego || wrap_angle(heading - seg.heading(s.clamp(0.0, len))).abs() < 1.2;
+                    let along = offset + s;
+                    if r.abs() < lateral && aligned && along > 0.0 {
+                        let g = along - CAR_LENGTH;
+                        if g < gap {
+                            gap = g.max(0.01);
+                            lead_speed = speed;
+                        }
+                        return;
+                    }
+                }
+                offset += len;
+                if offset > 45.0 {
+                    return;
+                }
+            }
+        };
+        for (k, other) in self.cars.iter().enumerate() {
+            if k != i {
+                consider(other.pos, other.heading, other.speed, false);
+            }
+        }
+        consider(ego.pos, ego.heading, ego.speed, true);
+        let v = car.speed;
+        let free = 1.0 - (v / v0.max(0.1)).powf(p.delta);
+        let interaction = if gap.is_finite() {
+            let d_star = p.min_gap
+                + (v * p.headway + v * (v - lead_speed) / (2.0 * (p.accel * p.decel).sqrt()))
+                    .max(0.0);
+            (d_star / gap).powi(2)
+        } else {
+            0.0
+        };
+        (p.accel * (free - interaction)).clamp(-9.0, p.accel)
+    }
+}
+
+/// If the car's next lane is a junction connector: `(node, incoming lane,
+/// distance to the entry)`.
+pub fn approaching_junction(town: &Town, car: &Npc) -> Option<(usize, LaneId, f64)> {
+    if !matches!(town.lanes[car.lane].kind, LaneKind::Road { .. }) {
+        return None;
+    }
+    match town.lanes[car.plan[0]].kind {
+        LaneKind::Connector { node, from, .. } if town.nodes[node].is_junction() => Some((
+            node,
+            from,
+            town.lanes[car.lane].length() - car.s - 0.5 * CAR_LENGTH,
+        )),
+        _ => None,
+    }
+}
+
+fn pick(town: &Town, lane: LaneId, rng: &mut UailRng) -> LaneId {
+    let succ = &town.lanes[lane].succ;
+    succ[rng.random_range(0..succ.len())]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::drive::vehicle::rectangles_overlap;
+    use crate::rng::rng_from_seed;
+
+    #[test]
+    fn npcs_never_collide_with_each_other() {
+        for (town, count) in [("town1", 30), ("town2", 20)] {
+            let town = Town::bundled(town).unwrap();
+            let p = IdmParams::default();
+            let mut rng = rng_from_seed(3);
+            // The ego parked far outside the town.
+            let ego = EgoView {
+                pos: Vec2::new(-1e4, -1e4),
+                heading: 0.0,
+                speed: 0.0,
+            };
+            let mut t = Traffic::spawn(&town, count, &p, ego.pos, &mut rng);
+            assert_eq!(t.cars.len(), count);
+            let start: Vec<Vec2> = t.cars.iter().map(|c| c.pos).collect();
+            for step in 0..3000 {
+                t.step(&town, &p, ego, 0.1, &mut rng);
+                for a in 0..t.cars.len() {
+                    for b in a + 1..t.cars.len() {
+                        let (ca, cb) = (t.cars[a], t.cars[b]);
+                        assert!(
+                            !rectangles_overlap(
+                                (ca.pos, ca.heading),
+                                (cb.pos, cb.heading),
+                                2.25,
+                                1.0
+                            ),
+                            "{} step {step}: cars {a} and {b} collide",
+                            town.name
+                        );
+                    }
+                }
+            }
+            // Traffic flows: every car moved.
+            let moved = t
+                .cars
+                .iter()
+                .zip(&start)
+                .filter(|(c, s)| (c.pos - **s).norm() > 20.0)
+                .count();
+            assert!(moved >= count * 3 / 4, "only {moved} of {count} cars moved");
+        }
+    }
+}
