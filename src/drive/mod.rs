@@ -24,6 +24,8 @@
 //! # Ok::<(), uail::Error>(())
 //! ```
 
+pub mod batch;
+pub mod bench;
 pub mod benchmark;
 pub mod camera;
 pub mod env;
@@ -32,6 +34,7 @@ pub mod geometry;
 pub mod infraction;
 pub mod map;
 pub mod observation;
+pub mod render;
 pub mod route;
 pub mod town;
 pub mod traffic;
