@@ -1,8 +1,10 @@
 //! The `uail` command line: thin wrappers over the library, each subcommand in
 //! its own file. Every command that reports figures takes `--json`.
 
+mod bench;
 mod collect;
 mod demo;
+mod eval;
 
 use clap::{Parser, Subcommand};
 
@@ -24,6 +26,11 @@ pub enum Command {
     /// Collects one round of gated data into a crash-safe dataset directory
     /// (one .npz per episode plus manifest.json); --resume continues it.
     Collect(collect::CollectArgs),
+    /// Runs a driver on a benchmark suite of the driving simulator and reports
+    /// success rate, km driven, infractions by type and km per infraction.
+    Eval(eval::EvalArgs),
+    /// Throughput benchmarks (`uail bench env`).
+    Bench(bench::BenchArgs),
 }
 
 /// Entry point of the `uail` binary; returns the process exit code.
@@ -32,6 +39,8 @@ pub fn main() -> i32 {
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),
         Command::Collect(args) => collect::run(&args),
+        Command::Eval(args) => eval::run(&args),
+        Command::Bench(args) => bench::run(&args),
     };
     match result {
         Ok(()) => 0,
@@ -40,4 +49,12 @@ pub fn main() -> i32 {
             1
         }
     }
+}
+
+/// Prints `value` as pretty JSON on stdout.
+fn print_json(value: &impl serde::Serialize) -> crate::Result<()> {
+    let json = serde_json::to_string_pretty(value)
+        .map_err(|e| crate::Error::User(format!("cannot serialise the report: {e}")))?;
+    println!("{json}");
+    Ok(())
 }
