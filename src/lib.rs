@@ -47,6 +47,7 @@ pub mod eval;
 pub mod expert;
 pub mod policy;
 pub mod report;
+pub mod reproduce;
 pub mod rng;
 pub mod testing;
 pub mod uncertainty;

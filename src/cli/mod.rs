@@ -5,6 +5,7 @@ mod bench;
 mod collect;
 mod demo;
 mod eval;
+mod reproduce;
 
 use clap::{Parser, Subcommand};
 
@@ -31,6 +32,9 @@ pub enum Command {
     Eval(eval::EvalArgs),
     /// Throughput benchmarks (`uail bench env`).
     Bench(bench::BenchArgs),
+    /// Reproduces the paper: Tables I-II, Fig. 3's ROC curves, map views and
+    /// learning curves, written to --out as results.json, REPORT.md and PNGs.
+    Reproduce(reproduce::ReproduceArgs),
 }
 
 /// Entry point of the `uail` binary; returns the process exit code.
@@ -41,6 +45,7 @@ pub fn main() -> i32 {
         Command::Collect(args) => collect::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Reproduce(args) => reproduce::run_command(&args),
     };
     match result {
         Ok(()) => 0,

@@ -1,0 +1,97 @@
+//! `uail reproduce`: the paper's experiments, end to end.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::drive::ObservationMode;
+use crate::reproduce::{run, write_outputs, ReproduceConfig};
+use crate::{Error, Result};
+
+/// Arguments of `uail reproduce`.
+#[derive(Debug, Args)]
+pub struct ReproduceArgs {
+    /// Directory for results.json, REPORT.md and the figures.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The reduced protocol (one seed, smaller datasets; a few minutes on 2 cores).
+    #[arg(long)]
+    pub quick: bool,
+    /// Learner observations: `features` (MLP) or `camera` (raster + CNN).
+    #[arg(long, default_value = "features", value_parser = parse_obs)]
+    pub obs: ObservationMode,
+    /// Seeds to repeat Table II over (default: 0 with --quick, 0 1 2 otherwise).
+    #[arg(long, num_args = 1..)]
+    pub seeds: Option<Vec<u64>>,
+    /// A JSON file with a full ReproduceConfig (overrides --quick and --seeds).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Print results.json to stdout as well.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_obs(name: &str) -> std::result::Result<ObservationMode, String> {
+    match name {
+        "features" => Ok(ObservationMode::Features),
+        "camera" => Ok(ObservationMode::Camera),
+        other => Err(format!(
+            "unknown observation mode `{other}` (features, camera)"
+        )),
+    }
+}
+
+/// Runs `uail reproduce`.
+pub fn run_command(args: &ReproduceArgs) -> Result<()> {
+    let mut config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+                path: path.clone(),
+                source,
+            })?;
+            serde_json::from_str(&text).map_err(|e| Error::InvalidFile {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?
+        }
+        None if args.quick => ReproduceConfig::quick(),
+        None => ReproduceConfig::full(),
+    };
+    if args.config.is_none() {
+        config.observation = args.obs;
+        if let Some(seeds) = &args.seeds {
+            config.seeds = seeds.clone();
+        }
+    }
+    config.validate()?;
+    // Fail on an unwritable output directory before the long run, not after.
+    std::fs::create_dir_all(&args.out).map_err(|source| Error::Io {
+        path: args.out.clone(),
+        source,
+    })?;
+    let probe = args.out.join(".uail-write-test");
+    std::fs::write(&probe, b"").map_err(|source| Error::Io {
+        path: args.out.clone(),
+        source,
+    })?;
+    let _ = std::fs::remove_file(&probe);
+
+    let bar = ProgressBar::new_spinner();
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
+    bar.enable_steady_tick(Duration::from_millis(200));
+    let progress = |message: &str| bar.set_message(message.to_string());
+    let result = run(&config, &progress);
+    bar.finish_and_clear();
+    let outcome = result?;
+    write_outputs(&outcome, &args.out)?;
+    if args.json {
+        super::print_json(&outcome.results)?;
+    }
+    eprintln!("wrote {}", args.out.join("REPORT.md").display());
+    Ok(())
+}

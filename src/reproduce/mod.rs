@@ -1,0 +1,276 @@
+//! The paper's experiments end to end: Tables I–II, Fig. 3's ROC curves,
+//! Fig. 4-style map views, and a learning curve over several rounds.
+//!
+//! [`run`] executes the protocol of `docs/REPRODUCTION.md` and returns
+//! [`Results`]; [`write_outputs`] writes `results.json`, `REPORT.md` and the
+//! PNG figures. Everything derives from the configured seeds, and nothing
+//! time-dependent enters the results, so two runs with the same
+//! configuration write byte-identical `results.json`.
+
+mod figures;
+mod protocol;
+mod report;
+mod study;
+mod world;
+
+pub use protocol::{run, Progress, Run};
+pub use report::write_outputs;
+pub use study::{FrameSignals, Table1, Table1Row};
+pub use world::{CycleExpert, WeatherCycle};
+
+use serde::{Deserialize, Serialize};
+
+use crate::drive::ObservationMode;
+use crate::error::{check_positive, check_probability};
+use crate::policy::network::NetworkLearnerConfig;
+use crate::report::{MeanStd, Roc};
+use crate::{Error, Result};
+
+/// Sizes and settings of the protocol.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReproduceConfig {
+    /// One full repetition of Table II per seed (Table I, Fig. 3 and the
+    /// learning curve use the first seed).
+    pub seeds: Vec<u64>,
+    /// Feature vector or camera raster for the learner.
+    pub observation: ObservationMode,
+    /// Frames of expert demonstrations collected for the passive dataset
+    /// (before episodes with an infraction are dropped).
+    pub passive_frames: usize,
+    /// Share of the passive episodes that form the starter set.
+    pub starter_fraction: f64,
+    /// `M`: frames added to the starter set by every Table II method.
+    pub extra_frames: usize,
+    /// Evaluation episodes per model and town on the `intersections` suite.
+    pub eval_episodes: usize,
+    /// Frames per Table I scenario (the paper used 9,600).
+    pub table1_frames: usize,
+    /// Episodes the starter model drives in town2 for the ROC curves.
+    pub roc_episodes: usize,
+    /// UAIL's target share of expert control, from which η is set on
+    /// held-out passive data.
+    pub uail_target_rate: f64,
+    /// UAIL's window `T`.
+    pub uail_window: usize,
+    /// Rounds of the learning curve.
+    pub curve_rounds: usize,
+    /// New labels per learning-curve round.
+    pub curve_labels: usize,
+    /// How every model is trained (the same budget for all datasets).
+    pub training: NetworkLearnerConfig,
+}
+
+impl ReproduceConfig {
+    /// The reduced protocol of `uail reproduce --quick` (a few minutes on 2 cores).
+    pub fn quick() -> Self {
+        let training = NetworkLearnerConfig {
+            epochs: 6,
+            patience: Some(2),
+            ..NetworkLearnerConfig::default()
+        };
+        ReproduceConfig {
+            seeds: vec![0],
+            observation: ObservationMode::Features,
+            passive_frames: 12_000,
+            starter_fraction: 0.3,
+            extra_frames: 2_000,
+            eval_episodes: 24,
+            table1_frames: 1_200,
+            roc_episodes: 24,
+            uail_target_rate: 0.4,
+            uail_window: 5,
+            curve_rounds: 2,
+            curve_labels: 1_000,
+            training,
+        }
+    }
+
+    /// The full protocol of `uail reproduce` (three seeds).
+    pub fn full() -> Self {
+        let training = NetworkLearnerConfig {
+            epochs: 15,
+            patience: Some(3),
+            ..NetworkLearnerConfig::default()
+        };
+        ReproduceConfig {
+            seeds: vec![0, 1, 2],
+            observation: ObservationMode::Features,
+            passive_frames: 40_000,
+            starter_fraction: 0.3,
+            extra_frames: 8_000,
+            eval_episodes: 60,
+            table1_frames: 9_600,
+            roc_episodes: 60,
+            uail_target_rate: 0.4,
+            uail_window: 5,
+            curve_rounds: 4,
+            curve_labels: 3_000,
+            training,
+        }
+    }
+
+    /// Checks every field.
+    pub fn validate(&self) -> Result<()> {
+        if self.seeds.is_empty() {
+            return Err(Error::invalid("seeds", "[]", "needs at least one seed"));
+        }
+        check_positive("passive_frames", self.passive_frames)?;
+        check_probability("starter_fraction", self.starter_fraction)?;
+        if self.starter_fraction == 0.0 || self.starter_fraction == 1.0 {
+            return Err(Error::invalid(
+                "starter_fraction",
+                self.starter_fraction,
+                "must lie strictly between 0 and 1",
+            ));
+        }
+        check_positive("extra_frames", self.extra_frames)?;
+        check_positive("eval_episodes", self.eval_episodes)?;
+        check_positive("table1_frames", self.table1_frames)?;
+        check_positive("roc_episodes", self.roc_episodes)?;
+        check_probability("uail_target_rate", self.uail_target_rate)?;
+        check_positive("uail_window", self.uail_window)?;
+        check_positive("curve_rounds", self.curve_rounds)?;
+        check_positive("curve_labels", self.curve_labels)?;
+        self.training.validate()
+    }
+}
+
+/// A model's driving on the `intersections` suite of one town.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Driving {
+    /// Share of episodes that reached the goal.
+    pub success_rate: f64,
+    /// Km driven.
+    pub km: f64,
+    /// Infractions of all kinds.
+    pub infractions: usize,
+    /// Km per infraction (km driven when there were none).
+    pub km_per_infraction: f64,
+    /// Whether `km_per_infraction` is a lower bound (no infraction happened).
+    pub km_per_infraction_lower_bound: bool,
+}
+
+/// What a collection (Table II's bottom half) cost and how safe it was.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CollectionEffort {
+    /// Frames visited.
+    pub frames: usize,
+    /// Labels recorded.
+    pub labels: usize,
+    /// Share of frames the expert drove.
+    pub expert_share: f64,
+    /// Control switches.
+    pub switches: usize,
+    /// Infractions during collection.
+    pub infractions: usize,
+    /// Share of collection episodes with an infraction (the paper's "infraction rate").
+    pub infraction_rate: f64,
+    /// Infractions per km driven during collection.
+    pub infractions_per_km: f64,
+}
+
+/// One dataset of Table II under one seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetResult {
+    /// Row name, as in the paper.
+    pub name: String,
+    /// Labelled frames in the dataset.
+    pub frames: usize,
+    /// The collection's effort, for collected datasets.
+    pub collection: Option<CollectionEffort>,
+    /// Driving in town1.
+    pub town1: Driving,
+    /// Driving in town2.
+    pub town2: Driving,
+}
+
+/// One seed's repetition of Table II.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SeedResults {
+    /// The seed.
+    pub seed: u64,
+    /// Passive frames kept after dropping episodes with infractions.
+    pub passive_frames: usize,
+    /// Passive episodes dropped for an infraction.
+    pub passive_dropped_episodes: usize,
+    /// Starter-set frames.
+    pub starter_frames: usize,
+    /// UAIL's η, set from the target rate on held-out passive data.
+    pub uail_eta: f64,
+    /// Every dataset's row.
+    pub datasets: Vec<DatasetResult>,
+}
+
+/// A Table II row summarised over seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Table2Row {
+    /// Row name.
+    pub name: String,
+    /// Collection infraction rate (collected datasets only).
+    pub infraction_rate: Option<MeanStd>,
+    /// Expert share during collection (collected datasets only).
+    pub expert_share: Option<MeanStd>,
+    /// Success rate in town1.
+    pub success_town1: MeanStd,
+    /// Success rate in town2.
+    pub success_town2: MeanStd,
+    /// Km per infraction in town1.
+    pub km_per_infraction_town1: MeanStd,
+    /// Km per infraction in town2.
+    pub km_per_infraction_town2: MeanStd,
+}
+
+/// A ROC curve of one signal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RocResult {
+    /// The signal (`sd_steer`, `sd_throttle`, `total_u`).
+    pub signal: String,
+    /// The time-step buffer.
+    pub buffer: usize,
+    /// The command the frames were restricted to (`None`: all frames).
+    pub command: Option<String>,
+    /// The curve.
+    pub roc: Roc,
+}
+
+/// One point of a learning curve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    /// Aggregation round (0: the starter model).
+    pub round: usize,
+    /// Labels in the training set.
+    pub labels: usize,
+    /// Expert labels added by collection so far.
+    pub expert_labels: usize,
+    /// Success rate on town1's `intersections`.
+    pub success_town1: f64,
+}
+
+/// A learning curve of one algorithm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Curve {
+    /// The algorithm.
+    pub algorithm: String,
+    /// Its points, round by round.
+    pub points: Vec<CurvePoint>,
+}
+
+/// Everything a run measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Results {
+    /// The configuration that produced it.
+    pub config: ReproduceConfig,
+    /// Table II per seed.
+    pub seeds: Vec<SeedResults>,
+    /// Table II (paper's rows) over seeds.
+    pub table2: Vec<Table2Row>,
+    /// The other built-in algorithms under the same budget, over seeds.
+    pub table2_extra: Vec<Table2Row>,
+    /// Table I (first seed's starter model).
+    pub table1: Table1,
+    /// Fig. 3's ROC curves (first seed's starter model in town2).
+    pub roc: Vec<RocResult>,
+    /// Success against expert labels over several aggregation rounds (first seed).
+    pub curves: Vec<Curve>,
+}

@@ -1,0 +1,672 @@
+//! The protocol itself: data, selections, collections, training, evaluation.
+
+use std::sync::{Arc, Mutex};
+
+use rand::seq::SliceRandom;
+
+use super::study::{self, SAMPLES};
+use super::world::{CycleExpert, WeatherCycle};
+use super::{
+    CollectionEffort, Curve, CurvePoint, DatasetResult, Driving, ReproduceConfig, Results,
+    RocResult, SeedResults, Table2Row,
+};
+use crate::aggregation::{
+    AggregationPolicy, BehaviorCloning, Budget, Collector, Dagger, Dart, EnsembleDagger,
+    EnsembleDaggerConfig, HeadingNoise, HeldOut, HgDagger, HgDaggerConfig, LazyDagger,
+    LazyDaggerConfig, RoundContext, RoundStats, SafeDagger, SafeDaggerConfig, ThriftyDagger,
+    ThriftyDaggerConfig, Uail, UailConfig,
+};
+use crate::dataset::{Dataset, Episode};
+use crate::drive::benchmark::{run_suite_with, Suite, SuiteConfig};
+use crate::drive::{DriveConfig, ExpertConfig, Style, Town, Weather, WeatherSet};
+use crate::env::Observation;
+use crate::eval::{Agent, PolicyAgent};
+use crate::policy::network::{NetworkLearner, NetworkPolicy};
+use crate::policy::{Learner, Policy};
+use crate::report::{label_with_buffer, MeanStd, Roc};
+use crate::rng::{derive_seed, rng_from_seed};
+use crate::uncertainty::{
+    McDropout, PaperScore, SampleVariance, Samples, UncertaintyEstimator, UncertaintyScore,
+};
+use crate::{Error, Result};
+
+/// Receives a line of progress for each stage (the CLI shows it on a spinner).
+pub type Progress<'a> = &'a (dyn Fn(&str) + Sync);
+
+/// NPC cars in the training town (CARLA's benchmark used 20 in Town1).
+const NPCS_TOWN1: usize = 20;
+/// Frame cap of a collection, as a multiple of its label budget.
+const FRAME_CAP: usize = 6;
+
+/// The drivers behind the passive dataset (the paper's came from several people).
+const STYLES: [Style; 3] = [Style::Cautious, Style::Normal, Style::Sporty];
+
+/// What [`run`] returns: the results, plus the per-frame trajectories the
+/// map views are drawn from (not part of `results.json`).
+#[derive(Debug, Clone)]
+pub struct Run {
+    /// Everything measured.
+    pub results: Results,
+    /// The starter model's town2 episodes of the ROC study, frame by frame.
+    pub town2_episodes: Vec<Vec<study::FrameSignals>>,
+    /// The threshold on the windowed uncertainty that marks frames red in the
+    /// map views (the first seed's UAIL η).
+    pub map_eta: f64,
+}
+
+/// Runs the whole protocol.
+pub fn run(config: &ReproduceConfig, progress: Progress<'_>) -> Result<Run> {
+    config.validate()?;
+    let towns = (Town::named_or_file("town1")?, Town::named_or_file("town2")?);
+    let base = DriveConfig {
+        observation: config.observation,
+        ..DriveConfig::default()
+    };
+    let ctx = Context {
+        config,
+        towns: &towns,
+        base: &base,
+        progress,
+    };
+    let mut seeds = Vec::with_capacity(config.seeds.len());
+    let mut first: Option<FirstSeed> = None;
+    for &seed in &config.seeds {
+        let (results, state) = ctx.run_seed(seed)?;
+        seeds.push(results);
+        first.get_or_insert(state);
+    }
+    let first = first.ok_or(Error::EmptyDataset {
+        what: "reproduce: seeds",
+    })?;
+
+    progress("Table I: uncertainty by scenario and command");
+    let table1 = study::table1(
+        &first.initial,
+        (&towns.0, &towns.1),
+        &base,
+        config.table1_frames,
+        derive_seed(first.seed, 0x7AB1E),
+    )?;
+    progress("Fig. 3: the starter model drives town2 for the ROC curves");
+    let (roc, roc_episodes) = ctx.roc(&first)?;
+    progress("learning curves over aggregation rounds");
+    let curves = ctx.curves(&first)?;
+
+    let (table2, table2_extra) = summarise(&seeds);
+    let map_eta = seeds.first().map_or(f64::NAN, |s| s.uail_eta);
+    Ok(Run {
+        results: Results {
+            config: config.clone(),
+            seeds,
+            table2,
+            table2_extra,
+            table1,
+            roc,
+            curves,
+        },
+        town2_episodes: roc_episodes,
+        map_eta,
+    })
+}
+
+/// What the studies reuse from the first seed.
+struct FirstSeed {
+    seed: u64,
+    starter: Dataset,
+    held_out: Dataset,
+    initial: NetworkPolicy,
+}
+
+struct Context<'a> {
+    config: &'a ReproduceConfig,
+    towns: &'a (Arc<Town>, Arc<Town>),
+    base: &'a DriveConfig,
+    progress: Progress<'a>,
+}
+
+/// The gates of Table II's bottom half, then the extra table's.
+const PAPER_GATES: [&str; 3] = ["Stochastic mix", "Random noise", "UAIL"];
+const EXTRA_GATES: [&str; 5] = [
+    "SafeDAgger",
+    "HG-DAgger",
+    "EnsembleDAgger",
+    "LazyDAgger",
+    "ThriftyDAgger",
+];
+const TOP_ROWS: [&str; 4] = ["Passive (full)", "Baseline", "Starter set", "Active filter"];
+
+impl Context<'_> {
+    fn say(&self, seed: u64, what: &str) {
+        (self.progress)(&format!("seed {seed}: {what}"));
+    }
+
+    fn town1_world(&self, npcs: usize) -> Result<WeatherCycle> {
+        WeatherCycle::new(&self.towns.0, self.base, npcs, &Weather::TRAIN)
+    }
+
+    fn train(&self, dataset: &Dataset, seed: u64) -> Result<NetworkPolicy> {
+        NetworkLearner::new(self.config.training.clone())?.fit(dataset, derive_seed(seed, 0x7EA1))
+    }
+
+    fn run_seed(&self, seed: u64) -> Result<(SeedResults, FirstSeed)> {
+        let config = self.config;
+        self.say(seed, "passive demonstrations from three driving styles");
+        let (passive, dropped) = self.passive(seed)?;
+        let (starter, pool) =
+            split_starter(&passive, config.starter_fraction, derive_seed(seed, 1))?;
+        // UAIL's η and the gates' calibration use passive data the model never saw.
+        let held_out = truncate_frames(&pool, config.extra_frames.max(1_000));
+        self.say(
+            seed,
+            &format!("training the starter model on {} frames", starter.len()),
+        );
+        let initial = self.train(&starter, seed)?;
+
+        let mut named: Vec<(String, Dataset, Option<CollectionEffort>)> = Vec::new();
+        let mut shuffled = pool.episodes().to_vec();
+        shuffled.shuffle(&mut rng_from_seed(derive_seed(seed, 2)));
+        let baseline = with_frames(&starter, &shuffled, config.extra_frames)?;
+        self.say(seed, "ranking passive episodes by accumulated uncertainty");
+        let ranked = rank_by_uncertainty(&initial, &pool, derive_seed(seed, 3))?;
+        let active = with_frames(&starter, &ranked, config.extra_frames)?;
+        named.push((TOP_ROWS[0].into(), passive.clone(), None));
+        named.push((TOP_ROWS[1].into(), baseline, None));
+        named.push((TOP_ROWS[2].into(), starter.clone(), None));
+        named.push((TOP_ROWS[3].into(), active, None));
+
+        let mut uail_eta = f64::NAN;
+        for name in PAPER_GATES.iter().chain(&EXTRA_GATES) {
+            self.say(
+                seed,
+                &format!("collecting {} new labels with {name}", config.extra_frames),
+            );
+            let collect_seed = derive_seed(seed, 4);
+            let (collected, stats) = if *name == "UAIL" {
+                let mut uail = make_uail(config, &held_out)?;
+                let result = self.collect(
+                    &mut uail,
+                    &initial,
+                    &starter,
+                    config.extra_frames,
+                    0,
+                    collect_seed,
+                )?;
+                uail_eta = uail.eta();
+                result
+            } else {
+                let mut gate = make_gate(name, config, &held_out)?;
+                self.collect(
+                    &mut *gate,
+                    &initial,
+                    &starter,
+                    config.extra_frames,
+                    0,
+                    collect_seed,
+                )?
+            };
+            let mut dataset = starter.clone();
+            append_renumbered(&mut dataset, collected.episodes().iter().cloned())?;
+            named.push((name.to_string(), dataset, Some(effort(&stats))));
+        }
+
+        let mut datasets = Vec::with_capacity(named.len());
+        for (name, dataset, collection) in named {
+            self.say(
+                seed,
+                &format!(
+                    "training and evaluating `{name}` ({} frames)",
+                    dataset.len()
+                ),
+            );
+            let model = self.train(&dataset, seed)?;
+            let town1 = self.evaluate(&model, &self.towns.0, derive_seed(seed, 5))?;
+            let town2 = self.evaluate(&model, &self.towns.1, derive_seed(seed, 6))?;
+            datasets.push(DatasetResult {
+                name,
+                frames: dataset.len(),
+                collection,
+                town1,
+                town2,
+            });
+        }
+        let results = SeedResults {
+            seed,
+            passive_frames: passive.len(),
+            passive_dropped_episodes: dropped,
+            starter_frames: starter.len(),
+            uail_eta,
+            datasets,
+        };
+        Ok((
+            results,
+            FirstSeed {
+                seed,
+                starter,
+                held_out,
+                initial,
+            },
+        ))
+    }
+
+    /// Expert demonstrations in town1 under the seen weathers with traffic,
+    /// a third from each driving style; episodes with an infraction dropped.
+    fn passive(&self, seed: u64) -> Result<(Dataset, usize)> {
+        let per_style = self.config.passive_frames.div_ceil(STYLES.len());
+        let mut passive = Dataset::new();
+        let mut dropped = 0;
+        for (i, style) in STYLES.into_iter().enumerate() {
+            let mut env = self.town1_world(NPCS_TOWN1)?;
+            let mut expert = CycleExpert::new(ExpertConfig {
+                style,
+                ..ExpertConfig::default()
+            })?;
+            let mut idle = Idle;
+            let mut part = Dataset::new();
+            Collector::new(&mut env, &mut expert).collect(
+                &mut idle,
+                None,
+                &mut BehaviorCloning,
+                &Budget::frames(per_style),
+                0,
+                derive_seed(seed, 100 + i as u64),
+                &mut part,
+            )?;
+            let (clean, dirty): (Vec<_>, Vec<_>) = part
+                .episodes()
+                .iter()
+                .cloned()
+                .partition(|e| e.infractions == 0);
+            dropped += dirty.len();
+            append_renumbered(&mut passive, clean)?;
+        }
+        if passive.is_empty() {
+            return Err(Error::EmptyDataset {
+                what: "reproduce: passive dataset (every episode had an infraction)",
+            });
+        }
+        Ok((passive, dropped))
+    }
+
+    /// One round of collection in town1 with `gate`, starting from `policy`
+    /// trained on `dataset`.
+    fn collect(
+        &self,
+        gate: &mut dyn AggregationPolicy,
+        policy: &NetworkPolicy,
+        dataset: &Dataset,
+        labels: usize,
+        round: usize,
+        seed: u64,
+    ) -> Result<(Dataset, RoundStats)> {
+        let mut env = self.town1_world(NPCS_TOWN1)?;
+        let mut expert = CycleExpert::new(ExpertConfig::default())?;
+        let mut model = policy.clone();
+        let mut estimator = McDropout::new(policy.clone(), SAMPLES)?;
+        // UAIL reads the paper's score; the ensemble-style gates a variance.
+        let paper = PaperScore::default();
+        let score: &dyn UncertaintyScore = if gate.name() == "uail" {
+            &paper
+        } else {
+            &SampleVariance
+        };
+        gate.prepare_round(RoundContext {
+            round,
+            dataset,
+            policy: &mut model,
+            estimator: Some(&mut estimator),
+            score: Some(score),
+            seed: derive_seed(seed, 9),
+        })?;
+        let mut collected = Dataset::new();
+        let budget = Budget::labels(labels, labels * FRAME_CAP);
+        let uncertainty = gate
+            .uses_uncertainty()
+            .then_some((&mut estimator as &mut dyn UncertaintyEstimator, score));
+        let stats = Collector::new(&mut env, &mut expert).collect(
+            &mut model,
+            uncertainty,
+            gate,
+            &budget,
+            round,
+            seed,
+            &mut collected,
+        )?;
+        Ok((collected, stats))
+    }
+
+    fn evaluate(&self, model: &NetworkPolicy, town: &Arc<Town>, seed: u64) -> Result<Driving> {
+        let shared = Mutex::new(model.clone());
+        let report = run_suite_with(
+            &SuiteConfig {
+                town: town.name.clone(),
+                suite: Suite::Intersections,
+                episodes: self.config.eval_episodes,
+                weathers: WeatherSet::All,
+                npcs: None,
+                observation: self.config.observation,
+                seed,
+                parallel: true,
+                ..SuiteConfig::default()
+            },
+            "model",
+            || -> Box<dyn Agent<crate::drive::DriveEnv> + Send> {
+                let policy = match shared.lock() {
+                    Ok(guard) => guard.clone(),
+                    Err(poisoned) => poisoned.into_inner().clone(),
+                };
+                Box::new(PolicyAgent(policy))
+            },
+        )?;
+        let s = &report.report.summary;
+        Ok(Driving {
+            success_rate: s.success_rate,
+            km: s.distance_km,
+            infractions: s.total_infractions,
+            km_per_infraction: s.km_per_infraction.km,
+            km_per_infraction_lower_bound: s.km_per_infraction.lower_bound,
+        })
+    }
+
+    fn roc(&self, first: &FirstSeed) -> Result<(Vec<RocResult>, Vec<Vec<study::FrameSignals>>)> {
+        let episodes = study::drive_with_signals(
+            &first.initial,
+            &self.towns.1,
+            self.base,
+            15,
+            self.config.roc_episodes,
+            derive_seed(first.seed, 0xF163),
+        )?;
+        let mut out = Vec::new();
+        type Signal = fn(&study::FrameSignals) -> f64;
+        let signals: [(&str, Signal); 3] = [
+            ("sd_steer", |f| f.sd_steer),
+            ("sd_throttle", |f| f.sd_throttle),
+            ("total_u", |f| f.total_u),
+        ];
+        for buffer in [3, 5, 10] {
+            let labels = buffered_labels(&episodes, buffer);
+            for (name, signal) in signals {
+                let scores: Vec<f64> = episodes.iter().flatten().map(signal).collect();
+                if let Ok(roc) = Roc::new(&scores, &labels) {
+                    out.push(RocResult {
+                        signal: name.into(),
+                        buffer,
+                        command: None,
+                        roc,
+                    });
+                }
+            }
+        }
+        let labels = buffered_labels(&episodes, 5);
+        for (code, command) in study::COMMANDS.iter().enumerate() {
+            let (scores, keep): (Vec<f64>, Vec<bool>) = episodes
+                .iter()
+                .flatten()
+                .zip(&labels)
+                .filter(|(f, _)| usize::from(f.command) == code)
+                .map(|(f, &l)| (f.total_u, l))
+                .unzip();
+            if let Ok(roc) = Roc::new(&scores, &keep) {
+                out.push(RocResult {
+                    signal: "total_u".into(),
+                    buffer: 5,
+                    command: Some(command.to_string()),
+                    roc,
+                });
+            }
+        }
+        Ok((out, episodes))
+    }
+
+    fn curves(&self, first: &FirstSeed) -> Result<Vec<Curve>> {
+        let config = self.config;
+        let base_success = self
+            .evaluate(&first.initial, &self.towns.0, derive_seed(first.seed, 0xC0))?
+            .success_rate;
+        let mut curves = Vec::new();
+        for name in PAPER_GATES {
+            let mut dataset = first.starter.clone();
+            let mut model = first.initial.clone();
+            let mut expert_labels = 0;
+            let mut points = vec![CurvePoint {
+                round: 0,
+                labels: dataset.len(),
+                expert_labels: 0,
+                success_town1: base_success,
+            }];
+            for round in 1..=config.curve_rounds {
+                (self.progress)(&format!("learning curve: {name}, round {round}"));
+                let mut gate = make_gate(name, config, &first.held_out)?;
+                let seed = derive_seed(first.seed, 0xC1 + round as u64);
+                let (collected, stats) = self.collect(
+                    &mut *gate,
+                    &model,
+                    &dataset,
+                    config.curve_labels,
+                    round,
+                    seed,
+                )?;
+                expert_labels += stats.labels;
+                append_renumbered(&mut dataset, collected.episodes().iter().cloned())?;
+                model = self.train(&dataset, seed)?;
+                let success = self
+                    .evaluate(&model, &self.towns.0, derive_seed(first.seed, 0xC0))?
+                    .success_rate;
+                points.push(CurvePoint {
+                    round,
+                    labels: dataset.len(),
+                    expert_labels,
+                    success_town1: success,
+                });
+            }
+            curves.push(Curve {
+                algorithm: name.to_string(),
+                points,
+            });
+        }
+        Ok(curves)
+    }
+}
+
+fn make_gate(
+    name: &str,
+    config: &ReproduceConfig,
+    held_out: &Dataset,
+) -> Result<Box<dyn AggregationPolicy>> {
+    let held = || HeldOut::Given(held_out.clone());
+    Ok(match name {
+        "Stochastic mix" => Box::new(Dagger::stochastic_mixing(0.4)?),
+        "Random noise" => Box::new(Dart::heading(HeadingNoise::default())?),
+        "UAIL" => Box::new(make_uail(config, held_out)?),
+        "SafeDAgger" => {
+            Box::new(SafeDagger::new(SafeDaggerConfig::default())?.with_held_out(held()))
+        }
+        "HG-DAgger" => Box::new(HgDagger::new(HgDaggerConfig::default())?),
+        "EnsembleDAgger" => Box::new(EnsembleDagger::new(EnsembleDaggerConfig::default())?),
+        "LazyDAgger" => {
+            Box::new(LazyDagger::new(LazyDaggerConfig::default())?.with_held_out(held()))
+        }
+        "ThriftyDAgger" => {
+            Box::new(ThriftyDagger::new(ThriftyDaggerConfig::default())?.with_held_out(held()))
+        }
+        other => return Err(Error::invalid("algorithm", other, "unknown algorithm")),
+    })
+}
+
+/// UAIL with η set in `prepare_round` from the target expert-control rate
+/// on held-out passive data.
+fn make_uail(config: &ReproduceConfig, held_out: &Dataset) -> Result<Uail> {
+    Uail::new(UailConfig {
+        eta: 0.0,
+        window: config.uail_window,
+    })?
+    .with_target_rate(config.uail_target_rate, HeldOut::Given(held_out.clone()))
+}
+
+/// A stand-in agent for pure demonstrations: never executed.
+struct Idle;
+
+impl Policy for Idle {
+    fn act(&mut self, _: &Observation) -> Result<Vec<f32>> {
+        Ok(vec![0.0, 0.0])
+    }
+}
+
+fn effort(stats: &RoundStats) -> CollectionEffort {
+    CollectionEffort {
+        frames: stats.frames,
+        labels: stats.labels,
+        expert_share: stats.expert_share(),
+        switches: stats.switches,
+        infractions: stats.infractions,
+        infraction_rate: stats.infraction_episode_rate(),
+        infractions_per_km: stats.infractions_per_km().unwrap_or(0.0),
+    }
+}
+
+/// Appends episodes with fresh ids (datasets collected apart reuse ids).
+fn append_renumbered(
+    dataset: &mut Dataset,
+    episodes: impl IntoIterator<Item = Episode>,
+) -> Result<()> {
+    for mut episode in episodes {
+        let id = crate::dataset::EpisodeSink::next_episode_id(dataset);
+        episode.id = id;
+        for frame in &mut episode.frames {
+            frame.episode = id;
+        }
+        dataset.push_episode(episode)?;
+    }
+    Ok(())
+}
+
+/// Whole episodes, shuffled by `seed`, until `fraction` of the frames: the
+/// starter set; the rest is the pool the selections draw from.
+fn split_starter(passive: &Dataset, fraction: f64, seed: u64) -> Result<(Dataset, Dataset)> {
+    let mut episodes = passive.episodes().to_vec();
+    episodes.shuffle(&mut rng_from_seed(seed));
+    let target = (passive.len() as f64 * fraction).ceil() as usize;
+    let (mut starter, mut pool) = (Dataset::new(), Dataset::new());
+    for episode in episodes {
+        if starter.len() < target {
+            starter.push_episode(episode)?;
+        } else {
+            pool.push_episode(episode)?;
+        }
+    }
+    if pool.is_empty() {
+        return Err(Error::invalid(
+            "starter_fraction",
+            fraction,
+            "leaves no passive episode to select from; lower it or collect more passive frames",
+        ));
+    }
+    Ok((starter, pool))
+}
+
+/// The first `frames` frames of `dataset`, episode by episode.
+fn truncate_frames(dataset: &Dataset, frames: usize) -> Dataset {
+    let mut out = Dataset::new();
+    let mut left = frames;
+    for episode in dataset.episodes() {
+        if left == 0 {
+            break;
+        }
+        let mut episode = episode.clone();
+        episode.frames.truncate(left);
+        left -= episode.frames.len();
+        // Frames come from a validated dataset, so this cannot fail.
+        let _ = out.push_episode(episode);
+    }
+    out
+}
+
+/// `starter` plus whole `episodes` in order until exactly `extra` more frames
+/// (the last episode is cut).
+fn with_frames(starter: &Dataset, episodes: &[Episode], extra: usize) -> Result<Dataset> {
+    let mut out = starter.clone();
+    let pool = Dataset::from_episodes(episodes.iter().cloned())?;
+    append_renumbered(
+        &mut out,
+        truncate_frames(&pool, extra).episodes().iter().cloned(),
+    )?;
+    Ok(out)
+}
+
+/// Pool episodes by accumulated uncertainty of the model, highest first (the
+/// paper's active filter over data files).
+fn rank_by_uncertainty(model: &NetworkPolicy, pool: &Dataset, seed: u64) -> Result<Vec<Episode>> {
+    let mut model = model.clone();
+    let score = PaperScore::default();
+    let mut scored = Vec::with_capacity(pool.episodes().len());
+    for (k, episode) in pool.episodes().iter().enumerate() {
+        let mut rng = rng_from_seed(derive_seed(seed, k as u64));
+        let mut previous: Option<Samples> = None;
+        let mut total = 0.0;
+        for frame in &episode.frames {
+            let samples = model.sample(&frame.observation, SAMPLES, &mut rng)?;
+            total += score.score(&samples, previous.as_ref())?;
+            previous = Some(samples);
+        }
+        scored.push((total, episode.clone()));
+    }
+    // Stable sort: ties keep the pool's order, so the ranking is reproducible.
+    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+    Ok(scored.into_iter().map(|(_, e)| e).collect())
+}
+
+fn buffered_labels(episodes: &[Vec<study::FrameSignals>], buffer: usize) -> Vec<bool> {
+    episodes
+        .iter()
+        .flat_map(|frames| {
+            let steps: Vec<usize> = frames
+                .iter()
+                .enumerate()
+                .filter(|(_, f)| f.infraction)
+                .map(|(i, _)| i)
+                .collect();
+            label_with_buffer(&steps, frames.len(), buffer)
+        })
+        .collect()
+}
+
+fn summarise(seeds: &[SeedResults]) -> (Vec<Table2Row>, Vec<Table2Row>) {
+    let row = |name: &str| -> Option<Table2Row> {
+        let rows: Vec<&DatasetResult> = seeds
+            .iter()
+            .filter_map(|s| s.datasets.iter().find(|d| d.name == name))
+            .collect();
+        let stat = |f: &dyn Fn(&DatasetResult) -> f64| {
+            MeanStd::of(&rows.iter().map(|d| f(d)).collect::<Vec<_>>())
+        };
+        let collected = rows.iter().all(|d| d.collection.is_some());
+        let effort = |f: &dyn Fn(&CollectionEffort) -> f64| {
+            if collected {
+                MeanStd::of(
+                    &rows
+                        .iter()
+                        .filter_map(|d| d.collection.as_ref().map(f))
+                        .collect::<Vec<_>>(),
+                )
+            } else {
+                None
+            }
+        };
+        Some(Table2Row {
+            name: name.to_string(),
+            infraction_rate: effort(&|c| c.infraction_rate),
+            expert_share: effort(&|c| c.expert_share),
+            success_town1: stat(&|d| d.town1.success_rate)?,
+            success_town2: stat(&|d| d.town2.success_rate)?,
+            km_per_infraction_town1: stat(&|d| d.town1.km_per_infraction)?,
+            km_per_infraction_town2: stat(&|d| d.town2.km_per_infraction)?,
+        })
+    };
+    let paper = TOP_ROWS
+        .iter()
+        .chain(&PAPER_GATES)
+        .filter_map(|n| row(n))
+        .collect();
+    let extra = EXTRA_GATES.iter().filter_map(|n| row(n)).collect();
+    (paper, extra)
+}
