@@ -42,7 +42,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             Dagger::stochastic_mixing(0.8).unwrap(),
         )
     };
-    let report = testing::check_gate(make, &testing::ConformanceConfig::default())?;
+    let report = testing::check_gate(
+        &testing::PointLaneBed::default(),
+        make,
+        &testing::ConformanceConfig::default(),
+    )?;
     println!("conformance passed on {} frames", report.frames);
     let mut a = Aggregator::new(
         PointLane::new(PointLaneConfig::default())?,

@@ -10,10 +10,10 @@ use uail::aggregation::{
     UailConfig,
 };
 use uail::rng::UailRng;
-use uail::testing::strategies::{conformance_configs, uail_configs};
+use uail::testing::strategies::{conformance_configs, point_lane_beds, uail_configs};
 use uail::testing::{
     check_always_hands_over, check_equivalent, check_gate, check_never_hands_over,
-    ConformanceConfig, ConformanceError,
+    ConformanceConfig, ConformanceError, PointLaneBed,
 };
 
 /// Builds a fresh gate for each run.
@@ -97,8 +97,9 @@ pub fn builtin_gates() -> Vec<(&'static str, GateFactory)> {
 
 #[test]
 fn every_builtin_gate_passes_on_the_default_bed() {
+    let bed = PointLaneBed::default();
     for (name, make) in builtin_gates() {
-        let report = check_gate(&*make, &ConformanceConfig::default())
+        let report = check_gate(&bed, &*make, &ConformanceConfig::default())
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert!(report.frames > 0, "{name}");
     }
@@ -108,18 +109,18 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
 
     #[test]
-    fn every_builtin_gate_passes_on_random_beds(config in conformance_configs()) {
+    fn every_builtin_gate_passes_on_random_beds(bed in point_lane_beds(), config in conformance_configs()) {
         for (name, make) in builtin_gates() {
-            if let Err(e) = check_gate(&*make, &config) {
-                prop_assert!(false, "{name} on {config:?}: {e}");
+            if let Err(e) = check_gate(&bed, &*make, &config) {
+                prop_assert!(false, "{name} on {bed:?}, {config:?}: {e}");
             }
         }
     }
 
     #[test]
-    fn uail_passes_at_any_threshold(uail in uail_configs(), config in conformance_configs()) {
+    fn uail_passes_at_any_threshold(uail in uail_configs(), bed in point_lane_beds(), config in conformance_configs()) {
         let make = || Uail::new(uail.clone()).unwrap();
-        if let Err(e) = check_gate(make, &config) {
+        if let Err(e) = check_gate(&bed, make, &config) {
             prop_assert!(false, "{uail:?}: {e}");
         }
     }
@@ -128,7 +129,9 @@ proptest! {
 #[test]
 fn extremes_degenerate_to_the_right_algorithm() {
     let config = ConformanceConfig::default();
+    let bed = PointLaneBed::default();
     let never = check_never_hands_over(
+        &bed,
         || {
             Uail::new(UailConfig {
                 eta: f64::INFINITY,
@@ -141,6 +144,7 @@ fn extremes_degenerate_to_the_right_algorithm() {
     .unwrap();
     assert!(never.total().agent_frames > 0);
     check_always_hands_over(
+        &bed,
         || {
             Uail::new(UailConfig {
                 eta: 0.0,
@@ -152,16 +156,19 @@ fn extremes_degenerate_to_the_right_algorithm() {
     )
     .unwrap();
     check_never_hands_over(
+        &bed,
         || Dagger::new(BetaSchedule::Constant(0.0)).unwrap(),
         &config,
     )
     .unwrap();
     check_always_hands_over(
+        &bed,
         || Dagger::new(BetaSchedule::Constant(1.0)).unwrap(),
         &config,
     )
     .unwrap();
     check_equivalent(
+        &bed,
         || Dagger::new(BetaSchedule::Constant(1.0)).unwrap(),
         || BehaviorCloning,
         &config,
@@ -169,19 +176,24 @@ fn extremes_degenerate_to_the_right_algorithm() {
     .unwrap();
     // And the suite can tell gates apart: mixing is not behaviour cloning.
     assert!(check_equivalent(
+        &bed,
         || Dagger::stochastic_mixing(0.4).unwrap(),
         || BehaviorCloning,
         &config
     )
     .is_err());
-    assert!(check_always_hands_over(|| Dagger::stochastic_mixing(0.4).unwrap(), &config).is_err());
+    assert!(
+        check_always_hands_over(&bed, || Dagger::stochastic_mixing(0.4).unwrap(), &config).is_err()
+    );
 }
 
 #[test]
 fn dagger_mixing_is_per_frame_not_per_episode() {
+    let bed = PointLaneBed::default();
     // Pinned granularity: one Bernoulli draw per frame (imitation's per-env,
     // per-step semantics), so an episode mixes both controllers.
     let rec = uail::testing::record(
+        &bed,
         &mut || Dagger::stochastic_mixing(0.4).unwrap(),
         &ConformanceConfig::default(),
     )
@@ -243,13 +255,14 @@ impl AggregationPolicy for Honest {
 #[test]
 fn broken_gates_are_caught() {
     let config = ConformanceConfig::default();
-    match check_gate(|| Leaky, &config) {
+    let bed = PointLaneBed::default();
+    match check_gate(&bed, || Leaky, &config) {
         Err(ConformanceError::Violation { rule, .. }) => {
             assert!(rule.contains("same seed"), "{rule}")
         }
         other => panic!("leaky gate passed: {other:?}"),
     }
-    check_gate(|| Honest, &config).unwrap();
+    check_gate(&bed, || Honest, &config).unwrap();
     // A perturbation of the wrong length is refused by the loop, and reported.
     struct WrongLength;
     impl AggregationPolicy for WrongLength {
@@ -261,7 +274,7 @@ fn broken_gates_are_caught() {
         }
     }
     assert!(matches!(
-        check_gate(|| WrongLength, &config),
+        check_gate(&bed, || WrongLength, &config),
         Err(ConformanceError::Run { .. })
     ));
 }
@@ -270,21 +283,34 @@ fn broken_gates_are_caught() {
 fn the_label_budget_check_bites() {
     // A recording edited after the fact must fail the checks it breaks.
     let config = ConformanceConfig::default();
-    let mut rec =
-        uail::testing::record(&mut || Dagger::stochastic_mixing(0.4).unwrap(), &config).unwrap();
+    let bed = PointLaneBed::default();
+    let mut rec = uail::testing::record(
+        &bed,
+        &mut || Dagger::stochastic_mixing(0.4).unwrap(),
+        &config,
+    )
+    .unwrap();
     uail::testing::check_recording(&rec, &config).unwrap();
     rec.rounds[0].labels += 1;
     let err = uail::testing::check_recording(&rec, &config).unwrap_err();
     assert!(err.to_string().contains("label budget"), "{err}");
 
-    let mut rec =
-        uail::testing::record(&mut || Dagger::stochastic_mixing(0.4).unwrap(), &config).unwrap();
+    let mut rec = uail::testing::record(
+        &bed,
+        &mut || Dagger::stochastic_mixing(0.4).unwrap(),
+        &config,
+    )
+    .unwrap();
     rec.episodes[0].executed[3][0] += 0.5;
     let err = uail::testing::check_recording(&rec, &config).unwrap_err();
     assert!(err.to_string().contains("executed action"), "{err}");
 
-    let mut rec =
-        uail::testing::record(&mut || Dagger::stochastic_mixing(0.4).unwrap(), &config).unwrap();
+    let mut rec = uail::testing::record(
+        &bed,
+        &mut || Dagger::stochastic_mixing(0.4).unwrap(),
+        &config,
+    )
+    .unwrap();
     rec.episodes[0].expert_calls[2][0] += 0.5;
     assert!(uail::testing::check_recording(&rec, &config).is_err());
 }

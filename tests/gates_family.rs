@@ -8,7 +8,7 @@ use uail::aggregation::{
 };
 use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::policy::LinearLearner;
-use uail::testing::{record, ConformanceConfig, Recording};
+use uail::testing::{record, ConformanceConfig, PointLaneBed, Recording};
 use uail::uncertainty::{Bootstrap, SampleVariance};
 
 fn bed() -> ConformanceConfig {
@@ -33,7 +33,12 @@ fn hg_dagger_takes_over_on_the_margin_and_labels_only_its_frames() {
         handback_margin: 0.02,
         handback_frames: 3,
     };
-    let rec = record(&mut || HgDagger::new(config.clone()).unwrap(), &bed()).unwrap();
+    let rec = record(
+        &PointLaneBed::default(),
+        &mut || HgDagger::new(config.clone()).unwrap(),
+        &bed(),
+    )
+    .unwrap();
     let (agent, expert) = controllers(&rec);
     assert!(agent > 0 && expert > 0, "agent {agent}, expert {expert}");
     for e in &rec.episodes {
@@ -65,7 +70,12 @@ fn ensemble_dagger_lets_the_novice_act_only_when_both_tests_pass() {
             chi: 1e-4,
             label_all,
         };
-        let rec = record(&mut || EnsembleDagger::new(config.clone()).unwrap(), &bed()).unwrap();
+        let rec = record(
+            &PointLaneBed::default(),
+            &mut || EnsembleDagger::new(config.clone()).unwrap(),
+            &bed(),
+        )
+        .unwrap();
         let (agent, expert) = controllers(&rec);
         assert!(agent > 0 && expert > 0, "agent {agent}, expert {expert}");
         for f in rec.frames() {
@@ -87,7 +97,12 @@ fn lazy_dagger_switches_back_only_below_the_strict_bound() {
         ..Default::default()
     };
     let back = config.tau_sup * config.tau_auto * 4.0;
-    let rec = record(&mut || LazyDagger::new(config.clone()).unwrap(), &bed()).unwrap();
+    let rec = record(
+        &PointLaneBed::default(),
+        &mut || LazyDagger::new(config.clone()).unwrap(),
+        &bed(),
+    )
+    .unwrap();
     let (agent, expert) = controllers(&rec);
     assert!(agent > 0 && expert > 0, "agent {agent}, expert {expert}");
     for e in &rec.episodes {

@@ -6,21 +6,17 @@ use std::rc::Rc;
 use serde::{Deserialize, Serialize};
 
 use super::recording::{EpisodeRecord, RecordingEnv, RecordingExpert, RecordingGate};
+use super::{BedParts, TestBed};
 use crate::aggregation::{
     AggregationConfig, AggregationPolicy, Aggregator, BehaviorCloning, Budget, Controller,
     RoundStats,
 };
 use crate::dataset::Dataset;
-use crate::env::{PointLane, PointLaneConfig, PointLaneExpert};
 use crate::error::check_positive;
-use crate::policy::LinearLearner;
-use crate::uncertainty::{Bootstrap, SampleVariance};
 use crate::{Error, Result};
 
-/// The test bed of the suite: [`PointLane`] with its expert, a
-/// [`LinearLearner`], and — for gates that
-/// [use uncertainty](AggregationPolicy::uses_uncertainty) — a [`Bootstrap`]
-/// ensemble of linear learners scored by [`SampleVariance`].
+/// How long a checked run is: rounds, budgets, seed. The task it runs on is
+/// the [`TestBed`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ConformanceConfig {
@@ -36,10 +32,6 @@ pub struct ConformanceConfig {
     pub demonstrations: usize,
     /// Per-episode step limit during collection.
     pub max_episode_steps: Option<usize>,
-    /// Members of the bootstrap ensemble.
-    pub ensemble_members: usize,
-    /// The environment.
-    pub env: PointLaneConfig,
 }
 
 impl Default for ConformanceConfig {
@@ -51,8 +43,6 @@ impl Default for ConformanceConfig {
             frames: 400,
             demonstrations: 300,
             max_episode_steps: Some(60),
-            ensemble_members: 3,
-            env: PointLaneConfig::default(),
         }
     }
 }
@@ -63,22 +53,11 @@ impl ConformanceConfig {
         check_positive("rounds", self.rounds)?;
         check_positive("labels", self.labels)?;
         check_positive("frames", self.frames)?;
-        // The linear learner needs more frames than PointLane's 3 features.
-        if self.demonstrations < 4 {
-            return Err(Error::invalid(
-                "demonstrations",
-                self.demonstrations,
-                "must be >= 4",
-            ));
+        check_positive("demonstrations", self.demonstrations)?;
+        if let Some(steps) = self.max_episode_steps {
+            check_positive("max_episode_steps", steps)?;
         }
-        if self.ensemble_members < 2 {
-            return Err(Error::invalid(
-                "ensemble_members",
-                self.ensemble_members,
-                "must be >= 2",
-            ));
-        }
-        self.env.validate()
+        Ok(())
     }
 
     fn budget(&self) -> Budget {
@@ -160,13 +139,16 @@ pub struct ConformanceReport {
     pub total: RoundStats,
 }
 
-/// Runs a fresh gate from `make` through [`Aggregator::run`] on the test bed
-/// and records every frame.
-pub fn record<G, F>(
+/// Runs a fresh gate from `make` through [`Aggregator::run`] on fresh parts
+/// of `bed` (after expert demonstrations `D_0` from another fresh set) and
+/// records every frame.
+pub fn record<T, G, F>(
+    bed: &T,
     make: &mut F,
     config: &ConformanceConfig,
 ) -> std::result::Result<Recording, ConformanceError>
 where
+    T: TestBed,
     G: AggregationPolicy,
     F: FnMut() -> G,
 {
@@ -179,21 +161,29 @@ where
     config.validate().map_err(run_error)?;
     let inner = || -> Result<Recording> {
         let log = Rc::new(RefCell::new(Vec::new()));
+        let demo_parts = bed.build()?;
         let mut demonstrator = Aggregator::new(
-            PointLane::new(config.env.clone())?,
-            PointLaneExpert::default(),
-            LinearLearner::default(),
+            demo_parts.env,
+            demo_parts.expert,
+            demo_parts.learner,
             BehaviorCloning,
         );
         let mut dataset = demonstrator
             .demonstrations(Budget::frames(config.demonstrations), config.seed ^ 0xD0)?;
         let demonstrations = dataset.len();
+        let BedParts {
+            env,
+            expert,
+            learner,
+            estimator,
+            score,
+        } = bed.build()?;
         let env = RecordingEnv {
-            inner: PointLane::new(config.env.clone())?,
+            inner: env,
             log: log.clone(),
         };
         let expert = RecordingExpert {
-            inner: PointLaneExpert::default(),
+            inner: expert,
             log: log.clone(),
         };
         let gate = RecordingGate {
@@ -207,13 +197,10 @@ where
             train_final: false,
             seed: config.seed,
         };
-        let aggregator = Aggregator::new(env, expert, LinearLearner::default(), gate);
+        let aggregator = Aggregator::new(env, expert, learner, gate);
         let outcome = if uses {
             aggregator
-                .with_uncertainty(
-                    Bootstrap::new(LinearLearner::default(), config.ensemble_members)?,
-                    SampleVariance,
-                )
+                .with_uncertainty(estimator, score)
                 .run(&mut dataset, &run)?
         } else {
             let mut aggregator = aggregator;
@@ -244,17 +231,19 @@ where
 /// 5. the round statistics (frames, labels, expert and agent frames,
 ///    perturbed frames, switches) match the recorded frames;
 /// 6. the same seed gives an identical recording (rollouts, decisions, data).
-pub fn check_gate<G, F>(
+pub fn check_gate<T, G, F>(
+    bed: &T,
     mut make: F,
     config: &ConformanceConfig,
 ) -> std::result::Result<ConformanceReport, ConformanceError>
 where
+    T: TestBed,
     G: AggregationPolicy,
     F: FnMut() -> G,
 {
-    let first = record(&mut make, config)?;
+    let first = record(bed, &mut make, config)?;
     check_recording(&first, config)?;
-    let second = record(&mut make, config)?;
+    let second = record(bed, &mut make, config)?;
     if let Some((at, detail)) = first_difference(&first, &second) {
         return Err(violation(
             &first.gate,
@@ -445,15 +434,17 @@ pub fn check_recording(
 
 /// Checks that gates from `make` never hand control to the expert and never
 /// perturb (UAIL with η = ∞, DAgger with β = 0).
-pub fn check_never_hands_over<G, F>(
+pub fn check_never_hands_over<T, G, F>(
+    bed: &T,
     mut make: F,
     config: &ConformanceConfig,
 ) -> std::result::Result<Recording, ConformanceError>
 where
+    T: TestBed,
     G: AggregationPolicy,
     F: FnMut() -> G,
 {
-    let rec = record(&mut make, config)?;
+    let rec = record(bed, &mut make, config)?;
     check_recording(&rec, config)?;
     if let Some(f) = rec
         .frames()
@@ -471,15 +462,17 @@ where
 
 /// Checks that gates from `make` always hand control to the expert (UAIL
 /// with η = 0, DAgger with β = 1).
-pub fn check_always_hands_over<G, F>(
+pub fn check_always_hands_over<T, G, F>(
+    bed: &T,
     mut make: F,
     config: &ConformanceConfig,
 ) -> std::result::Result<Recording, ConformanceError>
 where
+    T: TestBed,
     G: AggregationPolicy,
     F: FnMut() -> G,
 {
-    let rec = record(&mut make, config)?;
+    let rec = record(bed, &mut make, config)?;
     check_recording(&rec, config)?;
     if let Some(f) = rec
         .frames()
@@ -497,19 +490,21 @@ where
 
 /// Checks that gates from `make_a` and `make_b` produce the same rollouts,
 /// decisions and data (DAgger with β = 1 is behaviour cloning).
-pub fn check_equivalent<GA, FA, GB, FB>(
+pub fn check_equivalent<T, GA, FA, GB, FB>(
+    bed: &T,
     mut make_a: FA,
     mut make_b: FB,
     config: &ConformanceConfig,
 ) -> std::result::Result<(), ConformanceError>
 where
+    T: TestBed,
     GA: AggregationPolicy,
     FA: FnMut() -> GA,
     GB: AggregationPolicy,
     FB: FnMut() -> GB,
 {
-    let a = record(&mut make_a, config)?;
-    let b = record(&mut make_b, config)?;
+    let a = record(bed, &mut make_a, config)?;
+    let b = record(bed, &mut make_b, config)?;
     match first_difference(&a, &b) {
         None => Ok(()),
         Some((at, detail)) => Err(violation(

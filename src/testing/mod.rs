@@ -1,8 +1,9 @@
 //! Conformance testing for aggregation policies, your own included.
 //!
 //! [`check_gate`] runs gates through the generic loop ([`Aggregator::run`](crate::aggregation::Aggregator::run))
-//! on a small test bed (the [`PointLane`](crate::env::PointLane) task, a linear learner, a bootstrap
-//! ensemble for gates that use uncertainty), records every frame, and checks
+//! on a [`TestBed`] — by default [`PointLaneBed`]: the [`PointLane`](crate::env::PointLane) task, a
+//! linear learner, a bootstrap ensemble for gates that use uncertainty; implement
+//! the trait for your own task — records every frame, and checks
 //! the rules any data-aggregation algorithm must keep: labels are the expert's
 //! actions, the executed action is the agent's, the expert's or the gate's
 //! declared perturbation, labels land exactly where the gate asked, the label
@@ -14,9 +15,10 @@
 //!
 //! ```
 //! use uail::aggregation::Dagger;
-//! use uail::testing::{check_gate, ConformanceConfig};
+//! use uail::testing::{check_gate, ConformanceConfig, PointLaneBed};
 //!
-//! let report = check_gate(|| Dagger::stochastic_mixing(0.4).unwrap(), &ConformanceConfig::default())
+//! let bed = PointLaneBed::default();
+//! let report = check_gate(&bed, || Dagger::stochastic_mixing(0.4).unwrap(), &ConformanceConfig::default())
 //!     .map_err(|e| e.to_string())?;
 //! assert!(report.labels > 0);
 //! # Ok::<(), String>(())
@@ -24,10 +26,12 @@
 //!
 //! See `docs/CUSTOM_GATE.md` for a walk-through with a gate of your own.
 
+mod bed;
 mod conformance;
 mod recording;
 pub mod strategies;
 
+pub use bed::{BedParts, PointLaneBed, TestBed};
 pub use conformance::{
     check_always_hands_over, check_equivalent, check_gate, check_never_hands_over, check_recording,
     record, ConformanceConfig, ConformanceError, ConformanceReport, Recording,

@@ -2,13 +2,12 @@
 
 use proptest::prelude::*;
 
-use super::ConformanceConfig;
+use super::{ConformanceConfig, PointLaneBed};
 use crate::aggregation::{Controller, FrameUncertainty, GateInput, UailConfig};
 use crate::env::{Observation, PointLaneConfig};
 use crate::uncertainty::Samples;
 
-/// Test-bed configurations: any seed, 1–2 rounds, varied budgets, episode
-/// limits and sensor noise.
+/// Run configurations: any seed, 1–2 rounds, varied budgets and episode limits.
 pub fn conformance_configs() -> impl Strategy<Value = ConformanceConfig> {
     (
         any::<u64>(),
@@ -16,22 +15,29 @@ pub fn conformance_configs() -> impl Strategy<Value = ConformanceConfig> {
         10usize..=120,
         50usize..=400,
         prop::option::of(20usize..=150),
-        0.0f64..0.1,
     )
-        .prop_map(|(seed, rounds, labels, frames, max_episode_steps, noise)| {
-            ConformanceConfig {
+        .prop_map(
+            |(seed, rounds, labels, frames, max_episode_steps)| ConformanceConfig {
                 seed,
                 rounds,
                 labels,
                 frames,
                 max_episode_steps,
-                env: PointLaneConfig {
-                    observation_noise: noise,
-                    ..PointLaneConfig::default()
-                },
                 ..ConformanceConfig::default()
-            }
-        })
+            },
+        )
+}
+
+/// PointLane beds with varied sensor noise, road curvature and ensemble size.
+pub fn point_lane_beds() -> impl Strategy<Value = PointLaneBed> {
+    (0.0f64..0.5, 0.5f64..2.5, 2usize..=5).prop_map(|(noise, curvature, members)| PointLaneBed {
+        env: PointLaneConfig {
+            observation_noise: noise,
+            curvature_amplitude: curvature,
+            ..PointLaneConfig::default()
+        },
+        ensemble_members: members,
+    })
 }
 
 /// Valid probabilities in [0, 1] (β, target rates), endpoints included.
