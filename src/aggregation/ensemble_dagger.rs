@@ -50,6 +50,21 @@ impl EnsembleDaggerConfig {
 /// otherwise the expert drives. The decision is taken afresh every frame.
 /// Every visited frame is labelled unless `label_all` is off, in which case
 /// only expert frames are.
+///
+/// ```
+/// use uail::aggregation::{AggregationConfig, Aggregator, Budget, EnsembleDagger, EnsembleDaggerConfig};
+/// use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+/// use uail::policy::LinearLearner;
+/// use uail::uncertainty::{Bootstrap, SampleVariance};
+///
+/// let gate = EnsembleDagger::new(EnsembleDaggerConfig { tau: 0.05, chi: 1e-4, label_all: true })?;
+/// let mut a = Aggregator::new(PointLane::new(PointLaneConfig::default())?, PointLaneExpert::default(), LinearLearner::default(), gate)
+///     .with_uncertainty(Bootstrap::new(LinearLearner::default(), 5)?, SampleVariance);
+/// let mut data = a.demonstrations(Budget::frames(400), 0)?;
+/// let out = a.run(&mut data, &AggregationConfig { rounds: 1, budget: Budget::frames(500), ..Default::default() })?;
+/// assert_eq!(out.rounds[0].labels, 500); // every frame labelled
+/// # Ok::<(), uail::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct EnsembleDagger {
     config: EnsembleDaggerConfig,

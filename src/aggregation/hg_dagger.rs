@@ -59,6 +59,22 @@ impl HgDaggerConfig {
 /// labelled. Each episode starts under agent control. The human is modelled
 /// by these margins; a real human gate is a [`crate::expert::Expert`] plus a
 /// custom gate.
+///
+/// ```
+/// use uail::aggregation::{AggregationPolicy, Controller, GateInput, HgDagger, HgDaggerConfig};
+/// use uail::env::Observation;
+///
+/// let mut gate = HgDagger::new(HgDaggerConfig::default())?;
+/// let obs = Observation::default();
+/// let input = GateInput {
+///     round: 0, episode_step: 0, observation: &obs,
+///     agent_action: &[0.9], expert_action: &[0.0], // far apart: the expert takes over
+///     uncertainty: None, previous: None,
+/// };
+/// let d = gate.decide(&input, &mut uail::rng::rng_from_seed(0))?;
+/// assert_eq!((d.controller, d.label), (Controller::Expert, true));
+/// # Ok::<(), uail::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct HgDagger {
     config: HgDaggerConfig,

@@ -88,6 +88,19 @@ impl LazyDaggerConfig {
 /// SafeDAgger). Only expert frames are labelled, with the clean expert action;
 /// with `noise > 0` the executed expert action is
 /// `clamp(a* + noise · range/2 · N(0, I))`, declared as a perturbation.
+///
+/// ```
+/// use uail::aggregation::{AggregationConfig, Aggregator, Budget, LazyDagger, LazyDaggerConfig};
+/// use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+/// use uail::policy::LinearLearner;
+///
+/// let gate = LazyDagger::new(LazyDaggerConfig { tau_sup: 1e-4, threshold: 0.3, ..Default::default() })?;
+/// let mut a = Aggregator::new(PointLane::new(PointLaneConfig::default())?, PointLaneExpert::default(), LinearLearner::default(), gate);
+/// let mut data = a.demonstrations(Budget::frames(400), 0)?;
+/// let out = a.run(&mut data, &AggregationConfig { rounds: 1, budget: Budget::frames(500), ..Default::default() })?;
+/// assert_eq!(out.rounds[0].labels, out.rounds[0].expert_frames);
+/// # Ok::<(), uail::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct LazyDagger {
     config: LazyDaggerConfig,

@@ -59,6 +59,20 @@ impl SafeDaggerConfig {
 /// control returns as soon as the classifier says "safe"); labels are
 /// recorded only where the expert drives. If every calibration frame falls in
 /// one class the classifier is constant (see [`LogisticClassifier`]).
+///
+/// ```
+/// use uail::aggregation::{AggregationConfig, Aggregator, Budget, SafeDagger, SafeDaggerConfig};
+/// use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+/// use uail::policy::LinearLearner;
+///
+/// let gate = SafeDagger::new(SafeDaggerConfig { tau: 0.02, threshold: 0.3, ..Default::default() })?;
+/// let mut a = Aggregator::new(PointLane::new(PointLaneConfig::default())?, PointLaneExpert::default(), LinearLearner::default(), gate);
+/// let mut data = a.demonstrations(Budget::frames(400), 0)?;
+/// let out = a.run(&mut data, &AggregationConfig { rounds: 1, budget: Budget::frames(500), ..Default::default() })?;
+/// // Labels only where the expert drove.
+/// assert_eq!(out.rounds[0].labels, out.rounds[0].expert_frames);
+/// # Ok::<(), uail::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct SafeDagger {
     config: SafeDaggerConfig,

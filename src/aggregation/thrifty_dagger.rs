@@ -103,6 +103,22 @@ pub struct ThriftyCounters {
 /// this round, δ_h is re-set to the (1 − α) quantile of the novelty
 /// estimates, β_h to the α quantile of the Q estimates (so each signal alone
 /// would hand over about α of the robot frames) and β_r to their median.
+///
+/// ```
+/// use uail::aggregation::{AggregationConfig, Aggregator, Budget, ThriftyDagger, ThriftyDaggerConfig};
+/// use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+/// use uail::policy::LinearLearner;
+/// use uail::uncertainty::{Bootstrap, SampleVariance};
+///
+/// let gate = ThriftyDagger::new(ThriftyDaggerConfig { target_rate: 0.1, ..Default::default() })?;
+/// let mut a = Aggregator::new(PointLane::new(PointLaneConfig::default())?, PointLaneExpert::default(), LinearLearner::default(), gate)
+///     .with_uncertainty(Bootstrap::new(LinearLearner::default(), 5)?, SampleVariance);
+/// let mut data = a.demonstrations(Budget::frames(400), 0)?;
+/// a.run(&mut data, &AggregationConfig { rounds: 2, budget: Budget::frames(500), ..Default::default() })?;
+/// let (delta_h, _, _, _) = a.gate().thresholds();
+/// assert!(delta_h.is_finite());
+/// # Ok::<(), uail::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct ThriftyDagger {
     config: ThriftyDaggerConfig,

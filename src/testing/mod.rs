@@ -37,3 +37,8 @@ pub use conformance::{
     record, ConformanceConfig, ConformanceError, ConformanceReport, Recording,
 };
 pub use recording::{EpisodeRecord, FrameRecord};
+
+/// The guide `docs/CUSTOM_GATE.md`, compiled here so its examples run as doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../../docs/CUSTOM_GATE.md")]
+pub struct CustomGateGuide;
