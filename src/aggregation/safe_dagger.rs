@@ -60,6 +60,13 @@ impl SafeDaggerConfig {
 /// recorded only where the expert drives. If every calibration frame falls in
 /// one class the classifier is constant (see [`LogisticClassifier`]).
 ///
+/// The classifier reads [`Observation::features`] only (camera images are
+/// ignored; Zhang & Cho's classifier shares the policy's convolutional
+/// features, which a linear classifier on raw pixels would not match). With a
+/// well-fitted policy the unsafe class is rare on the training set; pick τ so
+/// that a sizeable share of frames is unsafe (the SafeDAgger paper had about
+/// 20%), or lower `threshold`.
+///
 /// ```
 /// use uail::aggregation::{AggregationConfig, Aggregator, Budget, SafeDagger, SafeDaggerConfig};
 /// use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};

@@ -1,6 +1,6 @@
 //! UAIL: the paper's uncertainty-gated aggregation.
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 
 use serde::{Deserialize, Serialize};
 
@@ -56,6 +56,12 @@ impl UailConfig {
 /// Collection visits states the learner knows less well than its calibration
 /// data, so the realised expert share is usually above the target.
 ///
+/// The paper observes that the score's distribution differs between
+/// high-level commands (follow, left, right, straight) and that each needs
+/// its own threshold; [`per_command`](Self::per_command) derives one η per
+/// command from the held-out frames with that command (commands absent there
+/// use the overall η). The window is shared across commands.
+///
 /// ```
 /// use uail::aggregation::{HeldOut, Uail, UailConfig};
 ///
@@ -68,7 +74,9 @@ impl UailConfig {
 pub struct Uail {
     config: UailConfig,
     target: Option<(f64, HeldOut)>,
+    per_command: bool,
     eta: f64,
+    command_eta: BTreeMap<u8, f64>,
     window: VecDeque<f64>,
 }
 
@@ -81,6 +89,8 @@ impl Uail {
             eta: config.eta,
             config,
             target: None,
+            per_command: false,
+            command_eta: BTreeMap::new(),
             window,
         })
     }
@@ -92,6 +102,17 @@ impl Uail {
         check_probability("target_rate", rate)?;
         self.target = Some((rate, held_out));
         Ok(self)
+    }
+
+    /// With a target rate, derive one η per high-level command.
+    pub fn per_command(mut self, on: bool) -> Self {
+        self.per_command = on;
+        self
+    }
+
+    /// The η used for frames with `command` this round.
+    pub fn eta_for(&self, command: u8) -> f64 {
+        self.command_eta.get(&command).copied().unwrap_or(self.eta)
     }
 
     /// The configuration.
@@ -136,15 +157,29 @@ impl AggregationPolicy for Uail {
         let data = held_out.pick(context.dataset);
         let mut rng = rng_from_seed(context.seed);
         let scores = windowed_scores(data, estimator, score, self.config.window, &mut rng)?;
-        match super::quantile_threshold(&scores, *rate)? {
-            Some(eta) => {
-                self.eta = eta;
-                Ok(())
-            }
-            None => Err(Error::EmptyDataset {
+        let Some(eta) = super::quantile_threshold(&scores, *rate)? else {
+            return Err(Error::EmptyDataset {
                 what: "Uail target-rate calibration (held-out data)",
-            }),
+            });
+        };
+        self.eta = eta;
+        self.command_eta.clear();
+        if self.per_command {
+            // windowed_scores yields one score per frame, in dataset order.
+            let mut by_command: BTreeMap<u8, Vec<f64>> = BTreeMap::new();
+            for (frame, score) in data.frames().zip(&scores) {
+                by_command
+                    .entry(frame.observation.command)
+                    .or_default()
+                    .push(*score);
+            }
+            for (command, values) in by_command {
+                if let Some(eta) = super::quantile_threshold(&values, *rate)? {
+                    self.command_eta.insert(command, eta);
+                }
+            }
         }
+        Ok(())
     }
 
     fn begin_episode(&mut self, _seed: u64) {
@@ -161,7 +196,7 @@ impl AggregationPolicy for Uail {
             self.window.pop_front();
         }
         self.window.push_back(uncertainty.score);
-        let controller = if self.windowed() >= self.eta {
+        let controller = if self.windowed() >= self.eta_for(input.observation.command) {
             Controller::Expert
         } else {
             Controller::Agent
@@ -256,6 +291,42 @@ mod tests {
         .unwrap();
         // The top 10 frames (steps 90..99) reach η = 9.0² / 2.
         assert!((gate.eta() - 81.0 / 2.0).abs() < 1e-3, "eta {}", gate.eta());
+        // Per command: command 1 holds the top half of the frames.
+        let mut split = held.clone();
+        let mut e = split.episodes()[0].clone();
+        for f in &mut e.frames {
+            f.observation.command = u8::from(f.step >= 50);
+        }
+        split = Dataset::from_episodes([e]).unwrap();
+        let mut per = Uail::new(UailConfig {
+            eta: 0.0,
+            window: 1,
+        })
+        .unwrap()
+        .with_target_rate(0.1, HeldOut::Given(split.clone()))
+        .unwrap()
+        .per_command(true);
+        per.prepare_round(RoundContext {
+            round: 0,
+            dataset: &split,
+            policy: &mut policy,
+            estimator: Some(&mut Echo),
+            score: Some(&SampleVariance),
+            seed: 0,
+        })
+        .unwrap();
+        // Command 0: steps 0..49, top 5 from step 45; command 1: top 5 from step 95.
+        assert!(
+            (per.eta_for(0) - 4.5f64.powi(2) / 2.0).abs() < 1e-3,
+            "{}",
+            per.eta_for(0)
+        );
+        assert!(
+            (per.eta_for(1) - 9.5f64.powi(2) / 2.0).abs() < 1e-3,
+            "{}",
+            per.eta_for(1)
+        );
+        assert_eq!(per.eta_for(7), per.eta());
         // Without an estimator the derivation is impossible.
         let err = gate
             .prepare_round(RoundContext {
