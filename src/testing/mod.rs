@@ -31,7 +31,7 @@ mod conformance;
 mod recording;
 pub mod strategies;
 
-pub use bed::{BedParts, PointLaneBed, TestBed};
+pub use bed::{BedParts, DriveBed, PointLaneBed, TestBed};
 pub use conformance::{
     check_always_hands_over, check_equivalent, check_gate, check_never_hands_over, check_recording,
     record, ConformanceConfig, ConformanceError, ConformanceReport, Recording,
