@@ -138,3 +138,81 @@ fn extremes_degenerate_on_the_driving_simulator() {
     )
     .unwrap();
 }
+
+/// The acceptance comparison at the example's settings (3 seeds here):
+/// `cargo test --release --test gates_drive -- --ignored`. On the same frame
+/// budget UAIL (η from a 60% target expert rate) visits fewer infractions
+/// during collection than stochastic mixing with 40% agent control. See
+/// `examples/drive_collection_infractions.rs` for the full table.
+#[test]
+#[ignore = "about 20 s: trains 18 networks"]
+fn uail_visits_fewer_infractions_than_mixing_during_collection() {
+    use uail::aggregation::{AggregationConfig, Aggregator, Budget};
+    use uail::drive::{DriveConfig, DriveEnv, DriveExpert, ExpertConfig};
+    use uail::policy::{NetworkLearner, NetworkLearnerConfig};
+    use uail::uncertainty::{McDropoutBuilder, PaperScore};
+
+    let parts = || {
+        let mut learner = NetworkLearnerConfig::default();
+        learner.network.hidden = vec![64, 64];
+        learner.epochs = 20;
+        (
+            DriveEnv::new(DriveConfig {
+                town: "town1".into(),
+                ..DriveConfig::default()
+            })
+            .unwrap(),
+            DriveExpert::new(ExpertConfig::default()).unwrap(),
+            NetworkLearner::new(learner).unwrap(),
+        )
+    };
+    let median = |mut v: Vec<usize>| {
+        v.sort();
+        v[v.len() / 2]
+    };
+    let (mut mixing, mut uail) = (Vec::new(), Vec::new());
+    for seed in 0..3u64 {
+        let (env, expert, learner) = parts();
+        let mut demo = Aggregator::new(env, expert, learner, BehaviorCloning);
+        let d0 = demo.demonstrations(Budget::frames(2_000), seed).unwrap();
+        let held = demo
+            .demonstrations(Budget::frames(1_000), seed ^ 0xABCD)
+            .unwrap();
+        let gates: [Box<dyn AggregationPolicy>; 2] = [
+            Box::new(Dagger::stochastic_mixing(0.4).unwrap()),
+            Box::new(
+                Uail::new(UailConfig {
+                    eta: 0.0,
+                    window: 5,
+                })
+                .unwrap()
+                .with_target_rate(0.6, HeldOut::Given(held))
+                .unwrap(),
+            ),
+        ];
+        for (k, gate) in gates.into_iter().enumerate() {
+            let (env, expert, learner) = parts();
+            let mut a = Aggregator::new(env, expert, learner, gate)
+                .with_uncertainty(McDropoutBuilder { samples: 20 }, PaperScore::default());
+            let mut data = d0.clone();
+            let config = AggregationConfig {
+                rounds: 3,
+                budget: Budget::frames(2_000),
+                train_final: false,
+                seed,
+            };
+            let total = a.run(&mut data, &config).unwrap().total();
+            assert_eq!(total.frames, 6_000);
+            if k == 0 {
+                mixing.push(total.infractions)
+            } else {
+                uail.push(total.infractions)
+            }
+        }
+    }
+    println!("infractions during collection: mixing {mixing:?}, uail {uail:?}");
+    assert!(
+        median(uail.clone()) < median(mixing.clone()),
+        "mixing {mixing:?}, uail {uail:?}"
+    );
+}
