@@ -46,8 +46,14 @@ pub mod error;
 pub mod eval;
 pub mod expert;
 pub mod policy;
+pub mod report;
 pub mod rng;
 pub mod testing;
 pub mod uncertainty;
 
 pub use error::{Error, Result};
+
+// Runs the README's example as a doc test.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;

@@ -243,7 +243,7 @@ impl AggregationPolicy for Honest {
         "honest"
     }
     fn decide(&mut self, input: &GateInput<'_>, _: &mut UailRng) -> uail::Result<Decision> {
-        let d = Decision::new(Controller::Agent).with_label(input.episode_step % 3 == 0);
+        let d = Decision::new(Controller::Agent).with_label(input.episode_step.is_multiple_of(3));
         Ok(if input.episode_step % 2 == 1 {
             d.perturbed(input.expert_action.iter().map(|a| a * 0.5).collect())
         } else {

@@ -51,7 +51,7 @@ mod uail;
 pub use behavior_cloning::BehaviorCloning;
 pub use calibration::{discrepancy, quantile_threshold, windowed_scores, HeldOut};
 pub use classifier::LogisticClassifier;
-pub use collector::{Budget, Collector};
+pub use collector::{Budget, Collector, OnBadValue};
 pub use dagger::{BetaSchedule, Dagger};
 pub use dart::{Dart, DartNoise, GaussianNoise, HeadingNoise};
 pub use ensemble_dagger::{EnsembleDagger, EnsembleDaggerConfig};

@@ -68,7 +68,7 @@ impl PointLaneConfig {
         positive("speed", self.speed)?;
         positive("max_accel", self.max_accel)?;
         positive("lane_half_width", self.lane_half_width)?;
-        if !(self.crash_offset > self.lane_half_width) {
+        if self.crash_offset.is_nan() || self.crash_offset <= self.lane_half_width {
             return Err(Error::invalid(
                 "crash_offset",
                 self.crash_offset,
