@@ -95,6 +95,16 @@ pub fn windowed_scores(
                 recent.clear();
             }
             let u = score.score(s, previous.filter(|_| contiguous).map(|(p, _)| p))?;
+            if !u.is_finite() {
+                return Err(crate::Error::NonFinite {
+                    what: format!(
+                        "uncertainty score at episode {}, step {}",
+                        episode.id, frame.step
+                    ),
+                    index: 0,
+                    value: u,
+                });
+            }
             if recent.len() == window {
                 recent.pop_front();
             }
