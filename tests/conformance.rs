@@ -313,4 +313,17 @@ fn the_label_budget_check_bites() {
     .unwrap();
     rec.episodes[0].expert_calls[2][0] += 0.5;
     assert!(uail::testing::check_recording(&rec, &config).is_err());
+
+    let mut rec = uail::testing::record(
+        &bed,
+        &mut || Dagger::stochastic_mixing(0.4).unwrap(),
+        &config,
+    )
+    .unwrap();
+    rec.episodes[1].observed.pop();
+    let err = uail::testing::check_recording(&rec, &config).unwrap_err();
+    assert!(
+        err.to_string().contains("told of every executed action"),
+        "{err}"
+    );
 }

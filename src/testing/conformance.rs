@@ -229,7 +229,8 @@ where
 /// 4. the label budget is respected exactly: a round stops at `B` labels, or
 ///    earlier only when its frame budget ran out;
 /// 5. the round statistics (frames, labels, expert and agent frames,
-///    perturbed frames, switches) match the recorded frames;
+///    perturbed frames, switches) match the recorded frames, and the gate
+///    was told of every executed action through `observe`;
 /// 6. the same seed gives an identical recording (rollouts, decisions, data).
 pub fn check_gate<T, G, F>(
     bed: &T,
@@ -273,6 +274,17 @@ pub fn check_recording(
     for (k, ep) in rec.episodes.iter().enumerate() {
         let at = |step: usize| format!("episode {k} (seed {}), step {step}", ep.seed);
         let n = ep.frames.len();
+        if ep.observed != ep.executed {
+            return fail(
+                "the gate is told of every executed action",
+                at(ep.observed.len().min(ep.executed.len())),
+                format!(
+                    "{} steps, {} observed",
+                    ep.executed.len(),
+                    ep.observed.len()
+                ),
+            );
+        }
         if ep.expert_calls.len() != n || ep.executed.len() != n {
             return fail(
                 "one expert query, one decision and one step per frame",

@@ -37,6 +37,9 @@ pub struct EpisodeRecord {
     pub frames: Vec<FrameRecord>,
     /// What the environment executed, step by step.
     pub executed: Vec<Action>,
+    /// The executed actions the gate was told of through
+    /// [`observe`](AggregationPolicy::observe), step by step.
+    pub observed: Vec<Action>,
 }
 
 pub(crate) type Log = Rc<RefCell<Vec<EpisodeRecord>>>;
@@ -134,6 +137,7 @@ impl<G: AggregationPolicy> AggregationPolicy for RecordingGate<G> {
     }
 
     fn observe(&mut self, feedback: &StepFeedback<'_>) {
+        with_current(&self.log, |e| e.observed.push(feedback.executed.to_vec()));
         self.inner.observe(feedback)
     }
 }
