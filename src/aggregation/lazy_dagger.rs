@@ -89,6 +89,12 @@ impl LazyDaggerConfig {
 /// with `noise > 0` the executed expert action is
 /// `clamp(a* + noise · range/2 · N(0, I))`, declared as a perturbation.
 ///
+/// The switch back reads the frame's actual discrepancy, so when the agent's
+/// action hovers near the bound (noisy sensors) control can alternate
+/// quickly: on default PointLane (3 rounds × 2,000 frames, τ_sup = 1e-4,
+/// i.e. the same unsafe bound as SafeDAgger's τ = 0.02) LazyDAgger switched
+/// 1,722 times against SafeDAgger's 559.
+///
 /// ```
 /// use uail::aggregation::{AggregationConfig, Aggregator, Budget, LazyDagger, LazyDaggerConfig};
 /// use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
