@@ -91,9 +91,9 @@ impl LazyDaggerConfig {
 ///
 /// The switch back reads the frame's actual discrepancy, so when the agent's
 /// action hovers near the bound (noisy sensors) control can alternate
-/// quickly: on default PointLane (3 rounds × 2,000 frames, τ_sup = 1e-4,
-/// i.e. the same unsafe bound as SafeDAgger's τ = 0.02) LazyDAgger switched
-/// 1,722 times against SafeDAgger's 559.
+/// quickly; on default PointLane with τ_sup = 1e-4 (the unsafe bound of
+/// SafeDAgger's τ = 0.02) it switched about three times as often as
+/// SafeDAgger in our runs, the opposite of the hysteresis' intent.
 ///
 /// ```
 /// use uail::aggregation::{AggregationConfig, Aggregator, Budget, LazyDagger, LazyDaggerConfig};
