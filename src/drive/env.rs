@@ -436,6 +436,7 @@ impl DriveEnv {
                 }
             }
         }
+        let mut waits_at = None;
         if self.ego_holds.is_none() {
             if let Some(k) = self.route.next_junction(idx) {
                 let conn = self.route.lanes[k];
@@ -447,9 +448,14 @@ impl DriveEnv {
                     {
                         self.traffic.claim(node, EGO_BIT, from);
                         self.ego_holds = Some(node);
+                    } else if dist <= claim_distance(self.ego.speed) {
+                        waits_at = Some(node);
                     }
                 }
             }
+        }
+        for n in 0..town.nodes.len() {
+            self.traffic.set_waiting(n, EGO_BIT, waits_at == Some(n));
         }
         if self.ego_holds.is_none() {
             // A car inside a junction area holds it, wherever it came from.

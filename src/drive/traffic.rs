@@ -82,6 +82,14 @@ pub struct Traffic {
     pub holders: Vec<u64>,
     /// Per node: the incoming road lane whose cars hold it.
     pub group: Vec<LaneId>,
+    /// Per node: cars (same bits as `holders`) waiting at the entry because
+    /// they could not claim it. While any car waits, no car may join the
+    /// holding group, so a platoon cannot starve the other approaches.
+    pub waiting: Vec<u64>,
+    /// Per car bit: the step at which it started waiting (first come, first served).
+    since: Vec<u64>,
+    /// Steps since the spawn.
+    clock: u64,
     accel: Vec<f64>,
 }
 
@@ -117,6 +125,9 @@ impl Traffic {
             cars: Vec::new(),
             holders: vec![0; town.nodes.len()],
             group: vec![usize::MAX; town.nodes.len()],
+            waiting: vec![0; town.nodes.len()],
+            since: vec![0; MAX_NPCS + 1],
+            clock: 0,
             accel: Vec::new(),
         }
     }
@@ -164,10 +175,29 @@ impl Traffic {
         traffic
     }
 
-    /// Whether `bit`'s owner may claim node `n` coming from road lane `from`.
+    /// Whether `bit`'s owner may claim node `n` coming from road lane `from`:
+    /// the junction is free and nobody has waited for it longer, or it is
+    /// held by cars from the same lane and nobody else is waiting.
     pub fn can_claim(&self, n: usize, bit: u64, from: LaneId) -> bool {
-        let h = self.holders[n] & !bit;
-        h == 0 || self.group[n] == from
+        let others_waiting = self.waiting[n] & !bit;
+        if self.holders[n] & !bit != 0 {
+            return self.group[n] == from && others_waiting == 0;
+        }
+        let me = bit.trailing_zeros() as usize;
+        let mine = if self.waiting[n] & bit != 0 {
+            (self.since[me], me)
+        } else {
+            (self.clock + 1, me)
+        };
+        let mut w = others_waiting;
+        while w != 0 {
+            let k = w.trailing_zeros() as usize;
+            if (self.since[k], k) < mine {
+                return false;
+            }
+            w &= w - 1;
+        }
+        true
     }
 
     /// Adds `bit` to the holders of node `n` (group `from` if it was free).
@@ -176,6 +206,20 @@ impl Traffic {
             self.group[n] = from;
         }
         self.holders[n] |= bit;
+        self.waiting[n] &= !bit;
+    }
+
+    /// Marks `bit` as waiting (or not) at node `n`; a car keeps its place
+    /// in the queue while it stays waiting.
+    pub fn set_waiting(&mut self, n: usize, bit: u64, waiting: bool) {
+        if waiting {
+            if self.waiting[n] & bit == 0 {
+                self.since[bit.trailing_zeros() as usize] = self.clock;
+            }
+            self.waiting[n] |= bit;
+        } else {
+            self.waiting[n] &= !bit;
+        }
     }
 
     /// Removes `bit` from node `n`'s holders.
@@ -199,6 +243,7 @@ impl Traffic {
     ) {
         let n = self.cars.len();
         self.accel.resize(n, 0.0);
+        self.clock += 1;
         // 1. Junction claims, in index order.
         for i in 0..n {
             let car = self.cars[i];
@@ -207,9 +252,13 @@ impl Traffic {
                 continue;
             }
             if let Some((node, from, dist)) = approaching_junction(town, &car) {
-                if dist <= claim_distance(car.speed) && self.can_claim(node, bit, from) {
-                    self.claim(node, bit, from);
-                    self.cars[i].holds = Some(node);
+                if dist <= claim_distance(car.speed) {
+                    if self.can_claim(node, bit, from) {
+                        self.claim(node, bit, from);
+                        self.cars[i].holds = Some(node);
+                    } else {
+                        self.set_waiting(node, bit, true);
+                    }
                 }
             } else if let LaneKind::Connector { node, from, .. } = town.lanes[car.lane].kind {
                 // Inside a junction without a claim (spawned or overshot): take it.
