@@ -189,7 +189,13 @@ fn intersection_cases(town: &Town) -> Result<Vec<Case>> {
 
 fn corl_cases(town: &Town, suite: Suite) -> Result<Vec<Case>> {
     let sp = &town.spawn_points;
-    let mut rng = rng_from_seed(derive_seed(0xC0_2017, suite as u64));
+    // Navigation with and without traffic share their poses, as in CoRL2017.
+    let key = if suite == Suite::NavigationDynamic {
+        Suite::Navigation
+    } else {
+        suite
+    };
+    let mut rng = rng_from_seed(derive_seed(0xC0_2017, key as u64));
     let mut out = Vec::new();
     let scale = town.road_length_m() / 2000.0;
     for _ in 0..20_000 {
