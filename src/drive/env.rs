@@ -431,42 +431,43 @@ impl DriveEnv {
                         && self.route.offsets[k] - u < claim_distance(self.ego.speed) + half_len
                 });
                 if !approaching {
-                    self.traffic.release(node, EGO_BIT);
+                    self.traffic.release_node(town, node, EGO_BIT);
                     self.ego_holds = None;
                 }
             }
         }
-        let mut waits_at = None;
+        let mut waits_for = None;
         if self.ego_holds.is_none() {
             if let Some(k) = self.route.next_junction(idx) {
                 let conn = self.route.lanes[k];
-                if let LaneKind::Connector { node, from, .. } = town.lanes[conn].kind {
+                if let LaneKind::Connector { node, .. } = town.lanes[conn].kind {
                     let dist = self.route.offsets[k] - u - half_len;
                     if k == idx
                         || (dist <= claim_distance(self.ego.speed)
-                            && self.traffic.can_claim(node, EGO_BIT, from))
+                            && self.traffic.can_claim(town, conn, EGO_BIT))
                     {
-                        self.traffic.claim(node, EGO_BIT, from);
+                        self.traffic.claim(town, conn, EGO_BIT);
                         self.ego_holds = Some(node);
                     } else if dist <= claim_distance(self.ego.speed) {
-                        waits_at = Some(node);
+                        waits_for = Some(conn);
                     }
                 }
             }
         }
-        for n in 0..town.nodes.len() {
-            self.traffic.set_waiting(n, EGO_BIT, waits_at == Some(n));
-        }
-        if self.ego_holds.is_none() {
-            // A car inside a junction area holds it, wherever it came from.
-            for (n, node) in town.nodes.iter().enumerate() {
-                let d = self.ego.pos - node.pos;
-                if node.is_junction() && d.x.abs() < j && d.y.abs() < j {
-                    let from = self.route.lanes[idx];
-                    self.traffic.claim(n, EGO_BIT, from);
+        self.traffic.set_waiting(town, EGO_BIT, waits_for);
+        // A car inside a junction area off its reserved path (or with none)
+        // reserves the whole junction, wherever it came from.
+        for (n, node) in town.nodes.iter().enumerate() {
+            let d = self.ego.pos - node.pos;
+            if node.is_junction() && d.x.abs() < j && d.y.abs() < j {
+                if self.ego_holds != Some(n) || r.abs() > 1.5 {
+                    if let Some(old) = self.ego_holds.filter(|&o| o != n) {
+                        self.traffic.release_node(town, old, EGO_BIT);
+                    }
+                    self.traffic.claim_all(town, n, EGO_BIT);
                     self.ego_holds = Some(n);
-                    break;
                 }
+                break;
             }
         }
     }
@@ -507,7 +508,7 @@ impl DriveEnv {
         self.scene.junction = self.route.next_junction(idx).and_then(|k| {
             let conn = self.route.lanes[k];
             match town.lanes[conn].kind {
-                LaneKind::Connector { node, from, .. } => {
+                LaneKind::Connector { node, .. } => {
                     let holds = self.ego_holds == Some(node);
                     Some(JunctionAhead {
                         node,
@@ -516,7 +517,7 @@ impl DriveEnv {
                         } else {
                             (self.route.offsets[k] - u - half_len).max(0.0)
                         },
-                        blocked: !holds && !self.traffic.can_claim(node, EGO_BIT, from),
+                        blocked: !holds && !self.traffic.can_claim(town, conn, EGO_BIT),
                         route_index: k,
                     })
                 }

@@ -35,8 +35,11 @@ impl Vec2 {
         self.x * o.y - self.y * o.x
     }
     /// Euclidean length.
+    #[inline]
     pub fn norm(self) -> f64 {
-        self.x.hypot(self.y)
+        // Plain sqrt: coordinates are metres, far from overflow, and
+        // `hypot` is several times slower.
+        (self.x * self.x + self.y * self.y).sqrt()
     }
     /// Squared length.
     pub fn norm2(self) -> f64 {
@@ -68,8 +71,20 @@ impl std::ops::Mul<f64> for Vec2 {
 }
 
 /// Wraps an angle to (-π, π].
+#[inline]
 pub fn wrap_angle(a: f64) -> f64 {
-    let mut a = a % std::f64::consts::TAU;
+    use std::f64::consts::{PI, TAU};
+    // Fast path for the common case (a few turns at most), no fmod.
+    if a > -PI && a <= PI {
+        return a;
+    }
+    if a > PI && a <= 3.0 * PI {
+        return a - TAU;
+    }
+    if a > -3.0 * PI && a <= -PI {
+        return a + TAU;
+    }
+    let mut a = a % TAU;
     if a > std::f64::consts::PI {
         a -= std::f64::consts::TAU;
     } else if a <= -std::f64::consts::PI {
@@ -244,6 +259,13 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn wrap_angle_lands_in_range_and_keeps_the_direction(a in -50.0f64..50.0) {
+            let w = wrap_angle(a);
+            prop_assert!(w > -std::f64::consts::PI - 1e-12 && w <= std::f64::consts::PI + 1e-12);
+            prop_assert!((w.sin() - a.sin()).abs() < 1e-9 && (w.cos() - a.cos()).abs() < 1e-9);
+        }
+
         #[test]
         fn frenet_round_trip(
             x in -100.0f64..100.0, y in -100.0f64..100.0, psi in -3.1f64..3.1,

@@ -193,8 +193,17 @@ pub struct Town {
     pub raster: Raster,
     /// Spawn points (start and goal candidates) on road lanes.
     pub spawn_points: Vec<LanePoint>,
+    /// Per lane: the connectors of the same junction whose paths come within
+    /// [`CONFLICT_DISTANCE`] of this one's (empty for road lanes). Connectors
+    /// from the same incoming lane never conflict: their cars follow each other.
+    pub conflicts: Vec<Vec<LaneId>>,
+    /// Per node: its connectors.
+    pub node_connectors: Vec<Vec<LaneId>>,
     grid: LaneGrid,
 }
+
+/// Centreline distance below which two junction connectors conflict (metres).
+pub const CONFLICT_DISTANCE: f64 = 3.2;
 
 #[derive(Debug, Clone)]
 struct LaneGrid {
@@ -350,6 +359,40 @@ impl Town {
                 }
             }
         }
+        let mut node_connectors = vec![Vec::new(); nodes.len()];
+        for (id, lane) in lanes.iter().enumerate() {
+            if let LaneKind::Connector { node, .. } = lane.kind {
+                node_connectors[node].push(id);
+            }
+        }
+        let sample = |id: LaneId| -> Vec<Vec2> {
+            let seg = lanes[id].seg;
+            let n = (seg.length() / 0.5).ceil() as usize;
+            (0..=n)
+                .map(|k| seg.position(seg.length() * k as f64 / n as f64, 0.0))
+                .collect()
+        };
+        let mut conflicts = vec![Vec::new(); lanes.len()];
+        for list in &node_connectors {
+            for &a in list {
+                for &b in list {
+                    let from = |l: LaneId| match lanes[l].kind {
+                        LaneKind::Connector { from, .. } => from,
+                        _ => usize::MAX,
+                    };
+                    if a == b || from(a) == from(b) {
+                        continue;
+                    }
+                    let (pa, pb) = (sample(a), sample(b));
+                    let close = pa
+                        .iter()
+                        .any(|&p| pb.iter().any(|&q| (p - q).norm() < CONFLICT_DISTANCE));
+                    if close {
+                        conflicts[a].push(b);
+                    }
+                }
+            }
+        }
         let raster = build_raster(spec, &nodes, &lanes, n_road_lanes);
         let grid = LaneGrid::build(&lanes, &raster);
         let mut spawn_points = Vec::new();
@@ -373,6 +416,8 @@ impl Town {
             lanes,
             raster,
             spawn_points,
+            conflicts,
+            node_connectors,
             grid,
         })
     }

@@ -4,12 +4,18 @@
 //! Longitudinal control: `a = a_max [1 − (v/v0)^δ − (d*/d)²]` with
 //! `d* = d0 + T v + v Δv / (2 √(a_max b))`, where the leader is the nearest car
 //! (NPC or ego) in a corridor along the car's planned lanes. Yield rule: a
-//! junction (T or 4-way) is held by the cars of one incoming lane at a time;
-//! a car claims it when it is within braking distance of the entry and the
-//! junction is free (or held by its own lane's group), otherwise it stops at
-//! the entry line. Claims are processed in a fixed order (ego first, then
-//! NPCs by index), so traffic is deterministic. The ego claims on reaching
-//! the claim distance whoever drives it, so NPCs also yield to a learner.
+//! car reserves the junction connector it will drive (its path through a T
+//! or 4-way junction) when it is within braking distance of the entry. It
+//! may do so only if no conflicting connector (one whose path comes within
+//! [`CONFLICT_DISTANCE`](super::town::CONFLICT_DISTANCE) of its own, see [`Town::conflicts`]) is reserved,
+//! and no car that has waited longer wants a conflicting one (first come,
+//! first served); otherwise it stops at the entry line and waits. Cars from
+//! the same incoming lane never conflict (they follow each other), so
+//! platoons and non-crossing movements share a junction. Claims are
+//! processed in a fixed order (ego first, then NPCs by index), so traffic is
+//! deterministic. The ego claims on the same rule whoever drives it, so NPCs
+//! also yield to a learner; a car inside a junction area without a
+//! reservation reserves every connector of the junction.
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -69,24 +75,23 @@ pub struct Npc {
     pub pos: Vec2,
     /// Heading.
     pub heading: f64,
-    /// The junction node it holds, if any.
-    pub holds: Option<usize>,
+    /// The junction connector it has reserved, if any.
+    pub holds: Option<LaneId>,
 }
 
-/// All NPCs of an episode plus the junction claims.
+/// All NPCs of an episode plus the junction reservations.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Traffic {
     /// The cars.
     pub cars: Vec<Npc>,
-    /// Per node: bit 0 = ego, bit `i + 1` = NPC `i`.
-    pub holders: Vec<u64>,
-    /// Per node: the incoming road lane whose cars hold it.
-    pub group: Vec<LaneId>,
-    /// Per node: cars (same bits as `holders`) waiting at the entry because
-    /// they could not claim it. While any car waits, no car may join the
-    /// holding group, so a platoon cannot starve the other approaches.
+    /// Per lane (connectors only): the cars that reserved it; bit 0 = ego,
+    /// bit `i + 1` = NPC `i`.
+    pub held: Vec<u64>,
+    /// Per node: cars waiting at the entry because they could not reserve.
     pub waiting: Vec<u64>,
-    /// Per car bit: the step at which it started waiting (first come, first served).
+    /// Per car bit: the connector it waits for.
+    wants: Vec<LaneId>,
+    /// Per car bit: the step at which it started waiting.
     since: Vec<u64>,
     /// Steps since the spawn.
     clock: u64,
@@ -123,9 +128,9 @@ impl Traffic {
     pub fn empty(town: &Town) -> Self {
         Traffic {
             cars: Vec::new(),
-            holders: vec![0; town.nodes.len()],
-            group: vec![usize::MAX; town.nodes.len()],
+            held: vec![0; town.lanes.len()],
             waiting: vec![0; town.nodes.len()],
+            wants: vec![usize::MAX; MAX_NPCS + 1],
             since: vec![0; MAX_NPCS + 1],
             clock: 0,
             accel: Vec::new(),
@@ -175,24 +180,26 @@ impl Traffic {
         traffic
     }
 
-    /// Whether `bit`'s owner may claim node `n` coming from road lane `from`:
-    /// the junction is free and nobody has waited for it longer, or it is
-    /// held by cars from the same lane and nobody else is waiting.
-    pub fn can_claim(&self, n: usize, bit: u64, from: LaneId) -> bool {
-        let others_waiting = self.waiting[n] & !bit;
-        if self.holders[n] & !bit != 0 {
-            return self.group[n] == from && others_waiting == 0;
+    /// Whether `bit`'s owner may reserve connector `c`: no conflicting
+    /// connector is reserved by another car, and no car that has waited
+    /// longer at the junction wants a conflicting connector.
+    pub fn can_claim(&self, town: &Town, c: LaneId, bit: u64) -> bool {
+        if town.conflicts[c].iter().any(|&d| self.held[d] & !bit != 0) {
+            return false;
         }
+        let LaneKind::Connector { node, .. } = town.lanes[c].kind else {
+            return true;
+        };
         let me = bit.trailing_zeros() as usize;
-        let mine = if self.waiting[n] & bit != 0 {
+        let mine = if self.waiting[node] & bit != 0 {
             (self.since[me], me)
         } else {
             (self.clock + 1, me)
         };
-        let mut w = others_waiting;
+        let mut w = self.waiting[node] & !bit;
         while w != 0 {
             let k = w.trailing_zeros() as usize;
-            if (self.since[k], k) < mine {
+            if (self.since[k], k) < mine && town.conflicts[c].contains(&self.wants[k]) {
                 return false;
             }
             w &= w - 1;
@@ -200,31 +207,50 @@ impl Traffic {
         true
     }
 
-    /// Adds `bit` to the holders of node `n` (group `from` if it was free).
-    pub fn claim(&mut self, n: usize, bit: u64, from: LaneId) {
-        if self.holders[n] & !bit == 0 {
-            self.group[n] = from;
+    /// Reserves connector `c` for `bit`.
+    pub fn claim(&mut self, town: &Town, c: LaneId, bit: u64) {
+        self.held[c] |= bit;
+        if let LaneKind::Connector { node, .. } = town.lanes[c].kind {
+            self.waiting[node] &= !bit;
         }
-        self.holders[n] |= bit;
-        self.waiting[n] &= !bit;
     }
 
-    /// Marks `bit` as waiting (or not) at node `n`; a car keeps its place
-    /// in the queue while it stays waiting.
-    pub fn set_waiting(&mut self, n: usize, bit: u64, waiting: bool) {
-        if waiting {
-            if self.waiting[n] & bit == 0 {
-                self.since[bit.trailing_zeros() as usize] = self.clock;
+    /// Reserves every connector of junction `node` (a car inside it unannounced).
+    pub fn claim_all(&mut self, town: &Town, node: usize, bit: u64) {
+        for &c in &town.node_connectors[node] {
+            self.held[c] |= bit;
+        }
+        self.waiting[node] &= !bit;
+    }
+
+    /// Marks `bit` as waiting for connector `c` (or, with `None`, waiting
+    /// nowhere); a car keeps its place in the queue while it keeps waiting.
+    pub fn set_waiting(&mut self, town: &Town, bit: u64, c: Option<LaneId>) {
+        let k = bit.trailing_zeros() as usize;
+        let node = c.and_then(|c| match town.lanes[c].kind {
+            LaneKind::Connector { node, .. } => Some(node),
+            _ => None,
+        });
+        for (n, w) in self.waiting.iter_mut().enumerate() {
+            if Some(n) == node {
+                if *w & bit == 0 || self.wants[k] != c.unwrap_or(usize::MAX) {
+                    self.since[k] = self.clock;
+                }
+                *w |= bit;
+            } else {
+                *w &= !bit;
             }
-            self.waiting[n] |= bit;
-        } else {
-            self.waiting[n] &= !bit;
+        }
+        if let Some(c) = c {
+            self.wants[k] = c;
         }
     }
 
-    /// Removes `bit` from node `n`'s holders.
-    pub fn release(&mut self, n: usize, bit: u64) {
-        self.holders[n] &= !bit;
+    /// Removes `bit` from every reservation at junction `node`.
+    pub fn release_node(&mut self, town: &Town, node: usize, bit: u64) {
+        for &c in &town.node_connectors[node] {
+            self.held[c] &= !bit;
+        }
     }
 
     /// Resizes internal buffers after cars were added by hand.
@@ -244,27 +270,27 @@ impl Traffic {
         let n = self.cars.len();
         self.accel.resize(n, 0.0);
         self.clock += 1;
-        // 1. Junction claims, in index order.
+        // 1. Junction reservations, in index order.
         for i in 0..n {
             let car = self.cars[i];
             let bit = 1u64 << (i + 1);
             if car.holds.is_some() {
                 continue;
             }
-            if let Some((node, from, dist)) = approaching_junction(town, &car) {
+            if let Some((conn, dist)) = approaching_junction(town, &car) {
                 if dist <= claim_distance(car.speed) {
-                    if self.can_claim(node, bit, from) {
-                        self.claim(node, bit, from);
-                        self.cars[i].holds = Some(node);
+                    if self.can_claim(town, conn, bit) {
+                        self.claim(town, conn, bit);
+                        self.cars[i].holds = Some(conn);
                     } else {
-                        self.set_waiting(node, bit, true);
+                        self.set_waiting(town, bit, Some(conn));
                     }
                 }
-            } else if let LaneKind::Connector { node, from, .. } = town.lanes[car.lane].kind {
-                // Inside a junction without a claim (spawned or overshot): take it.
+            } else if let LaneKind::Connector { node, .. } = town.lanes[car.lane].kind {
+                // Inside a junction without a reservation (spawned there): take it.
                 if town.nodes[node].is_junction() {
-                    self.claim(node, bit, from);
-                    self.cars[i].holds = Some(node);
+                    self.claim(town, car.lane, bit);
+                    self.cars[i].holds = Some(car.lane);
                 }
             }
         }
@@ -285,13 +311,14 @@ impl Traffic {
                 car.plan[0] = car.plan[1];
                 car.plan[1] = pick(town, car.plan[0], rng);
             }
-            if let Some(node) = car.holds {
+            if let Some(conn) = car.holds {
                 // Released once the whole body has left the junction area.
-                if matches!(town.lanes[car.lane].kind, LaneKind::Road { .. })
-                    && town.lanes[car.lane].end_node != node
-                    && car.s > 0.5 * CAR_LENGTH + 1.0
-                {
-                    self.holders[node] &= !bit;
+                let approach = match town.lanes[conn].kind {
+                    LaneKind::Connector { from, .. } => from,
+                    _ => conn,
+                };
+                if car.lane != conn && car.lane != approach && car.s > 0.5 * CAR_LENGTH + 1.0 {
+                    self.held[conn] &= !bit;
                     car.holds = None;
                 }
             }
@@ -320,7 +347,7 @@ impl Traffic {
             // Stop at the entry line of a junction this car does not hold.
             if k > 0 {
                 if let LaneKind::Connector { node, .. } = town.lanes[lane].kind {
-                    if town.nodes[node].is_junction() && car.holds != Some(node) {
+                    if town.nodes[node].is_junction() && car.holds != Some(lane) {
                         let d = offset - 1.0 - 0.5 * CAR_LENGTH;
                         if d < gap {
                             gap = d.max(0.01);
@@ -336,8 +363,11 @@ impl Traffic {
             }
         }
         // Leaders in the corridor along the path.
+        let fwd = Vec2::from_heading(car.heading);
         let mut consider = |pos: Vec2, heading: f64, speed: f64, is_ego: bool| {
-            if (pos - car.pos).norm2() > 45.0 * 45.0 {
+            let d = pos - car.pos;
+            // Far away or behind: cannot be a leader within the look-ahead.
+            if d.norm2() > 45.0 * 45.0 || d.dot(fwd) < -3.0 {
                 return;
             }
             let mut offset = -car.s;
@@ -372,7 +402,15 @@ impl Traffic {
         }
         consider(ego.pos, ego.heading, ego.speed, true);
         let v = car.speed;
-        let free = 1.0 - (v / v0.max(0.1)).powf(p.delta);
+        let ratio = v / v0.max(0.1);
+        // δ = 4 (the default) without a call to pow.
+        let power = if p.delta == 4.0 {
+            let r2 = ratio * ratio;
+            r2 * r2
+        } else {
+            ratio.powf(p.delta)
+        };
+        let free = 1.0 - power;
         let interaction = if gap.is_finite() {
             let d_star = p.min_gap
                 + (v * p.headway + v * (v - lead_speed) / (2.0 * (p.accel * p.decel).sqrt()))
@@ -385,16 +423,15 @@ impl Traffic {
     }
 }
 
-/// If the car's next lane is a junction connector: `(node, incoming lane,
-/// distance to the entry)`.
-pub fn approaching_junction(town: &Town, car: &Npc) -> Option<(usize, LaneId, f64)> {
+/// If the car's next lane is a junction connector: `(connector, distance
+/// from the front bumper to the entry)`.
+pub fn approaching_junction(town: &Town, car: &Npc) -> Option<(LaneId, f64)> {
     if !matches!(town.lanes[car.lane].kind, LaneKind::Road { .. }) {
         return None;
     }
     match town.lanes[car.plan[0]].kind {
-        LaneKind::Connector { node, from, .. } if town.nodes[node].is_junction() => Some((
-            node,
-            from,
+        LaneKind::Connector { node, .. } if town.nodes[node].is_junction() => Some((
+            car.plan[0],
             town.lanes[car.lane].length() - car.s - 0.5 * CAR_LENGTH,
         )),
         _ => None,
@@ -414,7 +451,7 @@ mod tests {
 
     #[test]
     fn npcs_never_collide_with_each_other() {
-        for (town, count) in [("town1", 30), ("town2", 20)] {
+        for (town, count) in [("town1", 40), ("town2", 35)] {
             let town = Town::bundled(town).unwrap();
             let p = IdmParams::default();
             let mut rng = rng_from_seed(3);
@@ -427,7 +464,7 @@ mod tests {
             let mut t = Traffic::spawn(&town, count, &p, ego.pos, &mut rng);
             assert_eq!(t.cars.len(), count);
             let start: Vec<Vec2> = t.cars.iter().map(|c| c.pos).collect();
-            for step in 0..3000 {
+            for step in 0..6000 {
                 t.step(&town, &p, ego, 0.1, &mut rng);
                 for a in 0..t.cars.len() {
                     for b in a + 1..t.cars.len() {

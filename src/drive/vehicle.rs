@@ -181,7 +181,8 @@ impl Rect {
     /// bounding-circle early exit).
     pub fn overlaps(&self, o: &Rect) -> bool {
         let d = o.center - self.center;
-        let reach = self.half_length.hypot(self.half_width) + o.half_length.hypot(o.half_width);
+        let diag = |hl: f64, hw: f64| (hl * hl + hw * hw).sqrt();
+        let reach = diag(self.half_length, self.half_width) + diag(o.half_length, o.half_width);
         if d.norm2() > reach * reach {
             return false;
         }
