@@ -35,7 +35,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::env::{DriveConfig, DriveEnv, RouteCase};
-use super::expert::{DriveExpert, ExpertConfig};
+use super::expert::{DriveExpert, ExpertConfig, Style};
 use super::observation::ObservationMode;
 use super::route::{Command, Route};
 use super::town::{LaneKind, LanePoint, Town, Turn};
@@ -257,6 +257,31 @@ pub enum Driver {
     Random,
 }
 
+impl Driver {
+    /// Parses `expert` (normal style), `expert:cautious`, `expert:normal`,
+    /// `expert:sporty`, `zero` or `random` (for command lines).
+    pub fn from_name(name: &str) -> Result<Self> {
+        let style = |s| {
+            Driver::Expert(ExpertConfig {
+                style: s,
+                ..Default::default()
+            })
+        };
+        match name {
+            "expert" | "expert:normal" => Ok(style(Style::Normal)),
+            "expert:cautious" => Ok(style(Style::Cautious)),
+            "expert:sporty" => Ok(style(Style::Sporty)),
+            "zero" => Ok(Driver::Zero),
+            "random" => Ok(Driver::Random),
+            _ => Err(Error::invalid(
+                "driver",
+                name,
+                "unknown driver (expert, expert:cautious, expert:normal, expert:sporty, zero, random)",
+            )),
+        }
+    }
+}
+
 impl Default for Driver {
     fn default() -> Self {
         Driver::Expert(ExpertConfig::default())
@@ -429,4 +454,48 @@ where
         report: eval::report(episodes, &INFRACTION_KINDS),
         by_weather,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_parse_and_reports_serialise() {
+        assert_eq!(Suite::from_name("one_turn").unwrap(), Suite::OneTurn);
+        assert!(Suite::from_name("loop").is_err());
+        assert_eq!(Driver::from_name("zero").unwrap(), Driver::Zero);
+        assert!(
+            matches!(Driver::from_name("expert:sporty").unwrap(), Driver::Expert(c) if c.style == Style::Sporty)
+        );
+        assert!(Driver::from_name("human").is_err());
+        let r = run_suite(&SuiteConfig {
+            town: "town2".into(),
+            episodes: 3,
+            parallel: false,
+            ..Default::default()
+        })
+        .unwrap();
+        let json = serde_json::to_value(&r).unwrap();
+        assert_eq!(json["report"]["summary"]["episodes"], 3);
+        assert!(json["report"]["summary"]["km_per_infraction_text"]
+            .as_str()
+            .unwrap()
+            .starts_with("> "));
+        assert_eq!(r.report.by_label.len(), 3);
+        // Parallel and sequential runs agree.
+        let p = run_suite(&SuiteConfig {
+            town: "town2".into(),
+            episodes: 3,
+            ..Default::default()
+        })
+        .unwrap();
+        assert_eq!(p, r);
+        let e = run_suite(&SuiteConfig {
+            episodes: 0,
+            ..Default::default()
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("episodes"));
+    }
 }
