@@ -41,13 +41,29 @@ const BASE: [[f32; 3]; CLASSES] = [
 pub struct Camera {
     classes: Vec<u8>,
     scratch: Vec<u8>,
+    /// Raster byte → camera class.
+    class_of: [u8; 256],
 }
 
 impl Default for Camera {
     fn default() -> Self {
+        let mut class_of = [C_BUILDING; 256];
+        for (g, c) in class_of.iter_mut().enumerate() {
+            let g = g as u8;
+            *c = if g & ground::MARK != 0 {
+                C_MARK
+            } else {
+                match g & ground::KIND {
+                    ground::BUILDING => C_BUILDING,
+                    ground::SIDEWALK => C_SIDEWALK,
+                    _ => C_ROAD,
+                }
+            };
+        }
         Camera {
             classes: vec![0; SIZE * SIZE],
             scratch: vec![0; 3 * SIZE * SIZE],
+            class_of,
         }
     }
 }
@@ -83,29 +99,29 @@ impl Camera {
         let top_left = ego.pos + f * ((EGO_ROW - 0.5) * m) + l * ((SIZE as f64 / 2.0 - 0.5) * m);
         let dcol = l * (-m * inv);
         let drow = f * (-m * inv);
-        let mut row_start = (top_left - r.origin) * inv;
-        let (w, h) = (r.width as f64, r.height as f64);
+        // Fixed-point (16.16) stepping through the raster: integer adds and
+        // one unsigned compare per pixel (negative coordinates wrap high).
+        const ONE: f64 = 65536.0;
+        let start = (top_left - r.origin) * inv;
+        let (mut rx, mut ry) = ((start.x * ONE) as i64, (start.y * ONE) as i64);
+        let (cx_step, cy_step) = ((dcol.x * ONE) as i64, (dcol.y * ONE) as i64);
+        let (rx_step, ry_step) = ((drow.x * ONE) as i64, (drow.y * ONE) as i64);
+        let (wmax, hmax) = ((r.width as u64) << 16, (r.height as u64) << 16);
+        let lut = &self.class_of;
         for row in 0..SIZE {
-            let mut p = row_start;
+            let (mut px, mut py) = (rx, ry);
             let out = &mut self.classes[row * SIZE..(row + 1) * SIZE];
             for c in out.iter_mut() {
-                *c = if p.x >= 0.0 && p.y >= 0.0 && p.x < w && p.y < h {
-                    let g = r.cells[p.y as usize * r.width + p.x as usize];
-                    if g & ground::MARK != 0 {
-                        C_MARK
-                    } else {
-                        match g & ground::KIND {
-                            ground::BUILDING => C_BUILDING,
-                            ground::SIDEWALK => C_SIDEWALK,
-                            _ => C_ROAD,
-                        }
-                    }
+                *c = if (px as u64) < wmax && (py as u64) < hmax {
+                    lut[r.cells[(py >> 16) as usize * r.width + (px >> 16) as usize] as usize]
                 } else {
                     C_BUILDING
                 };
-                p = p + dcol;
+                px += cx_step;
+                py += cy_step;
             }
-            row_start = row_start + drow;
+            rx += rx_step;
+            ry += ry_step;
         }
         for car in cars {
             let d = car.pos - ego.pos;
