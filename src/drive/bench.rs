@@ -51,6 +51,28 @@ impl Default for ThroughputConfig {
     }
 }
 
+impl ThroughputConfig {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<()> {
+        crate::error::check_positive("frames", self.frames)?;
+        if self.npcs > super::traffic::MAX_NPCS {
+            return Err(crate::Error::invalid(
+                "npcs",
+                self.npcs,
+                "must be at most 62",
+            ));
+        }
+        if self.modes.is_empty() {
+            return Err(crate::Error::invalid(
+                "modes",
+                "[]",
+                "name at least one observation mode",
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Throughput of one observation mode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModeThroughput {
@@ -138,7 +160,7 @@ pub fn replay(
 
 /// Measures single-thread frames per second for each mode.
 pub fn throughput(cfg: &ThroughputConfig) -> Result<ThroughputReport> {
-    crate::error::check_positive("frames", cfg.frames)?;
+    cfg.validate()?;
     let mut modes = Vec::new();
     for &mode in &cfg.modes {
         let env_cfg = DriveConfig {

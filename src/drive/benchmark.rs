@@ -328,6 +328,22 @@ impl Default for SuiteConfig {
     }
 }
 
+impl SuiteConfig {
+    /// Checks every field (the town is checked when it is loaded).
+    pub fn validate(&self) -> Result<()> {
+        crate::error::check_positive("episodes", self.episodes)?;
+        if let Some(n) = self.npcs {
+            if n > super::traffic::MAX_NPCS {
+                return Err(Error::invalid("npcs", n, "must be at most 62"));
+            }
+        }
+        if let Driver::Expert(e) = self.driver {
+            e.validate()?;
+        }
+        Ok(())
+    }
+}
+
 /// The result of a suite run (serde-serialisable for `--json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SuiteReport {
@@ -359,9 +375,7 @@ pub fn run_suite(cfg: &SuiteConfig) -> Result<SuiteReport> {
         Driver::Zero => "zero".into(),
         Driver::Random => "random".into(),
     };
-    if let Driver::Expert(e) = cfg.driver {
-        e.validate()?;
-    }
+    cfg.validate()?;
     let driver = cfg.driver;
     run_suite_with(cfg, &name, move || -> Box<dyn Agent<DriveEnv> + Send> {
         match driver {
@@ -388,7 +402,7 @@ where
     A: Agent<DriveEnv> + ?Sized,
     F: Fn() -> Box<A> + Sync,
 {
-    crate::error::check_positive("episodes", cfg.episodes)?;
+    cfg.validate()?;
     let town = Town::named_or_file(&cfg.town)?;
     let all_cases = cases(&town, cfg.suite)?;
     let weathers = cfg.weathers.weathers();

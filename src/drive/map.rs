@@ -25,6 +25,9 @@ use serde::{Deserialize, Serialize};
 use super::geometry::Vec2;
 use crate::{Error, Result};
 
+/// Largest east-west or north-south span of a town's nodes (metres).
+pub const MAX_EXTENT_M: f64 = 2000.0;
+
 /// A node of the map: a junction or corner position.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NodeSpec {
@@ -268,6 +271,22 @@ impl MapSpec {
                 });
             }
         }
+        // The ground raster has 0.25 m cells: bound the town's extent.
+        let (mut lo, mut hi) = (Vec2::new(f64::MAX, f64::MAX), Vec2::new(f64::MIN, f64::MIN));
+        for n in &nodes {
+            lo = Vec2::new(lo.x.min(n.pos.x), lo.y.min(n.pos.y));
+            hi = Vec2::new(hi.x.max(n.pos.x), hi.y.max(n.pos.y));
+        }
+        if hi.x - lo.x > MAX_EXTENT_M || hi.y - lo.y > MAX_EXTENT_M {
+            return Err(Error::InvalidFile {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "nodes span {:.0} m x {:.0} m; a town may span at most {MAX_EXTENT_M} m each way",
+                    hi.x - lo.x,
+                    hi.y - lo.y
+                ),
+            });
+        }
         if roads.is_empty() {
             return Err(Error::InvalidFile {
                 path: path.to_path_buf(),
@@ -335,5 +354,8 @@ mod tests {
         assert!(e.contains("line 10") && e.contains("bogus"), "{e}");
         let text = SQUARE.replace("node c 100 100", "node c 90 100");
         assert!(MapSpec::parse(&text, "sq.map").is_err());
+        let text = SQUARE.replace("100", "5000");
+        let e = MapSpec::parse(&text, "sq.map").unwrap_err().to_string();
+        assert!(e.contains("at most"), "{e}");
     }
 }
