@@ -13,8 +13,8 @@
 //!
 //! [`Style`] sets target speed, look-ahead and lane offset (the paper's
 //! demonstrations came from several drivers); the optional
-//! [`HumanResponse`] adds a reaction delay after a takeover, a first-order
-//! lag and steering noise.
+//! [`HumanResponse`] adds a reaction delay after a takeover (controls held),
+//! a first-order lag on the steering and steering noise.
 //!
 //! ```
 //! use uail::drive::{DriveConfig, DriveEnv, DriveExpert, ExpertConfig};
@@ -137,7 +137,7 @@ impl StyleParams {
 pub struct HumanResponse {
     /// Seconds after a takeover during which the previous controls are held.
     pub reaction_s: f64,
-    /// Time constant of the first-order lag on the controls (seconds).
+    /// Time constant of the first-order lag on the steering (seconds).
     pub lag_s: f64,
     /// Standard deviation of Gaussian noise on the steering command.
     pub steer_noise: f64,
@@ -322,10 +322,11 @@ impl Expert<DriveEnv> for DriveExpert {
             }
             let dt = env.dt();
             if (self.since_takeover as f64) * dt >= h.reaction_s {
+                // The lag acts on the steering wheel; pedals follow at once
+                // after the reaction time (a lagged brake rear-ends cars).
                 let a = dt / (h.lag_s + dt);
-                for (y, x) in self.held.iter_mut().zip(ideal) {
-                    *y += a * (x - *y);
-                }
+                self.held[0] += a * (ideal[0] - self.held[0]);
+                self.held[1] = ideal[1];
             }
             self.since_takeover += 1;
             out = self.held;

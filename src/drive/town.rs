@@ -197,6 +197,10 @@ pub struct Town {
     /// [`CONFLICT_DISTANCE`] of this one's (empty for road lanes). Connectors
     /// from the same incoming lane never conflict: their cars follow each other.
     pub conflicts: Vec<Vec<LaneId>>,
+    /// Per lane: like `conflicts` with the wider [`EGO_CONFLICT_DISTANCE`],
+    /// used for the ego, whose driver (a learner, a lagging human) may stray
+    /// from the centreline.
+    pub near: Vec<Vec<LaneId>>,
     /// Per node: its connectors.
     pub node_connectors: Vec<Vec<LaneId>>,
     grid: LaneGrid,
@@ -204,6 +208,8 @@ pub struct Town {
 
 /// Centreline distance below which two junction connectors conflict (metres).
 pub const CONFLICT_DISTANCE: f64 = 3.2;
+/// Centreline distance below which a connector conflicts with the ego's (metres).
+pub const EGO_CONFLICT_DISTANCE: f64 = 5.0;
 
 #[derive(Debug, Clone)]
 struct LaneGrid {
@@ -373,6 +379,7 @@ impl Town {
                 .collect()
         };
         let mut conflicts = vec![Vec::new(); lanes.len()];
+        let mut near = vec![Vec::new(); lanes.len()];
         for list in &node_connectors {
             for &a in list {
                 for &b in list {
@@ -384,11 +391,15 @@ impl Town {
                         continue;
                     }
                     let (pa, pb) = (sample(a), sample(b));
-                    let close = pa
+                    let gap = pa
                         .iter()
-                        .any(|&p| pb.iter().any(|&q| (p - q).norm() < CONFLICT_DISTANCE));
-                    if close {
+                        .flat_map(|&p| pb.iter().map(move |&q| (p - q).norm()))
+                        .fold(f64::INFINITY, f64::min);
+                    if gap < CONFLICT_DISTANCE {
                         conflicts[a].push(b);
+                    }
+                    if gap < EGO_CONFLICT_DISTANCE {
+                        near[a].push(b);
                     }
                 }
             }
@@ -417,6 +428,7 @@ impl Town {
             raster,
             spawn_points,
             conflicts,
+            near,
             node_connectors,
             grid,
         })

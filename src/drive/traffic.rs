@@ -89,6 +89,10 @@ pub struct Traffic {
     pub held: Vec<u64>,
     /// Per node: cars waiting at the entry because they could not reserve.
     pub waiting: Vec<u64>,
+    /// Per lane: connectors NPCs must not reserve because they come within
+    /// [`EGO_CONFLICT_DISTANCE`](super::town::EGO_CONFLICT_DISTANCE) of the
+    /// ego's reserved path.
+    pub ego_zone: Vec<bool>,
     /// Per car bit: the connector it waits for.
     wants: Vec<LaneId>,
     /// Per car bit: the step at which it started waiting.
@@ -129,6 +133,7 @@ impl Traffic {
         Traffic {
             cars: Vec::new(),
             held: vec![0; town.lanes.len()],
+            ego_zone: vec![false; town.lanes.len()],
             waiting: vec![0; town.nodes.len()],
             wants: vec![usize::MAX; MAX_NPCS + 1],
             since: vec![0; MAX_NPCS + 1],
@@ -182,9 +187,19 @@ impl Traffic {
 
     /// Whether `bit`'s owner may reserve connector `c`: no conflicting
     /// connector is reserved by another car, and no car that has waited
-    /// longer at the junction wants a conflicting connector.
+    /// longer at the junction wants a conflicting one. For the ego
+    /// (`bit == 1`) the wider [`Town::near`] sets count as conflicts.
     pub fn can_claim(&self, town: &Town, c: LaneId, bit: u64) -> bool {
-        if town.conflicts[c].iter().any(|&d| self.held[d] & !bit != 0) {
+        let ego = bit == 1;
+        let set = if ego {
+            &town.near[c]
+        } else {
+            &town.conflicts[c]
+        };
+        if !ego && self.ego_zone[c] {
+            return false;
+        }
+        if set.iter().any(|&d| self.held[d] & !bit != 0) {
             return false;
         }
         let LaneKind::Connector { node, .. } = town.lanes[c].kind else {
@@ -199,7 +214,12 @@ impl Traffic {
         let mut w = self.waiting[node] & !bit;
         while w != 0 {
             let k = w.trailing_zeros() as usize;
-            if (self.since[k], k) < mine && town.conflicts[c].contains(&self.wants[k]) {
+            let theirs = if k == 0 {
+                &town.near[self.wants[k]]
+            } else {
+                &town.conflicts[self.wants[k]]
+            };
+            if (self.since[k], k) < mine && (set.contains(&self.wants[k]) || theirs.contains(&c)) {
                 return false;
             }
             w &= w - 1;
@@ -207,9 +227,14 @@ impl Traffic {
         true
     }
 
-    /// Reserves connector `c` for `bit`.
+    /// Reserves connector `c` for `bit` (for the ego, also its zone).
     pub fn claim(&mut self, town: &Town, c: LaneId, bit: u64) {
         self.held[c] |= bit;
+        if bit == 1 {
+            for &d in &town.near[c] {
+                self.ego_zone[d] = true;
+            }
+        }
         if let LaneKind::Connector { node, .. } = town.lanes[c].kind {
             self.waiting[node] &= !bit;
         }
@@ -219,6 +244,9 @@ impl Traffic {
     pub fn claim_all(&mut self, town: &Town, node: usize, bit: u64) {
         for &c in &town.node_connectors[node] {
             self.held[c] |= bit;
+            if bit == 1 {
+                self.ego_zone[c] = true;
+            }
         }
         self.waiting[node] &= !bit;
     }
@@ -250,6 +278,9 @@ impl Traffic {
     pub fn release_node(&mut self, town: &Town, node: usize, bit: u64) {
         for &c in &town.node_connectors[node] {
             self.held[c] &= !bit;
+            if bit == 1 {
+                self.ego_zone[c] = false;
+            }
         }
     }
 
