@@ -10,7 +10,7 @@
 //! ([`observation`], [`camera`], [`weather`]); the [`expert`] drives with
 //! privileged state. [`benchmark`] has the suites (CoRL2017-style and the
 //! paper's `intersections`), [`render`] draws map views, [`batch`] steps many
-//! environments in parallel, [`bench`] measures throughput.
+//! environments in parallel, [`bench`](mod@bench) measures throughput.
 //!
 //! ```
 //! use uail::drive::{DriveConfig, DriveEnv};
