@@ -35,7 +35,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::env::{DriveConfig, DriveEnv, RouteCase};
-use super::expert::{DriveExpert, ExpertConfig};
+use super::expert::{DriveExpert, ExpertConfig, Style};
 use super::observation::ObservationMode;
 use super::route::{Command, Route};
 use super::town::{LaneKind, LanePoint, Town, Turn};
@@ -189,7 +189,13 @@ fn intersection_cases(town: &Town) -> Result<Vec<Case>> {
 
 fn corl_cases(town: &Town, suite: Suite) -> Result<Vec<Case>> {
     let sp = &town.spawn_points;
-    let mut rng = rng_from_seed(derive_seed(0xC0_2017, suite as u64));
+    // Navigation with and without traffic share their poses, as in CoRL2017.
+    let key = if suite == Suite::NavigationDynamic {
+        Suite::Navigation
+    } else {
+        suite
+    };
+    let mut rng = rng_from_seed(derive_seed(0xC0_2017, key as u64));
     let mut out = Vec::new();
     let scale = town.road_length_m() / 2000.0;
     for _ in 0..20_000 {
@@ -251,6 +257,31 @@ pub enum Driver {
     Random,
 }
 
+impl Driver {
+    /// Parses `expert` (normal style), `expert:cautious`, `expert:normal`,
+    /// `expert:sporty`, `zero` or `random` (for command lines).
+    pub fn from_name(name: &str) -> Result<Self> {
+        let style = |s| {
+            Driver::Expert(ExpertConfig {
+                style: s,
+                ..Default::default()
+            })
+        };
+        match name {
+            "expert" | "expert:normal" => Ok(style(Style::Normal)),
+            "expert:cautious" => Ok(style(Style::Cautious)),
+            "expert:sporty" => Ok(style(Style::Sporty)),
+            "zero" => Ok(Driver::Zero),
+            "random" => Ok(Driver::Random),
+            _ => Err(Error::invalid(
+                "driver",
+                name,
+                "unknown driver (expert, expert:cautious, expert:normal, expert:sporty, zero, random)",
+            )),
+        }
+    }
+}
+
 impl Default for Driver {
     fn default() -> Self {
         Driver::Expert(ExpertConfig::default())
@@ -297,6 +328,22 @@ impl Default for SuiteConfig {
     }
 }
 
+impl SuiteConfig {
+    /// Checks every field (the town is checked when it is loaded).
+    pub fn validate(&self) -> Result<()> {
+        crate::error::check_positive("episodes", self.episodes)?;
+        if let Some(n) = self.npcs {
+            if n > super::traffic::MAX_NPCS {
+                return Err(Error::invalid("npcs", n, "must be at most 62"));
+            }
+        }
+        if let Driver::Expert(e) = self.driver {
+            e.validate()?;
+        }
+        Ok(())
+    }
+}
+
 /// The result of a suite run (serde-serialisable for `--json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SuiteReport {
@@ -328,9 +375,7 @@ pub fn run_suite(cfg: &SuiteConfig) -> Result<SuiteReport> {
         Driver::Zero => "zero".into(),
         Driver::Random => "random".into(),
     };
-    if let Driver::Expert(e) = cfg.driver {
-        e.validate()?;
-    }
+    cfg.validate()?;
     let driver = cfg.driver;
     run_suite_with(cfg, &name, move || -> Box<dyn Agent<DriveEnv> + Send> {
         match driver {
@@ -357,7 +402,7 @@ where
     A: Agent<DriveEnv> + ?Sized,
     F: Fn() -> Box<A> + Sync,
 {
-    crate::error::check_positive("episodes", cfg.episodes)?;
+    cfg.validate()?;
     let town = Town::named_or_file(&cfg.town)?;
     let all_cases = cases(&town, cfg.suite)?;
     let weathers = cfg.weathers.weathers();
@@ -423,4 +468,48 @@ where
         report: eval::report(episodes, &INFRACTION_KINDS),
         by_weather,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_parse_and_reports_serialise() {
+        assert_eq!(Suite::from_name("one_turn").unwrap(), Suite::OneTurn);
+        assert!(Suite::from_name("loop").is_err());
+        assert_eq!(Driver::from_name("zero").unwrap(), Driver::Zero);
+        assert!(
+            matches!(Driver::from_name("expert:sporty").unwrap(), Driver::Expert(c) if c.style == Style::Sporty)
+        );
+        assert!(Driver::from_name("human").is_err());
+        let r = run_suite(&SuiteConfig {
+            town: "town2".into(),
+            episodes: 3,
+            parallel: false,
+            ..Default::default()
+        })
+        .unwrap();
+        let json = serde_json::to_value(&r).unwrap();
+        assert_eq!(json["report"]["summary"]["episodes"], 3);
+        assert!(json["report"]["summary"]["km_per_infraction_text"]
+            .as_str()
+            .unwrap()
+            .starts_with("> "));
+        assert_eq!(r.report.by_label.len(), 3);
+        // Parallel and sequential runs agree.
+        let p = run_suite(&SuiteConfig {
+            town: "town2".into(),
+            episodes: 3,
+            ..Default::default()
+        })
+        .unwrap();
+        assert_eq!(p, r);
+        let e = run_suite(&SuiteConfig {
+            episodes: 0,
+            ..Default::default()
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("episodes"));
+    }
 }
