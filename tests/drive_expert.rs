@@ -20,10 +20,9 @@ fn suite(
     .unwrap()
 }
 
-/// `cargo test --release --test drive_expert -- --ignored --nocapture` prints
-/// the acceptance figures (100 episodes per town, all weathers, traffic).
+/// The acceptance figures (100 episodes per town, all weathers, traffic);
+/// `uail eval --town town1 --episodes 100 --json` prints the same run.
 #[test]
-#[ignore]
 fn acceptance_intersections_100_episodes_per_town() {
     for town in ["town1", "town2"] {
         let r = suite(

@@ -139,13 +139,11 @@ fn extremes_degenerate_on_the_driving_simulator() {
     .unwrap();
 }
 
-/// The acceptance comparison at the example's settings (3 seeds here):
-/// `cargo test --release --test gates_drive -- --ignored`. On the same frame
+/// The acceptance comparison at the example's settings (3 seeds here). On the same frame
 /// budget UAIL (η from a 60% target expert rate) visits fewer infractions
 /// during collection than stochastic mixing with 40% agent control. See
 /// `examples/drive_collection_infractions.rs` for the full table.
 #[test]
-#[ignore = "about 20 s: trains 18 networks"]
 fn uail_visits_fewer_infractions_than_mixing_during_collection() {
     use uail::aggregation::{AggregationConfig, Aggregator, Budget};
     use uail::drive::{DriveConfig, DriveEnv, DriveExpert, ExpertConfig};

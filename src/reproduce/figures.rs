@@ -134,6 +134,7 @@ pub(crate) fn curve_figure(path: &Path, curves: &[Curve]) -> Result<()> {
             .map_err(|e| e.to_string())?;
         chart
             .configure_mesh()
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .x_desc("Expert labels collected (beyond the starter set)")
             .y_desc("Success rate")
             .label_style((FONT_FAMILY, 14))
@@ -184,14 +185,15 @@ pub(crate) fn map_view(
     window: usize,
     eta: f64,
 ) -> Result<()> {
-    let mut view = MapView::new(town).title(format!(
-        "{}: starter model at turns (red: windowed U >= {eta:.3}, blue: infraction)",
-        town.name
-    ));
+    let mut view = MapView::new(town)
+        .scale(4.0)?
+        .title(format!("{}: starter model at turns, red: windowed U >= {eta:.1}", town.name));
     let turning = episodes
         .iter()
         .filter(|e| e.iter().any(|f| f.command == 1 || f.command == 2))
         .take(8);
+    // Infractions go on top of the uncertainty markers, so they stay visible.
+    let mut infractions = Vec::new();
     for (i, episode) in turning.enumerate() {
         let points: Vec<Vec2> = episode
             .iter()
@@ -210,9 +212,12 @@ pub(crate) fn map_view(
                 view.add_marker(at, MarkerKind::Uncertain);
             }
             if frame.infraction {
-                view.add_marker(at, MarkerKind::Infraction);
+                infractions.push(at);
             }
         }
+    }
+    for at in infractions {
+        view.add_marker(at, MarkerKind::Infraction);
     }
     view.save_png(path)
 }
