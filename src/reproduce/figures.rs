@@ -185,9 +185,10 @@ pub(crate) fn map_view(
     window: usize,
     eta: f64,
 ) -> Result<()> {
-    let mut view = MapView::new(town)
-        .scale(4.0)?
-        .title(format!("{}: starter model at turns, red: windowed U >= {eta:.1}", town.name));
+    let mut view = MapView::new(town).scale(4.0)?.title(format!(
+        "{}: starter model at turns, red: windowed U >= {eta:.1}",
+        town.name
+    ));
     let turning = episodes
         .iter()
         .filter(|e| e.iter().any(|f| f.command == 1 || f.command == 2))
