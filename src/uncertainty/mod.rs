@@ -23,6 +23,7 @@
 //! ```
 
 mod alternatives;
+pub mod bench;
 mod bootstrap;
 mod mc_dropout;
 mod paper_score;

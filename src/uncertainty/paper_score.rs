@@ -183,11 +183,26 @@ impl Binning {
     /// The occupied bins of `values`, ascending, with their counts and the
     /// mean of the values inside each.
     pub fn histogram(&self, values: impl IntoIterator<Item = f32>) -> Histogram {
-        let mut sorted: Vec<f64> = values.into_iter().map(f64::from).collect();
-        sorted.sort_by(f64::total_cmp);
+        // Sorting makes every sum below independent of the sample order. f32
+        // keys sort as integers after flipping (IEEE total order).
+        let mut keys: Vec<u32> = values.into_iter().map(order_key).collect();
+        keys.sort_unstable();
+        let sorted: Vec<f64> = keys
+            .into_iter()
+            .map(|k| f64::from(from_order_key(k)))
+            .collect();
+        let last = self.num_bins() - 1;
+        let bin = |v: f64| {
+            let raw = ((v - self.low) / self.width).floor();
+            if raw <= 0.0 {
+                0
+            } else {
+                (raw as usize).min(last)
+            }
+        };
         let mut bins: Vec<BinCount> = Vec::new();
         for &v in &sorted {
-            let b = self.bin(v);
+            let b = bin(v);
             match bins.last_mut() {
                 Some(last) if last.bin == b => {
                     last.count += 1;
@@ -206,6 +221,19 @@ impl Binning {
             bins,
         }
     }
+}
+
+fn order_key(v: f32) -> u32 {
+    let b = v.to_bits();
+    if b >> 31 == 1 {
+        !b
+    } else {
+        b | 0x8000_0000
+    }
+}
+
+fn from_order_key(k: u32) -> f32 {
+    f32::from_bits(if k >> 31 == 1 { k & 0x7FFF_FFFF } else { !k })
 }
 
 /// One occupied bin.

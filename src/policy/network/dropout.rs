@@ -1,6 +1,6 @@
 //! Always-on dropout masks drawn from a caller-seeded generator.
 
-use rand::RngCore;
+use rand::Rng;
 
 use super::check_rate;
 use crate::rng::UailRng;
@@ -10,20 +10,25 @@ use crate::Result;
 ///
 /// Masks are inverted dropout: a kept unit is scaled by `1 / (1 - p)` so the
 /// deterministic pass (no mask) matches the masks' expectation. Each unit's
-/// keep decision compares 16 bits of the generator with `p`, so rates are
-/// quantised to multiples of 1/65536 (0.2 becomes 0.199997); the scale uses
-/// the quantised rate, keeping the expectation exact.
+/// keep decision compares one byte of the generator with `p` — the generator
+/// is the sampling pass's largest cost, so a byte rather than a word — hence
+/// rates are quantised to multiples of 1/256 (0.5 stays 0.5, 0.2 becomes
+/// 0.19922; [`rate`](Self::rate) reports the applied value). At exactly
+/// `p = 0.5` one bit per unit suffices and eight units share a byte. The scale uses the
+/// quantised rate, keeping the expectation exact.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DropoutPlan {
     sites: Vec<Site>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 struct Site {
     width: usize,
-    /// Drop when the 16-bit draw is below this (0: never drop).
+    /// Drop when the byte drawn is below this (0: never drop).
     threshold: u32,
     scale: f32,
+    /// For p = 1/2: the 8 mask values of every byte, bit `b` of byte `v` at `8v + b`.
+    bits: Vec<f32>,
 }
 
 /// Masks of `rows` rows for every site of a [`DropoutPlan`]; sites with rate 0
@@ -33,7 +38,7 @@ pub struct Masks {
     rows: usize,
     widths: Vec<usize>,
     sites: Vec<Vec<f32>>,
-    bytes: Vec<u8>,
+    draws: Vec<u8>,
 }
 
 impl DropoutPlan {
@@ -43,12 +48,22 @@ impl DropoutPlan {
             .iter()
             .map(|&(width, p)| {
                 check_rate("dropout rate", p)?;
-                let threshold = ((p * 65536.0).round() as u32).min(65535);
-                let scale = (65536.0 / f64::from(65536 - threshold)) as f32;
+                let threshold = ((p * 256.0).round() as u32).min(255);
+                let scale = (256.0 / f64::from(256 - threshold)) as f32;
+                let bits = if threshold == 128 {
+                    (0..256usize)
+                        .flat_map(|v| {
+                            (0..8).map(move |b| if (v >> b) & 1 == 0 { 0.0 } else { scale })
+                        })
+                        .collect()
+                } else {
+                    Vec::new()
+                };
                 Ok(Site {
                     width,
                     threshold,
                     scale,
+                    bits,
                 })
             })
             .collect::<Result<_>>()?;
@@ -67,7 +82,7 @@ impl DropoutPlan {
 
     /// The rate actually applied at `site` (after quantisation).
     pub fn rate(&self, site: usize) -> f64 {
-        f64::from(self.sites[site].threshold) / 65536.0
+        f64::from(self.sites[site].threshold) / 256.0
     }
 
     /// Masks for `rows` rows, all drawn from `rng`, site by site, row by row.
@@ -89,15 +104,27 @@ impl DropoutPlan {
                 continue;
             }
             let n = rows * site.width;
-            masks.bytes.resize(2 * n, 0);
-            rng.fill_bytes(&mut masks.bytes);
-            values.extend(masks.bytes.chunks_exact(2).map(|b| {
-                if u32::from(u16::from_le_bytes([b[0], b[1]])) < site.threshold {
-                    0.0
-                } else {
-                    site.scale
+            values.resize(n, 0.0);
+            let (threshold, scale) = (site.threshold, site.scale);
+            if threshold == 128 {
+                // p = 1/2: one bit per unit is an exact coin, 8 units per byte.
+                masks.draws.resize(n.div_ceil(8), 0);
+                rng.fill(masks.draws.as_mut_slice());
+                let mut chunks = values.chunks_exact_mut(8);
+                for (chunk, &byte) in (&mut chunks).zip(&masks.draws) {
+                    chunk.copy_from_slice(&site.bits[usize::from(byte) * 8..][..8]);
                 }
-            }));
+                let last = masks.draws.last().copied().unwrap_or(0);
+                for (bit, v) in chunks.into_remainder().iter_mut().enumerate() {
+                    *v = if (last >> bit) & 1 == 0 { 0.0 } else { scale };
+                }
+            } else {
+                masks.draws.resize(n, 0);
+                rng.fill(masks.draws.as_mut_slice());
+                for (v, &d) in values.iter_mut().zip(&masks.draws) {
+                    *v = if u32::from(d) < threshold { 0.0 } else { scale };
+                }
+            }
         }
     }
 
@@ -107,7 +134,7 @@ impl DropoutPlan {
             rows,
             widths: self.sites.iter().map(|s| s.width).collect(),
             sites: vec![Vec::new(); self.sites.len()],
-            bytes: Vec::new(),
+            draws: Vec::new(),
         }
     }
 }

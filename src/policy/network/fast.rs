@@ -218,7 +218,7 @@ impl FastMlp {
                 self.forward_avx2(x, command, copies, masks, row0, out, scratch)
             },
             Simd::Generic => {
-                self.forward_impl::<false>(x, command, copies, masks, row0, out, scratch)
+                self.forward_impl::<false, 32>(x, command, copies, masks, row0, out, scratch)
             }
         }
         Ok(())
@@ -237,7 +237,8 @@ impl FastMlp {
         out: &mut [f32],
         scratch: &mut FastScratch,
     ) {
-        self.forward_impl::<true>(x, command, copies, masks, row0, out, scratch)
+        // 32 zmm registers: 128 accumulators (8 independent FMA chains) fit.
+        self.forward_impl::<true, 128>(x, command, copies, masks, row0, out, scratch)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -253,12 +254,13 @@ impl FastMlp {
         out: &mut [f32],
         scratch: &mut FastScratch,
     ) {
-        self.forward_impl::<true>(x, command, copies, masks, row0, out, scratch)
+        // 16 ymm registers: 64 accumulators leave room for the operands.
+        self.forward_impl::<true, 64>(x, command, copies, masks, row0, out, scratch)
     }
 
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn forward_impl<const FMA: bool>(
+    fn forward_impl<const FMA: bool, const TILE: usize>(
         &self,
         x: &[f32],
         command: usize,
@@ -315,7 +317,7 @@ impl FastMlp {
             for r in 0..copies {
                 let input = &s.h[r * width..(r + 1) * width];
                 let output = &mut s.next[r * layer.n_out..(r + 1) * layer.n_out];
-                sparse_layer::<FMA>(input, layer, output, &mut s.active);
+                sparse_layer::<FMA, TILE>(input, layer, output, &mut s.active);
                 relu(output);
                 if let Some(m) = masks.row(site, row0 + r) {
                     for (o, &k) in output.iter_mut().zip(m) {
@@ -360,40 +362,44 @@ fn axpy<const FMA: bool>(acc: &mut [f32], a: f32, w: &[f32]) {
     }
 }
 
-/// `out = b + Σ_{i: input_i ≠ 0} input_i · W_i`, four inputs per pass over `out`.
+/// `out = b + Σ_{i: input_i ≠ 0} input_i · W_i`. For each tile of `TILE`
+/// outputs the accumulators stay in registers while every active input is
+/// added, so `out` is written once.
 #[inline(always)]
-fn sparse_layer<const FMA: bool>(
+fn sparse_layer<const FMA: bool, const TILE: usize>(
     input: &[f32],
     layer: &Dense,
     out: &mut [f32],
     active: &mut Vec<(u32, f32)>,
 ) {
-    active.clear();
-    active.extend(
-        input
-            .iter()
-            .enumerate()
-            .filter(|(_, &v)| v != 0.0)
-            .map(|(i, &v)| (i as u32, v)),
-    );
-    out.copy_from_slice(&layer.b);
-    let n = layer.n_out;
-    let row = |i: u32| &layer.w[i as usize * n..(i as usize + 1) * n];
-    let mut quads = active.chunks_exact(4);
-    for q in &mut quads {
-        let (w0, w1, w2, w3) = (row(q[0].0), row(q[1].0), row(q[2].0), row(q[3].0));
-        let (a0, a1, a2, a3) = (q[0].1, q[1].1, q[2].1, q[3].1);
-        for j in 0..n {
-            let mut o = out[j];
-            o = fmadd::<FMA>(a0, w0[j], o);
-            o = fmadd::<FMA>(a1, w1[j], o);
-            o = fmadd::<FMA>(a2, w2[j], o);
-            o = fmadd::<FMA>(a3, w3[j], o);
-            out[j] = o;
-        }
+    // Branch-free compaction of the non-zero inputs.
+    active.resize(input.len(), (0, 0.0));
+    let mut k = 0;
+    for (i, &v) in input.iter().enumerate() {
+        active[k] = (i as u32, v);
+        k += usize::from(v != 0.0);
     }
-    for &(i, a) in quads.remainder() {
-        axpy::<FMA>(out, a, row(i));
+    active.truncate(k);
+    let n = layer.n_out;
+    let mut t = 0;
+    while t + TILE <= n {
+        let mut acc = [0.0f32; TILE];
+        acc.copy_from_slice(&layer.b[t..t + TILE]);
+        for &(i, a) in active.iter() {
+            let w = &layer.w[i as usize * n + t..][..TILE];
+            for (o, &wi) in acc.iter_mut().zip(w) {
+                *o = fmadd::<FMA>(a, wi, *o);
+            }
+        }
+        out[t..t + TILE].copy_from_slice(&acc);
+        t += TILE;
+    }
+    if t < n {
+        let tail = &mut out[t..n];
+        tail.copy_from_slice(&layer.b[t..n]);
+        for &(i, a) in active.iter() {
+            axpy::<FMA>(tail, a, &layer.w[i as usize * n + t..(i as usize + 1) * n]);
+        }
     }
 }
 
