@@ -25,17 +25,21 @@
 mod alternatives;
 pub mod bench;
 mod bootstrap;
+mod ensemble;
 mod mc_dropout;
 mod paper_score;
+mod trees;
 mod variance;
 mod window;
 
 pub use alternatives::{ControlDeviation, EnsembleDisagreement};
 pub use bootstrap::{Bootstrap, BootstrapEnsemble};
+pub use ensemble::{DeepEnsemble, DeepEnsembleMembers};
 pub use mc_dropout::{McDropout, McDropoutBuilder};
 pub use paper_score::{
     mode_action, BinCount, Binning, ControlTerms, Histogram, PaperScore, PaperScoreConfig,
 };
+pub use trees::{bootstrapped_trees, TreeConfig, TreeLearner, TreePolicy};
 pub use variance::SampleVariance;
 pub use window::WindowedSum;
 
