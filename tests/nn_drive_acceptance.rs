@@ -176,11 +176,16 @@ fn driving_acceptance_figures() {
         t.elapsed()
     );
     let mut l = learner(30);
+    let fit_start = std::time::Instant::now();
     let mut policy = l.fit(&train, 2).unwrap();
+    let fit_s = fit_start.elapsed().as_secs_f64();
+    // Each epoch draws ceil(train / batch) batches of 128 (balanced sampling).
+    let train_frames = train.len() - (train.len() as f64 * 0.1).floor() as usize;
+    let samples = l.history().len() * train_frames.div_ceil(128) * 128;
     println!(
-        "trained {} epochs ({:.0?}); last validation MSE {:?}",
+        "trained {} epochs in {fit_s:.1} s ({:.0} samples/s); last validation MSE {:?}",
         l.history().len(),
-        t.elapsed(),
+        samples as f64 / fit_s,
         l.history().last().and_then(|h| h.validation)
     );
     let (net, constant) = steering_errors(&mut policy, &train, &held_out);
