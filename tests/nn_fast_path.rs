@@ -102,3 +102,30 @@ fn camera_network_samples_on_burn() {
     let err = policy.sample(&bad, 20, &mut rng_from_seed(1)).unwrap_err();
     assert!(err.to_string().contains("3x24x32"), "{err}");
 }
+
+#[test]
+fn masks_of_another_network_are_refused() {
+    let shape = InputShape {
+        features: 16,
+        image: None,
+        actions: 2,
+    };
+    let mut a =
+        NetworkPolicy::init(NetworkConfig::default(), shape, ActionConfig::default(), 1).unwrap();
+    let b = NetworkPolicy::init(
+        NetworkConfig {
+            hidden: vec![64, 32],
+            ..NetworkConfig::default()
+        },
+        shape,
+        ActionConfig::default(),
+        1,
+    )
+    .unwrap();
+    let obs = observations(2, 16, 4);
+    let masks = b.plan().draw(2 * 20, &mut rng_from_seed(0));
+    assert!(a.forward_masked(&obs, 20, &masks).is_err());
+    assert!(a.forward_masked_burn(&obs, 20, &masks).is_err());
+    let short = a.plan().draw(20, &mut rng_from_seed(0));
+    assert!(a.forward_masked(&obs, 20, &short).is_err());
+}

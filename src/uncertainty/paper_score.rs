@@ -259,10 +259,15 @@ pub struct Histogram {
 }
 
 impl Histogram {
-    /// The mode bin: most samples, lowest bin on ties.
+    /// The mode bin: most samples, lowest bin on ties (an empty bin 0 when
+    /// there are no samples).
     pub fn mode(&self) -> BinCount {
-        let mut best = self.bins[0];
-        for b in &self.bins[1..] {
+        let mut best = BinCount {
+            bin: 0,
+            count: 0,
+            sum: 0.0,
+        };
+        for b in &self.bins {
             if b.count > best.count {
                 best = *b;
             }
@@ -270,10 +275,14 @@ impl Histogram {
         best
     }
 
-    /// `c*` as a value: the mean of the samples in the mode bin.
+    /// `c*` as a value: the mean of the samples in the mode bin (0 without samples).
     pub fn mode_value(&self) -> f64 {
         let m = self.mode();
-        m.sum / m.count as f64
+        if m.count == 0 {
+            0.0
+        } else {
+            m.sum / m.count as f64
+        }
     }
 
     /// Entropy of the bin frequencies (natural log).
@@ -290,13 +299,19 @@ impl Histogram {
         h.max(0.0)
     }
 
-    /// Variation ratio `1 - n_{c*} / N`.
+    /// Variation ratio `1 - n_{c*} / N` (0 without samples).
     pub fn variation_ratio(&self) -> f64 {
+        if self.total == 0 {
+            return 0.0;
+        }
         1.0 - self.mode().count as f64 / self.total as f64
     }
 
     /// Mean absolute deviation from `c*`.
     pub fn deviation_from_mode(&self) -> f64 {
+        if self.total == 0 {
+            return 0.0;
+        }
         let c = self.mode_value();
         self.values.iter().map(|v| (v - c).abs()).sum::<f64>() / self.total as f64
     }
@@ -456,6 +471,22 @@ mod tests {
         assert_eq!(b.bin(0.0), 20);
         assert_eq!(b.bin(0.999), 39);
         assert_eq!(b.bin(7.0), 39);
+    }
+
+    #[test]
+    fn empty_histograms_do_not_panic() {
+        let h = Binning::default().histogram(std::iter::empty());
+        assert_eq!(
+            (
+                h.entropy(),
+                h.variation_ratio(),
+                h.deviation_from_mode(),
+                h.mode_value()
+            ),
+            (0.0, 0.0, 0.0, 0.0)
+        );
+        let other = Binning::default().histogram([0.5f32]);
+        assert!(other.kl_smoothed(&h, 40, 0.1).is_finite());
     }
 
     #[test]

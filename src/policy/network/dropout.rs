@@ -80,6 +80,11 @@ impl DropoutPlan {
         self.sites.is_empty()
     }
 
+    /// Units per row at `site`.
+    pub fn width(&self, site: usize) -> usize {
+        self.sites[site].width
+    }
+
     /// The rate actually applied at `site` (after quantisation).
     pub fn rate(&self, site: usize) -> f64 {
         f64::from(self.sites[site].threshold) / 256.0

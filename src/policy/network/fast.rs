@@ -197,6 +197,18 @@ impl FastMlp {
             out.len(),
         )?;
         crate::error::check_len(|| "FastMlp mask sites".into(), self.sites(), masks.len())?;
+        let widths = self
+            .trunk
+            .iter()
+            .chain(&self.heads[0].hidden)
+            .map(|d| d.n_out);
+        for (site, w) in widths.enumerate() {
+            crate::error::check_len(
+                || format!("FastMlp mask width at site {site}"),
+                w,
+                masks.width(site),
+            )?;
+        }
         if command >= self.heads.len() {
             return Err(Error::invalid("command", command, "has no head"));
         }

@@ -366,6 +366,13 @@ impl NetworkPolicy {
 
     fn check_masks(&self, masks: &Masks, rows: usize) -> Result<()> {
         check_len(|| "dropout mask sites".into(), self.plan.len(), masks.len())?;
+        for site in 0..masks.len() {
+            check_len(
+                || format!("dropout mask width at site {site}"),
+                self.plan.width(site),
+                masks.width(site),
+            )?;
+        }
         check_len(|| "dropout mask rows".into(), rows, masks.rows())
     }
 
