@@ -1,52 +1,4 @@
 //! The paper's uncertainty score `U` (Cui et al. 2019, Section III-A).
-//!
-//! Per control signal `j` (steer, throttle, ...) the `N` samples are
-//! discretised into bins of a fixed width (a [`Binning`]) and five terms are
-//! computed:
-//!
-//! | term | definition |
-//! |---|---|
-//! | `H`  | entropy of the bin frequencies, `-Σ_c (n_c/N) ln(n_c/N)` (natural log) |
-//! | `VR` | variation ratio, `1 - n_{c*}/N`, with `c*` the mode bin |
-//! | `SD` | mean distance to the mode, `Σ_n |yⁿ - c*| / N` |
-//! | `TD` | temporal divergence, `KL(p_k ‖ p_{k-1})` between this and the previous step's smoothed bin distributions |
-//! | `U`  | `[TD · H · VR + λ · SD]²` |
-//!
-//! and the total is `U_0 + α · Σ_{j≥1} U_j` — for driving `U_steer + α·U_throttle`
-//! with `α = 0.6` as in the paper.
-//!
-//! Choices the paper leaves open, fixed here and documented:
-//!
-//! - **Bins.** `[low, high)` cut into `ceil((high - low) / width)` bins; values
-//!   outside are clamped into the first or last bin. Default `[-1, 1]` with
-//!   width `0.05`, i.e. 40 bins: with `N = 20` samples of a normalised control
-//!   a confident network puts all samples in one or two bins, an unsure one
-//!   spreads them over several, so `H` and `VR` can tell the two apart.
-//! - **Mode.** `c*` is the bin with the most samples (ties: the lowest bin);
-//!   as a *value* (for `SD` and for the mode action) it is the mean of the
-//!   samples inside that bin, so `SD = 0` whenever all samples agree.
-//! - **Smoothing of `TD`.** KL divergence is infinite when the previous step
-//!   has an empty bin that the current step occupies, which with 20 samples is
-//!   the rule, not the exception. Both distributions are therefore smoothed
-//!   additively: `p_c = (n_c + ε) / (N + ε·B)` over all `B` bins, with a
-//!   pseudo-count `ε = 0.1` per bin by default (`ε > 0` is required). Identical
-//!   histograms still give exactly `TD = 0`.
-//! - **First step.** With no previous step, `TD = 0`, so `U = (λ·SD)²`.
-//! - **λ.** Default `10`: MC-Dropout spreads of normalised controls are
-//!   typically `SD ≈ 0.01–0.1`, which `λ = 10` brings to the order of the
-//!   `TD·H·VR` product (`H ≤ ln 20 ≈ 3`, `VR < 1`), as the paper asks.
-//!
-//! ```
-//! use uail::uncertainty::{PaperScore, Samples, UncertaintyScore};
-//!
-//! let score = PaperScore::default();
-//! // 4 samples of [steer, throttle]: steer spread over two bins, throttle agreed.
-//! let now = Samples::new(2, vec![0.0, 0.5, 0.0, 0.5, 0.0, 0.5, 0.2, 0.5])?;
-//! let terms = score.terms(&now, None)?;
-//! assert!(terms[0].h > 0.0 && terms[1].h == 0.0);
-//! assert!(score.score(&now, Some(&now))? > 0.0);
-//! # Ok::<(), uail::Error>(())
-//! ```
 
 use serde::{Deserialize, Serialize};
 
@@ -54,7 +6,55 @@ use super::{Samples, UncertaintyScore};
 use crate::error::{check_len, check_non_negative};
 use crate::{Error, Result};
 
-/// The paper's score; see the [module docs](self) for every definition.
+/// The paper's uncertainty score `U` (Cui et al. 2019, Section III-A).
+///
+/// Per control signal `j` (steer, throttle, ...) the `N` samples are
+/// discretised into bins of a fixed width (a [`Binning`]) and five terms are
+/// computed:
+///
+/// | term | definition |
+/// |---|---|
+/// | `H`  | entropy of the bin frequencies, `-Σ_c (n_c/N) ln(n_c/N)` (natural log) |
+/// | `VR` | variation ratio, `1 - n_{c*}/N`, with `c*` the mode bin |
+/// | `SD` | mean distance to the mode, `Σ_n |yⁿ - c*| / N` |
+/// | `TD` | temporal divergence, `KL(p_k ‖ p_{k-1})` between this and the previous step's smoothed bin distributions |
+/// | `U`  | `[TD · H · VR + λ · SD]²` |
+///
+/// and the total is `U_0 + α · Σ_{j≥1} U_j` — for driving `U_steer + α·U_throttle`
+/// with `α = 0.6` as in the paper.
+///
+/// Choices the paper leaves open, fixed here and documented:
+///
+/// - **Bins.** `[low, high)` cut into `ceil((high - low) / width)` bins; values
+///   outside are clamped into the first or last bin. Default `[-1, 1]` with
+///   width `0.05`, i.e. 40 bins: with `N = 20` samples of a normalised control
+///   a confident network puts all samples in one or two bins, an unsure one
+///   spreads them over several, so `H` and `VR` can tell the two apart.
+/// - **Mode.** `c*` is the bin with the most samples (ties: the lowest bin);
+///   as a *value* (for `SD` and for the mode action) it is the mean of the
+///   samples inside that bin, so `SD = 0` whenever all samples agree.
+/// - **Smoothing of `TD`.** KL divergence is infinite when the previous step
+///   has an empty bin that the current step occupies, which with 20 samples is
+///   the rule, not the exception. Both distributions are therefore smoothed
+///   additively: `p_c = (n_c + ε) / (N + ε·B)` over all `B` bins, with a
+///   pseudo-count `ε = 0.1` per bin by default (`ε > 0` is required). Identical
+///   histograms still give exactly `TD = 0`.
+/// - **First step.** With no previous step, `TD = 0`, so `U = (λ·SD)²`.
+/// - **λ.** Default `10`: MC-Dropout spreads of normalised controls are
+///   typically `SD ≈ 0.01–0.1`, which `λ = 10` brings to the order of the
+///   `TD·H·VR` product (`H ≤ ln 20 ≈ 3`, `VR < 1`), as the paper asks.
+///
+/// ```
+/// use uail::uncertainty::{PaperScore, Samples, UncertaintyScore};
+///
+/// let score = PaperScore::default();
+/// // 4 samples of [steer, throttle]: steer spread over two bins, throttle agreed.
+/// let now = Samples::new(2, vec![0.0, 0.5, 0.0, 0.5, 0.0, 0.5, 0.2, 0.5])?;
+/// let terms = score.terms(&now, None)?;
+/// assert!(terms[0].h > 0.0 && terms[1].h == 0.0);
+/// assert!(score.score(&now, Some(&now))? > 0.0);
+/// # Ok::<(), uail::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct PaperScore {
     config: PaperScoreConfig,

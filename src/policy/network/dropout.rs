@@ -33,7 +33,7 @@ struct Site {
 
 /// Masks of `rows` rows for every site of a [`DropoutPlan`]; sites with rate 0
 /// hold no values and mean "keep everything".
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default)]
 pub struct Masks {
     rows: usize,
     widths: Vec<usize>,
@@ -141,6 +141,13 @@ impl DropoutPlan {
             sites: vec![Vec::new(); self.sites.len()],
             draws: Vec::new(),
         }
+    }
+}
+
+/// Equal when rows, widths and every mask value agree (scratch buffers aside).
+impl PartialEq for Masks {
+    fn eq(&self, other: &Self) -> bool {
+        self.rows == other.rows && self.widths == other.widths && self.sites == other.sites
     }
 }
 
