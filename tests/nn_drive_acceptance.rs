@@ -106,9 +106,9 @@ fn steering_errors(policy: &mut NetworkPolicy, train: &Dataset, held_out: &Datas
 
 #[test]
 fn network_steers_better_than_a_constant_on_held_out_drives() {
-    let train = demonstrations("town1", &Weather::TRAIN, 12, 1, 0.3);
+    let train = demonstrations("town1", &Weather::TRAIN, 30, 1, 0.3);
     let held_out = demonstrations("town1", &Weather::TRAIN, 4, 1000, 0.0);
-    let mut policy = learner(8).fit(&train, 2).unwrap();
+    let mut policy = learner(15).fit(&train, 2).unwrap();
     let (net, constant) = steering_errors(&mut policy, &train, &held_out);
     println!("held-out steering MSE: network {net:.5}, constant {constant:.5}");
     assert!(net < 0.5 * constant, "network {net} vs constant {constant}");

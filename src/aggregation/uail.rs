@@ -1,12 +1,14 @@
 //! UAIL: the paper's uncertainty-gated aggregation.
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 
 use serde::{Deserialize, Serialize};
 
-use super::{AggregationPolicy, Controller, Decision, GateInput};
-use crate::error::{check_non_negative, check_positive};
-use crate::rng::UailRng;
+use super::{
+    windowed_scores, AggregationPolicy, Controller, Decision, GateInput, HeldOut, RoundContext,
+};
+use crate::error::{check_non_negative, check_positive, check_probability};
+use crate::rng::{rng_from_seed, UailRng};
 use crate::{Error, Result};
 
 /// Parameters of [`Uail`].
@@ -44,23 +46,88 @@ impl UailConfig {
 /// expert's action is the label of *every* frame. Ties hand over, so η = 0
 /// always hands over and η = ∞ never does. The window restarts with each
 /// episode.
+///
+/// η is either given ([`UailConfig::eta`]) or derived each round from a target
+/// expert-control rate ([`with_target_rate`](Self::with_target_rate)): in
+/// [`prepare_round`](AggregationPolicy::prepare_round) the round's estimator
+/// scores every frame of the [`HeldOut`] data as it would online
+/// ([`windowed_scores`]) and η becomes the quantile above which that share of
+/// windowed scores lies ([`quantile_threshold`](super::quantile_threshold)).
+/// Collection visits states the learner knows less well than its calibration
+/// data, so the realised expert share is usually above the target.
+///
+/// The paper observes that the score's distribution differs between
+/// high-level commands (follow, left, right, straight) and that each needs
+/// its own threshold; [`per_command`](Self::per_command) derives one η per
+/// command from the held-out frames with that command (commands absent there
+/// use the overall η). The window is shared across commands.
+///
+/// ```
+/// use uail::aggregation::{HeldOut, Uail, UailConfig};
+///
+/// // The expert should drive about 20% of the frames; window T = 5.
+/// let gate = Uail::new(UailConfig { eta: 0.0, window: 5 })?.with_target_rate(0.2, HeldOut::Training)?;
+/// assert_eq!(gate.target_rate(), Some(0.2));
+/// # Ok::<(), uail::Error>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct Uail {
     config: UailConfig,
+    target: Option<(f64, HeldOut)>,
+    per_command: bool,
+    eta: f64,
+    command_eta: BTreeMap<u8, f64>,
     window: VecDeque<f64>,
 }
 
 impl Uail {
-    /// A UAIL gate.
+    /// A UAIL gate with the given η.
     pub fn new(config: UailConfig) -> Result<Self> {
         config.validate()?;
         let window = VecDeque::with_capacity(config.window);
-        Ok(Uail { config, window })
+        Ok(Uail {
+            eta: config.eta,
+            config,
+            target: None,
+            per_command: false,
+            command_eta: BTreeMap::new(),
+            window,
+        })
+    }
+
+    /// Derives η each round so that the expert would drive `rate` of the
+    /// frames of `held_out` (`config.eta` is used only until the first round
+    /// is prepared).
+    pub fn with_target_rate(mut self, rate: f64, held_out: HeldOut) -> Result<Self> {
+        check_probability("target_rate", rate)?;
+        self.target = Some((rate, held_out));
+        Ok(self)
+    }
+
+    /// With a target rate, derive one η per high-level command.
+    pub fn per_command(mut self, on: bool) -> Self {
+        self.per_command = on;
+        self
+    }
+
+    /// The η used for frames with `command` this round.
+    pub fn eta_for(&self, command: u8) -> f64 {
+        self.command_eta.get(&command).copied().unwrap_or(self.eta)
     }
 
     /// The configuration.
     pub fn config(&self) -> &UailConfig {
         &self.config
+    }
+
+    /// The η in use this round (the given one, or the derived one).
+    pub fn eta(&self) -> f64 {
+        self.eta
+    }
+
+    /// The target expert-control rate, when η is derived.
+    pub fn target_rate(&self) -> Option<f64> {
+        self.target.as_ref().map(|(rate, _)| *rate)
     }
 
     /// The current windowed sum.
@@ -78,6 +145,43 @@ impl AggregationPolicy for Uail {
         true
     }
 
+    fn prepare_round(&mut self, context: RoundContext<'_>) -> Result<()> {
+        let Some((rate, held_out)) = &self.target else {
+            return Ok(());
+        };
+        let (Some(estimator), Some(score)) = (context.estimator, context.score) else {
+            return Err(Error::MissingUncertainty {
+                gate: self.name().into(),
+            });
+        };
+        let data = held_out.pick(context.dataset);
+        let mut rng = rng_from_seed(context.seed);
+        let scores = windowed_scores(data, estimator, score, self.config.window, &mut rng)?;
+        let Some(eta) = super::quantile_threshold(&scores, *rate)? else {
+            return Err(Error::EmptyDataset {
+                what: "Uail target-rate calibration (held-out data)",
+            });
+        };
+        self.eta = eta;
+        self.command_eta.clear();
+        if self.per_command {
+            // windowed_scores yields one score per frame, in dataset order.
+            let mut by_command: BTreeMap<u8, Vec<f64>> = BTreeMap::new();
+            for (frame, score) in data.frames().zip(&scores) {
+                by_command
+                    .entry(frame.observation.command)
+                    .or_default()
+                    .push(*score);
+            }
+            for (command, values) in by_command {
+                if let Some(eta) = super::quantile_threshold(&values, *rate)? {
+                    self.command_eta.insert(command, eta);
+                }
+            }
+        }
+        Ok(())
+    }
+
     fn begin_episode(&mut self, _seed: u64) {
         self.window.clear();
     }
@@ -92,7 +196,7 @@ impl AggregationPolicy for Uail {
             self.window.pop_front();
         }
         self.window.push_back(uncertainty.score);
-        let controller = if self.windowed() >= self.config.eta {
+        let controller = if self.windowed() >= self.eta_for(input.observation.command) {
             Controller::Expert
         } else {
             Controller::Agent
@@ -139,6 +243,111 @@ mod tests {
         assert_eq!(drive(0.4), Controller::Agent);
         assert_eq!(drive(0.4), Controller::Expert);
         assert_eq!(drive(0.0), Controller::Agent);
+    }
+
+    #[test]
+    fn target_rate_sets_eta_from_held_out_scores() {
+        use crate::dataset::{Dataset, Episode, Frame};
+        use crate::uncertainty::{SampleVariance, UncertaintyEstimator};
+
+        // Samples {0, x}: per-frame variance x²/2, with x = step / 10.
+        struct Echo;
+        impl UncertaintyEstimator for Echo {
+            fn num_samples(&self) -> usize {
+                2
+            }
+            fn sample(&mut self, o: &Observation, _: &mut UailRng) -> Result<Samples> {
+                Samples::new(1, vec![0.0, o.features[0]])
+            }
+        }
+        let mut e = Episode::new(0);
+        for step in 0..100 {
+            e.push(Frame::expert(
+                Observation::from_features(vec![step as f32 / 10.0]),
+                vec![0.0],
+                step,
+            ));
+        }
+        let held = Dataset::from_episodes([e]).unwrap();
+        let mut gate = Uail::new(UailConfig {
+            eta: 0.0,
+            window: 1,
+        })
+        .unwrap()
+        .with_target_rate(0.1, HeldOut::Given(held.clone()))
+        .unwrap();
+        let mut policy = crate::policy::LinearPolicy {
+            weights: vec![vec![0.0]],
+            bias: vec![0.0],
+        };
+        gate.prepare_round(RoundContext {
+            round: 0,
+            dataset: &held,
+            policy: &mut policy,
+            estimator: Some(&mut Echo),
+            score: Some(&SampleVariance),
+            seed: 0,
+        })
+        .unwrap();
+        // The top 10 frames (steps 90..99) reach η = 9.0² / 2.
+        assert!((gate.eta() - 81.0 / 2.0).abs() < 1e-3, "eta {}", gate.eta());
+        // Per command: command 1 holds the top half of the frames.
+        let mut split = held.clone();
+        let mut e = split.episodes()[0].clone();
+        for f in &mut e.frames {
+            f.observation.command = u8::from(f.step >= 50);
+        }
+        split = Dataset::from_episodes([e]).unwrap();
+        let mut per = Uail::new(UailConfig {
+            eta: 0.0,
+            window: 1,
+        })
+        .unwrap()
+        .with_target_rate(0.1, HeldOut::Given(split.clone()))
+        .unwrap()
+        .per_command(true);
+        per.prepare_round(RoundContext {
+            round: 0,
+            dataset: &split,
+            policy: &mut policy,
+            estimator: Some(&mut Echo),
+            score: Some(&SampleVariance),
+            seed: 0,
+        })
+        .unwrap();
+        // Command 0: steps 0..49, top 5 from step 45; command 1: top 5 from step 95.
+        assert!(
+            (per.eta_for(0) - 4.5f64.powi(2) / 2.0).abs() < 1e-3,
+            "{}",
+            per.eta_for(0)
+        );
+        assert!(
+            (per.eta_for(1) - 9.5f64.powi(2) / 2.0).abs() < 1e-3,
+            "{}",
+            per.eta_for(1)
+        );
+        assert_eq!(per.eta_for(7), per.eta());
+        // Without an estimator the derivation is impossible.
+        let err = gate
+            .prepare_round(RoundContext {
+                round: 1,
+                dataset: &held,
+                policy: &mut policy,
+                estimator: None,
+                score: None,
+                seed: 0,
+            })
+            .unwrap_err();
+        assert!(matches!(err, Error::MissingUncertainty { .. }));
+        assert!(matches!(
+            Uail::new(UailConfig::default())
+                .unwrap()
+                .with_target_rate(1.5, HeldOut::Training),
+            Err(Error::InvalidParameter {
+                name: "target_rate",
+                ..
+            })
+        ));
     }
 
     #[test]

@@ -1,6 +1,90 @@
-//! The `uail` command line.
+//! The `uail` command line: thin wrappers over the library, each subcommand in
+//! its own file. Every command that reports figures takes `--json`.
+
+mod bench;
+mod collect;
+mod demo;
+mod eval;
+mod reproduce;
+
+use clap::{Parser, Subcommand};
+
+/// Active imitation learning by data aggregation (UAIL, DAgger, DART, ...).
+#[derive(Debug, Parser)]
+#[command(name = "uail", version, about, long_about = None)]
+pub struct Cli {
+    /// What to run.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Runs behaviour cloning, DAgger and UAIL on the toy lane-keeping task and
+    /// prints each round's effort and the final policies' driving.
+    Demo(demo::DemoArgs),
+    /// Collects one round of gated data into a crash-safe dataset directory
+    /// (one .npz per episode plus manifest.json); --resume continues it.
+    Collect(collect::CollectArgs),
+    /// Runs a driver on a benchmark suite of the driving simulator and reports
+    /// success rate, km driven, infractions by type and km per infraction.
+    Eval(eval::EvalArgs),
+    /// Throughput benchmarks (`uail bench env`).
+    Bench(bench::BenchArgs),
+    /// Reproduces the paper: Tables I-II, Fig. 3's ROC curves, map views and
+    /// learning curves, written to --out as results.json, REPORT.md and PNGs.
+    Reproduce(reproduce::ReproduceArgs),
+}
 
 /// Entry point of the `uail` binary; returns the process exit code.
 pub fn main() -> i32 {
-    0
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(
+                e.kind(),
+                ErrorKind::DisplayHelp
+                    | ErrorKind::DisplayVersion
+                    | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+            ) {
+                let _ = e.print();
+                return if e.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand {
+                    2
+                } else {
+                    0
+                };
+            }
+            // One line, no usage dump: the message names the argument and the value.
+            let text = e.to_string();
+            eprintln!(
+                "{}",
+                text.lines().next().unwrap_or("error: invalid arguments")
+            );
+            return 2;
+        }
+    };
+    let result = match cli.command {
+        Command::Demo(args) => demo::run(&args),
+        Command::Collect(args) => collect::run(&args),
+        Command::Eval(args) => eval::run(&args),
+        Command::Bench(args) => bench::run(&args),
+        Command::Reproduce(args) => reproduce::run_command(&args),
+    };
+    match result {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("error: {e}");
+            1
+        }
+    }
+}
+
+/// Prints `value` as pretty JSON on stdout.
+fn print_json(value: &impl serde::Serialize) -> crate::Result<()> {
+    let json = serde_json::to_string_pretty(value)
+        .map_err(|e| crate::Error::User(format!("cannot serialise the report: {e}")))?;
+    println!("{json}");
+    Ok(())
 }
