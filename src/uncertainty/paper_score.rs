@@ -1,52 +1,4 @@
 //! The paper's uncertainty score `U` (Cui et al. 2019, Section III-A).
-//!
-//! Per control signal `j` (steer, throttle, ...) the `N` samples are
-//! discretised into bins of a fixed width (a [`Binning`]) and five terms are
-//! computed:
-//!
-//! | term | definition |
-//! |---|---|
-//! | `H`  | entropy of the bin frequencies, `-Σ_c (n_c/N) ln(n_c/N)` (natural log) |
-//! | `VR` | variation ratio, `1 - n_{c*}/N`, with `c*` the mode bin |
-//! | `SD` | mean distance to the mode, `Σ_n |yⁿ - c*| / N` |
-//! | `TD` | temporal divergence, `KL(p_k ‖ p_{k-1})` between this and the previous step's smoothed bin distributions |
-//! | `U`  | `[TD · H · VR + λ · SD]²` |
-//!
-//! and the total is `U_0 + α · Σ_{j≥1} U_j` — for driving `U_steer + α·U_throttle`
-//! with `α = 0.6` as in the paper.
-//!
-//! Choices the paper leaves open, fixed here and documented:
-//!
-//! - **Bins.** `[low, high)` cut into `ceil((high - low) / width)` bins; values
-//!   outside are clamped into the first or last bin. Default `[-1, 1]` with
-//!   width `0.05`, i.e. 40 bins: with `N = 20` samples of a normalised control
-//!   a confident network puts all samples in one or two bins, an unsure one
-//!   spreads them over several, so `H` and `VR` can tell the two apart.
-//! - **Mode.** `c*` is the bin with the most samples (ties: the lowest bin);
-//!   as a *value* (for `SD` and for the mode action) it is the mean of the
-//!   samples inside that bin, so `SD = 0` whenever all samples agree.
-//! - **Smoothing of `TD`.** KL divergence is infinite when the previous step
-//!   has an empty bin that the current step occupies, which with 20 samples is
-//!   the rule, not the exception. Both distributions are therefore smoothed
-//!   additively: `p_c = (n_c + ε) / (N + ε·B)` over all `B` bins, with a
-//!   pseudo-count `ε = 0.1` per bin by default (`ε > 0` is required). Identical
-//!   histograms still give exactly `TD = 0`.
-//! - **First step.** With no previous step, `TD = 0`, so `U = (λ·SD)²`.
-//! - **λ.** Default `10`: MC-Dropout spreads of normalised controls are
-//!   typically `SD ≈ 0.01–0.1`, which `λ = 10` brings to the order of the
-//!   `TD·H·VR` product (`H ≤ ln 20 ≈ 3`, `VR < 1`), as the paper asks.
-//!
-//! ```
-//! use uail::uncertainty::{PaperScore, Samples, UncertaintyScore};
-//!
-//! let score = PaperScore::default();
-//! // 4 samples of [steer, throttle]: steer spread over two bins, throttle agreed.
-//! let now = Samples::new(2, vec![0.0, 0.5, 0.0, 0.5, 0.0, 0.5, 0.2, 0.5])?;
-//! let terms = score.terms(&now, None)?;
-//! assert!(terms[0].h > 0.0 && terms[1].h == 0.0);
-//! assert!(score.score(&now, Some(&now))? > 0.0);
-//! # Ok::<(), uail::Error>(())
-//! ```
 
 use serde::{Deserialize, Serialize};
 
@@ -54,7 +6,55 @@ use super::{Samples, UncertaintyScore};
 use crate::error::{check_len, check_non_negative};
 use crate::{Error, Result};
 
-/// The paper's score; see the [module docs](self) for every definition.
+/// The paper's uncertainty score `U` (Cui et al. 2019, Section III-A).
+///
+/// Per control signal `j` (steer, throttle, ...) the `N` samples are
+/// discretised into bins of a fixed width (a [`Binning`]) and five terms are
+/// computed:
+///
+/// | term | definition |
+/// |---|---|
+/// | `H`  | entropy of the bin frequencies, `-Σ_c (n_c/N) ln(n_c/N)` (natural log) |
+/// | `VR` | variation ratio, `1 - n_{c*}/N`, with `c*` the mode bin |
+/// | `SD` | mean distance to the mode, `Σ_n |yⁿ - c*| / N` |
+/// | `TD` | temporal divergence, `KL(p_k ‖ p_{k-1})` between this and the previous step's smoothed bin distributions |
+/// | `U`  | `[TD · H · VR + λ · SD]²` |
+///
+/// and the total is `U_0 + α · Σ_{j≥1} U_j` — for driving `U_steer + α·U_throttle`
+/// with `α = 0.6` as in the paper.
+///
+/// Choices the paper leaves open, fixed here and documented:
+///
+/// - **Bins.** `[low, high)` cut into `ceil((high - low) / width)` bins; values
+///   outside are clamped into the first or last bin. Default `[-1, 1]` with
+///   width `0.05`, i.e. 40 bins: with `N = 20` samples of a normalised control
+///   a confident network puts all samples in one or two bins, an unsure one
+///   spreads them over several, so `H` and `VR` can tell the two apart.
+/// - **Mode.** `c*` is the bin with the most samples (ties: the lowest bin);
+///   as a *value* (for `SD` and for the mode action) it is the mean of the
+///   samples inside that bin, so `SD = 0` whenever all samples agree.
+/// - **Smoothing of `TD`.** KL divergence is infinite when the previous step
+///   has an empty bin that the current step occupies, which with 20 samples is
+///   the rule, not the exception. Both distributions are therefore smoothed
+///   additively: `p_c = (n_c + ε) / (N + ε·B)` over all `B` bins, with a
+///   pseudo-count `ε = 0.1` per bin by default (`ε > 0` is required). Identical
+///   histograms still give exactly `TD = 0`.
+/// - **First step.** With no previous step, `TD = 0`, so `U = (λ·SD)²`.
+/// - **λ.** Default `10`: MC-Dropout spreads of normalised controls are
+///   typically `SD ≈ 0.01–0.1`, which `λ = 10` brings to the order of the
+///   `TD·H·VR` product (`H ≤ ln 20 ≈ 3`, `VR < 1`), as the paper asks.
+///
+/// ```
+/// use uail::uncertainty::{PaperScore, Samples, UncertaintyScore};
+///
+/// let score = PaperScore::default();
+/// // 4 samples of [steer, throttle]: steer spread over two bins, throttle agreed.
+/// let now = Samples::new(2, vec![0.0, 0.5, 0.0, 0.5, 0.0, 0.5, 0.2, 0.5])?;
+/// let terms = score.terms(&now, None)?;
+/// assert!(terms[0].h > 0.0 && terms[1].h == 0.0);
+/// assert!(score.score(&now, Some(&now))? > 0.0);
+/// # Ok::<(), uail::Error>(())
+/// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct PaperScore {
     config: PaperScoreConfig,
@@ -183,11 +183,26 @@ impl Binning {
     /// The occupied bins of `values`, ascending, with their counts and the
     /// mean of the values inside each.
     pub fn histogram(&self, values: impl IntoIterator<Item = f32>) -> Histogram {
-        let mut sorted: Vec<f64> = values.into_iter().map(f64::from).collect();
-        sorted.sort_by(f64::total_cmp);
+        // Sorting makes every sum below independent of the sample order. f32
+        // keys sort as integers after flipping (IEEE total order).
+        let mut keys: Vec<u32> = values.into_iter().map(order_key).collect();
+        keys.sort_unstable();
+        let sorted: Vec<f64> = keys
+            .into_iter()
+            .map(|k| f64::from(from_order_key(k)))
+            .collect();
+        let last = self.num_bins() - 1;
+        let bin = |v: f64| {
+            let raw = ((v - self.low) / self.width).floor();
+            if raw <= 0.0 {
+                0
+            } else {
+                (raw as usize).min(last)
+            }
+        };
         let mut bins: Vec<BinCount> = Vec::new();
         for &v in &sorted {
-            let b = self.bin(v);
+            let b = bin(v);
             match bins.last_mut() {
                 Some(last) if last.bin == b => {
                     last.count += 1;
@@ -206,6 +221,19 @@ impl Binning {
             bins,
         }
     }
+}
+
+fn order_key(v: f32) -> u32 {
+    let b = v.to_bits();
+    if b >> 31 == 1 {
+        !b
+    } else {
+        b | 0x8000_0000
+    }
+}
+
+fn from_order_key(k: u32) -> f32 {
+    f32::from_bits(if k >> 31 == 1 { k & 0x7FFF_FFFF } else { !k })
 }
 
 /// One occupied bin.
@@ -231,10 +259,15 @@ pub struct Histogram {
 }
 
 impl Histogram {
-    /// The mode bin: most samples, lowest bin on ties.
+    /// The mode bin: most samples, lowest bin on ties (an empty bin 0 when
+    /// there are no samples).
     pub fn mode(&self) -> BinCount {
-        let mut best = self.bins[0];
-        for b in &self.bins[1..] {
+        let mut best = BinCount {
+            bin: 0,
+            count: 0,
+            sum: 0.0,
+        };
+        for b in &self.bins {
             if b.count > best.count {
                 best = *b;
             }
@@ -242,10 +275,14 @@ impl Histogram {
         best
     }
 
-    /// `c*` as a value: the mean of the samples in the mode bin.
+    /// `c*` as a value: the mean of the samples in the mode bin (0 without samples).
     pub fn mode_value(&self) -> f64 {
         let m = self.mode();
-        m.sum / m.count as f64
+        if m.count == 0 {
+            0.0
+        } else {
+            m.sum / m.count as f64
+        }
     }
 
     /// Entropy of the bin frequencies (natural log).
@@ -262,13 +299,19 @@ impl Histogram {
         h.max(0.0)
     }
 
-    /// Variation ratio `1 - n_{c*} / N`.
+    /// Variation ratio `1 - n_{c*} / N` (0 without samples).
     pub fn variation_ratio(&self) -> f64 {
+        if self.total == 0 {
+            return 0.0;
+        }
         1.0 - self.mode().count as f64 / self.total as f64
     }
 
     /// Mean absolute deviation from `c*`.
     pub fn deviation_from_mode(&self) -> f64 {
+        if self.total == 0 {
+            return 0.0;
+        }
         let c = self.mode_value();
         self.values.iter().map(|v| (v - c).abs()).sum::<f64>() / self.total as f64
     }
@@ -428,6 +471,22 @@ mod tests {
         assert_eq!(b.bin(0.0), 20);
         assert_eq!(b.bin(0.999), 39);
         assert_eq!(b.bin(7.0), 39);
+    }
+
+    #[test]
+    fn empty_histograms_do_not_panic() {
+        let h = Binning::default().histogram(std::iter::empty());
+        assert_eq!(
+            (
+                h.entropy(),
+                h.variation_ratio(),
+                h.deviation_from_mode(),
+                h.mode_value()
+            ),
+            (0.0, 0.0, 0.0, 0.0)
+        );
+        let other = Binning::default().histogram([0.5f32]);
+        assert!(other.kl_smoothed(&h, 40, 0.1).is_finite());
     }
 
     #[test]
