@@ -3,8 +3,8 @@
 //! higher where it was not trained (the paper's Table I trend).
 //!
 //! The quick test runs with the suite; the full measurement prints the
-//! figures reported in docs/PERFORMANCE-nn.md:
-//! `cargo test --release --test nn_drive_acceptance -- --ignored --nocapture`
+//! figures reported in docs/PERFORMANCE.md:
+//! `cargo test --release --test nn_drive_acceptance -- --nocapture`
 
 use std::sync::Mutex;
 
@@ -164,7 +164,6 @@ fn scores_while_driving(
 }
 
 #[test]
-#[ignore = "minutes: the full driving acceptance measurement"]
 fn driving_acceptance_figures() {
     let t = std::time::Instant::now();
     let train = demonstrations("town1", &Weather::TRAIN, 120, 1, 0.3);

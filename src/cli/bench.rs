@@ -3,6 +3,7 @@
 use clap::{Args, Subcommand};
 
 use crate::drive::bench::{throughput, ThroughputConfig};
+use crate::uncertainty::bench::{decision_latency, LatencyConfig};
 use crate::Result;
 
 /// Arguments of `uail bench`.
@@ -27,6 +28,19 @@ pub enum BenchWhat {
         /// Timed frames per observation mode.
         #[arg(long, default_value_t = 200_000)]
         frames: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Time per decision of the default feature network: 20 MC-Dropout
+    /// samples plus the paper's score, alone and batched over environments.
+    Uncertainty {
+        /// Timed decisions per repeat.
+        #[arg(long, default_value_t = 20_000)]
+        iterations: usize,
+        /// Environments batched together.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -63,6 +77,30 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                     report.town
                 );
             }
+            Ok(())
+        }
+        BenchWhat::Uncertainty {
+            iterations,
+            batch,
+            json,
+        } => {
+            let report = decision_latency(&LatencyConfig {
+                iterations: *iterations,
+                batch: *batch,
+                ..LatencyConfig::default()
+            })?;
+            if *json {
+                return super::print_json(&report);
+            }
+            println!(
+                "one decision: {:.1} us (target {:.0} us); batched over {}: {:.1} us per decision (target {:.0} us); burn's own forward pass: {:.1} us",
+                report.single_us,
+                report.target_single_us,
+                batch,
+                report.batched_us_per_decision,
+                report.target_batched_us,
+                report.burn_single_us
+            );
             Ok(())
         }
     }
