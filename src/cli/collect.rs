@@ -6,15 +6,31 @@ use clap::{Args, ValueEnum};
 use serde::{Deserialize, Serialize};
 
 use crate::aggregation::{
-    AggregationPolicy, Aggregator, BehaviorCloning, Budget, Collector, Dagger, RoundStats, Uail,
-    UailConfig,
+    AggregationPolicy, Aggregator, BehaviorCloning, Budget, Collector, Dagger, Dart, HeadingNoise,
+    RoundStats, Uail, UailConfig,
 };
-use crate::dataset::{DatasetWriter, Manifest};
+use crate::dataset::{Dataset, DatasetWriter, Manifest};
+use crate::drive::{DriveConfig, ExpertConfig, Town, Weather};
 use crate::env::{PointLane, PointLaneConfig, PointLaneExpert};
+use crate::policy::network::{NetworkLearner, NetworkLearnerConfig, NetworkPolicy};
 use crate::policy::{Learner, LinearLearner};
+use crate::reproduce::{CycleExpert, WeatherCycle};
 use crate::rng::derive_seed;
-use crate::uncertainty::{Bootstrap, SampleVariance, UncertaintyEstimator, UncertaintyScore};
+use crate::uncertainty::{
+    Bootstrap, McDropout, PaperScore, SampleVariance, UncertaintyEstimator, UncertaintyScore,
+};
 use crate::{Error, Result};
+
+/// The task to collect in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Task {
+    /// The toy lane-keeping point mass (a linear learner, a bootstrap ensemble).
+    PointLane,
+    /// The driving simulator in town1 with 20 cars and the seen weathers (the
+    /// branched network, MC-Dropout and the paper's score).
+    Drive,
+}
 
 /// The gates `collect` offers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -24,6 +40,9 @@ pub enum Algorithm {
     Bc,
     /// DAgger's stochastic mixing with 40% agent control.
     Dagger,
+    /// The paper's random noise: the expert drives, steering perturbed by up
+    /// to 30 degrees of heading every 5 frames.
+    Dart,
     /// UAIL's windowed-uncertainty gate.
     Uail,
 }
@@ -38,6 +57,16 @@ pub struct CollectArgs {
     #[arg(long)]
     #[serde(skip)]
     pub resume: bool,
+    /// The task.
+    #[arg(long, value_enum, default_value_t = Task::PointLane)]
+    #[serde(default = "default_task")]
+    pub env: Task,
+    /// The learner's policy for `--env drive`: a saved model (STEM of
+    /// STEM.mpk / STEM.json); without it a network is trained on
+    /// --demonstrations expert frames first.
+    #[arg(long)]
+    #[serde(default)]
+    pub model: Option<PathBuf>,
     /// The gate.
     #[arg(long, value_enum, default_value_t = Algorithm::Dagger)]
     pub algorithm: Algorithm,
@@ -60,6 +89,10 @@ pub struct CollectArgs {
     #[arg(long)]
     #[serde(skip)]
     pub json: bool,
+}
+
+fn default_task() -> Task {
+    Task::PointLane
 }
 
 /// Runs `uail collect`.
@@ -94,6 +127,48 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         frames: args.frames,
         max_episode_steps: None,
     };
+    let (name, stats) = match args.env {
+        Task::PointLane => collect_point_lane(args, &budget, progress, &mut writer)?,
+        Task::Drive => collect_drive(args, &budget, progress, &mut writer)?,
+    };
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&stats).map_err(|e| Error::User(e.to_string()))?
+        );
+    } else {
+        println!(
+            "{}: {} frames, {} labels, {} episodes, expert drove {:.1}%, {} infractions -> {}",
+            name,
+            stats.frames,
+            stats.labels,
+            stats.episodes,
+            100.0 * stats.expert_share(),
+            stats.infractions,
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+fn make_gate(args: &CollectArgs) -> Result<Box<dyn AggregationPolicy>> {
+    Ok(match args.algorithm {
+        Algorithm::Bc => Box::new(BehaviorCloning),
+        Algorithm::Dagger => Box::new(Dagger::stochastic_mixing(0.4)?),
+        Algorithm::Dart => Box::new(Dart::heading(HeadingNoise::default())?),
+        Algorithm::Uail => Box::new(Uail::new(UailConfig {
+            eta: args.eta,
+            window: 5,
+        })?),
+    })
+}
+
+fn collect_point_lane(
+    args: &CollectArgs,
+    budget: &Budget,
+    progress: RoundStats,
+    writer: &mut DatasetWriter,
+) -> Result<(String, RoundStats)> {
     let mut env = PointLane::new(PointLaneConfig::default())?;
     let mut expert = PointLaneExpert::default();
     // The initial policy is a pure function of the seed, so a resumed run
@@ -111,14 +186,7 @@ pub fn run(args: &CollectArgs) -> Result<()> {
     let mut policy = LinearLearner::default().fit(&demonstrations, derive_seed(args.seed, 1))?;
     let mut ensemble = Bootstrap::new(LinearLearner::default(), 5)?
         .fit(&demonstrations, derive_seed(args.seed, 2))?;
-    let mut gate: Box<dyn AggregationPolicy> = match args.algorithm {
-        Algorithm::Bc => Box::new(BehaviorCloning),
-        Algorithm::Dagger => Box::new(Dagger::stochastic_mixing(0.4)?),
-        Algorithm::Uail => Box::new(Uail::new(UailConfig {
-            eta: args.eta,
-            window: 5,
-        })?),
-    };
+    let mut gate = make_gate(args)?;
     let uncertainty = gate.uses_uncertainty().then_some((
         &mut ensemble as &mut dyn UncertaintyEstimator,
         &SampleVariance as &dyn UncertaintyScore,
@@ -127,36 +195,81 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         &mut policy,
         uncertainty,
         gate.as_mut(),
-        &budget,
+        budget,
         args.seed,
         progress,
-        &mut writer,
+        writer,
     )?;
-    if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&stats).map_err(|e| Error::User(e.to_string()))?
-        );
-    } else {
-        println!(
-            "{}: {} frames, {} labels, {} episodes, expert drove {:.1}%, {} infractions -> {}",
-            gate.name(),
-            stats.frames,
-            stats.labels,
-            stats.episodes,
-            100.0 * stats.expert_share(),
-            stats.infractions,
-            args.out.display()
-        );
-    }
-    Ok(())
+    Ok((gate.name().to_string(), stats))
+}
+
+fn collect_drive(
+    args: &CollectArgs,
+    budget: &Budget,
+    progress: RoundStats,
+    writer: &mut DatasetWriter,
+) -> Result<(String, RoundStats)> {
+    let town = Town::named_or_file("town1")?;
+    let world = || WeatherCycle::new(&town, &DriveConfig::default(), 20, &Weather::TRAIN);
+    let policy = match &args.model {
+        Some(stem) => NetworkPolicy::load(stem)?,
+        None => {
+            // Deterministic in the seed, so --resume trains the same network.
+            let mut demo_env = world()?;
+            let mut demo_expert = CycleExpert::new(ExpertConfig::default())?;
+            let mut demonstrations = Dataset::new();
+            let mut idle = Idle;
+            Collector::new(&mut demo_env, &mut demo_expert).collect(
+                &mut idle,
+                None,
+                &mut BehaviorCloning,
+                &Budget::frames(args.demonstrations),
+                usize::MAX,
+                derive_seed(args.seed, 99),
+                &mut demonstrations,
+            )?;
+            NetworkLearner::new(NetworkLearnerConfig::default())?
+                .fit(&demonstrations, derive_seed(args.seed, 1))?
+        }
+    };
+    let mut env = world()?;
+    let mut expert = CycleExpert::new(ExpertConfig::default())?;
+    let mut model = policy.clone();
+    let mut estimator = McDropout::new(policy, 20)?;
+    let score = PaperScore::default();
+    let mut gate = make_gate(args)?;
+    let uncertainty = gate.uses_uncertainty().then_some((
+        &mut estimator as &mut dyn UncertaintyEstimator,
+        &score as &dyn UncertaintyScore,
+    ));
+    let stats = Collector::new(&mut env, &mut expert).resume(
+        &mut model,
+        uncertainty,
+        gate.as_mut(),
+        budget,
+        args.seed,
+        progress,
+        writer,
+    )?;
+    Ok((gate.name().to_string(), stats))
 }
 
 fn same_run(saved: &CollectArgs, now: &CollectArgs) -> bool {
-    saved.algorithm == now.algorithm
+    saved.env == now.env
+        && saved.model == now.model
+        && saved.algorithm == now.algorithm
         && saved.frames == now.frames
         && saved.labels == now.labels
         && saved.demonstrations == now.demonstrations
         && saved.eta == now.eta
         && saved.seed == now.seed
+}
+
+/// The agent of pure demonstrations: asked for actions, never executed.
+struct Idle;
+
+impl crate::policy::Policy for Idle {
+    fn act(&mut self, _: &crate::env::Observation) -> Result<Vec<f32>> {
+        Ok(vec![0.0, 0.0])
+    }
 }

@@ -2,8 +2,10 @@
 
 use clap::{Args, ValueEnum};
 
-use crate::drive::benchmark::{run_suite, Driver, Suite, SuiteConfig, SuiteReport};
-use crate::drive::{ExpertConfig, Style, WeatherSet};
+use crate::drive::benchmark::{run_suite, run_suite_with, Driver, Suite, SuiteConfig, SuiteReport};
+use crate::drive::{DriveEnv, ExpertConfig, Style, WeatherSet};
+use crate::eval::{Agent, PolicyAgent};
+use crate::policy::network::NetworkPolicy;
 use crate::Result;
 
 /// Who drives in `uail eval`.
@@ -34,6 +36,10 @@ pub struct EvalArgs {
     /// Who drives.
     #[arg(long, value_enum, default_value_t = DriverArg::Expert)]
     pub driver: DriverArg,
+    /// A saved model (STEM of STEM.mpk / STEM.json from `uail train`) drives
+    /// instead of --driver.
+    #[arg(long)]
+    pub model: Option<std::path::PathBuf>,
     /// The expert's driving style (with --driver expert).
     #[arg(long, default_value = "normal", value_parser = parse_style)]
     pub style: Style,
@@ -85,7 +91,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         DriverArg::Zero => Driver::Zero,
         DriverArg::Random => Driver::Random,
     };
-    let report = run_suite(&SuiteConfig {
+    let config = SuiteConfig {
         town: args.town.clone(),
         suite: args.suite,
         episodes: args.episodes,
@@ -98,7 +104,21 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         npcs: args.npcs,
         seed: args.seed,
         ..SuiteConfig::default()
-    })?;
+    };
+    let report = match &args.model {
+        None => run_suite(&config)?,
+        Some(stem) => {
+            // burn modules are Send but not Sync: each worker clones its own.
+            let shared = std::sync::Mutex::new(NetworkPolicy::load(stem)?);
+            run_suite_with(&config, &stem.display().to_string(), || {
+                let policy = match shared.lock() {
+                    Ok(guard) => guard.clone(),
+                    Err(poisoned) => poisoned.into_inner().clone(),
+                };
+                Box::new(PolicyAgent(policy)) as Box<dyn Agent<DriveEnv> + Send>
+            })?
+        }
+    };
     if args.json {
         super::print_json(&report)
     } else {

@@ -6,6 +6,8 @@ mod collect;
 mod demo;
 mod eval;
 mod reproduce;
+mod study;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -32,6 +34,13 @@ pub enum Command {
     Eval(eval::EvalArgs),
     /// Throughput benchmarks (`uail bench env`).
     Bench(bench::BenchArgs),
+    /// Trains the branched network on a dataset directory and saves the model.
+    Train(train::TrainArgs),
+    /// ROC curves (AUC) of uncertainty signals predicting infractions while a
+    /// saved model drives a town (the paper's Fig. 3).
+    Roc(study::RocArgs),
+    /// Median uncertainty of a saved model by scenario and command (the paper's Table I).
+    UncertaintyTable(study::TableArgs),
     /// Reproduces the paper: Tables I-II, Fig. 3's ROC curves, map views and
     /// learning curves, written to --out as results.json, REPORT.md and PNGs.
     Reproduce(reproduce::ReproduceArgs),
@@ -71,6 +80,9 @@ pub fn main() -> i32 {
         Command::Eval(args) => eval::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Reproduce(args) => reproduce::run_command(&args),
+        Command::Train(args) => train::run(&args),
+        Command::Roc(args) => study::roc(&args),
+        Command::UncertaintyTable(args) => study::uncertainty_table(&args),
     };
     match result {
         Ok(()) => 0,

@@ -15,7 +15,7 @@ mod world;
 
 pub use protocol::{run, Progress, Run};
 pub use report::write_outputs;
-pub use study::{FrameSignals, Table1, Table1Row};
+pub use study::{drive_with_signals, roc_results, table1, FrameSignals, Table1, Table1Row};
 pub use world::{CycleExpert, WeatherCycle};
 
 use serde::{Deserialize, Serialize};

@@ -23,7 +23,7 @@ use crate::env::Observation;
 use crate::eval::{Agent, PolicyAgent};
 use crate::policy::network::{NetworkLearner, NetworkPolicy};
 use crate::policy::{Learner, Policy};
-use crate::report::{label_with_buffer, MeanStd, Roc};
+use crate::report::MeanStd;
 use crate::rng::{derive_seed, rng_from_seed};
 use crate::uncertainty::{
     McDropout, PaperScore, SampleVariance, Samples, UncertaintyEstimator, UncertaintyScore,
@@ -376,45 +376,7 @@ impl Context<'_> {
             self.config.roc_episodes,
             derive_seed(first.seed, 0xF163),
         )?;
-        let mut out = Vec::new();
-        type Signal = fn(&study::FrameSignals) -> f64;
-        let signals: [(&str, Signal); 3] = [
-            ("sd_steer", |f| f.sd_steer),
-            ("sd_throttle", |f| f.sd_throttle),
-            ("total_u", |f| f.total_u),
-        ];
-        for buffer in [3, 5, 10] {
-            let labels = buffered_labels(&episodes, buffer);
-            for (name, signal) in signals {
-                let scores: Vec<f64> = episodes.iter().flatten().map(signal).collect();
-                if let Ok(roc) = Roc::new(&scores, &labels) {
-                    out.push(RocResult {
-                        signal: name.into(),
-                        buffer,
-                        command: None,
-                        roc,
-                    });
-                }
-            }
-        }
-        let labels = buffered_labels(&episodes, 5);
-        for (code, command) in study::COMMANDS.iter().enumerate() {
-            let (scores, keep): (Vec<f64>, Vec<bool>) = episodes
-                .iter()
-                .flatten()
-                .zip(&labels)
-                .filter(|(f, _)| usize::from(f.command) == code)
-                .map(|(f, &l)| (f.total_u, l))
-                .unzip();
-            if let Ok(roc) = Roc::new(&scores, &keep) {
-                out.push(RocResult {
-                    signal: "total_u".into(),
-                    buffer: 5,
-                    command: Some(command.to_string()),
-                    roc,
-                });
-            }
-        }
+        let out = study::roc_results(&episodes);
         Ok((out, episodes))
     }
 
@@ -613,21 +575,6 @@ fn rank_by_uncertainty(model: &NetworkPolicy, pool: &Dataset, seed: u64) -> Resu
     // Stable sort: ties keep the pool's order, so the ranking is reproducible.
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));
     Ok(scored.into_iter().map(|(_, e)| e).collect())
-}
-
-fn buffered_labels(episodes: &[Vec<study::FrameSignals>], buffer: usize) -> Vec<bool> {
-    episodes
-        .iter()
-        .flat_map(|frames| {
-            let steps: Vec<usize> = frames
-                .iter()
-                .enumerate()
-                .filter(|(_, f)| f.infraction)
-                .map(|(i, _)| i)
-                .collect();
-            label_with_buffer(&steps, frames.len(), buffer)
-        })
-        .collect()
 }
 
 fn summarise(seeds: &[SeedResults]) -> (Vec<Table2Row>, Vec<Table2Row>) {

@@ -6,11 +6,13 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use super::world::{CycleExpert, WeatherCycle};
+use super::RocResult;
 use crate::drive::benchmark::{cases, Suite};
 use crate::drive::{DriveConfig, DriveEnv, ExpertConfig, Town, Weather};
 use crate::env::{Environment, Event, Observation};
 use crate::expert::Expert;
 use crate::policy::network::NetworkPolicy;
+use crate::report::{label_with_buffer, Roc};
 use crate::rng::{derive_seed, rng_from_seed};
 use crate::uncertainty::{PaperScore, Samples};
 use crate::Result;
@@ -106,7 +108,7 @@ fn score_frame(
 
 /// Table I: the expert drives each scenario while the model's MC-Dropout
 /// uncertainty is measured at every frame.
-pub(crate) fn table1(
+pub fn table1(
     policy: &NetworkPolicy,
     towns: (&Arc<Town>, &Arc<Town>),
     base: &DriveConfig,
@@ -185,7 +187,7 @@ pub(crate) fn table1(
 /// The model drives `episodes` cases of `town`'s `intersections` suite
 /// (cycling through all six weathers) with its MC-Dropout mode as action; the
 /// uncertainty signals of every frame are recorded.
-pub(crate) fn drive_with_signals(
+pub fn drive_with_signals(
     policy: &NetworkPolicy,
     town: &Arc<Town>,
     base: &DriveConfig,
@@ -239,6 +241,67 @@ pub(crate) fn drive_with_signals(
         all.push(frames);
     }
     Ok(all)
+}
+
+/// Fig. 3's curves from recorded episodes: each signal with 3-, 5- and
+/// 10-step buffers, and total `U` per command with the 5-step buffer. A curve
+/// whose frames hold only one class is left out.
+pub fn roc_results(episodes: &[Vec<FrameSignals>]) -> Vec<RocResult> {
+    type Signal = fn(&FrameSignals) -> f64;
+    let signals: [(&str, Signal); 3] = [
+        ("sd_steer", |f| f.sd_steer),
+        ("sd_throttle", |f| f.sd_throttle),
+        ("total_u", |f| f.total_u),
+    ];
+    let mut out = Vec::new();
+    for buffer in [3, 5, 10] {
+        let labels = buffered_labels(episodes, buffer);
+        for (name, signal) in signals {
+            let scores: Vec<f64> = episodes.iter().flatten().map(signal).collect();
+            if let Ok(roc) = Roc::new(&scores, &labels) {
+                out.push(RocResult {
+                    signal: name.into(),
+                    buffer,
+                    command: None,
+                    roc,
+                });
+            }
+        }
+    }
+    let labels = buffered_labels(episodes, 5);
+    for (code, command) in COMMANDS.iter().enumerate() {
+        let (scores, keep): (Vec<f64>, Vec<bool>) = episodes
+            .iter()
+            .flatten()
+            .zip(&labels)
+            .filter(|(f, _)| usize::from(f.command) == code)
+            .map(|(f, &l)| (f.total_u, l))
+            .unzip();
+        if let Ok(roc) = Roc::new(&scores, &keep) {
+            out.push(RocResult {
+                signal: "total_u".into(),
+                buffer: 5,
+                command: Some(command.to_string()),
+                roc,
+            });
+        }
+    }
+    out
+}
+
+fn buffered_labels(episodes: &[Vec<FrameSignals>], buffer: usize) -> Vec<bool> {
+    episodes
+        .iter()
+        .flat_map(|frames| {
+            let steps: Vec<usize> = frames
+                .iter()
+                .enumerate()
+                .filter(|(_, f)| f.infraction)
+                .map(|(i, _)| i)
+                .collect();
+            label_with_buffer(&steps, frames.len(), buffer)
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -1,0 +1,87 @@
+//! `uail train`: fit the branched network on a dataset directory.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use serde::Serialize;
+
+use crate::dataset::Dataset;
+use crate::policy::network::{EpochLoss, NetworkLearner, NetworkLearnerConfig};
+use crate::policy::Learner;
+use crate::{Error, Result};
+
+/// Arguments of `uail train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Dataset directory (as written by `uail collect`).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Where to save the model: writes STEM.mpk (parameters) and STEM.json (configuration).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A JSON file with a NetworkLearnerConfig (default: the crate's defaults).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Maximum epochs (overrides the config).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Seed of initialisation, batch order and dropout masks.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print the training history as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct TrainReport {
+    frames: usize,
+    episodes: usize,
+    epochs: Vec<EpochLoss>,
+    model: PathBuf,
+}
+
+/// Runs `uail train`.
+pub fn run(args: &TrainArgs) -> Result<()> {
+    let mut config: NetworkLearnerConfig = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+                path: path.clone(),
+                source,
+            })?;
+            serde_json::from_str(&text).map_err(|e| Error::InvalidFile {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?
+        }
+        None => NetworkLearnerConfig::default(),
+    };
+    if let Some(epochs) = args.epochs {
+        config.epochs = epochs;
+    }
+    let dataset = Dataset::load(&args.data)?;
+    let mut learner = NetworkLearner::new(config)?;
+    let model = learner.fit(&dataset, args.seed)?;
+    model.save(&args.out)?;
+    let report = TrainReport {
+        frames: dataset.len(),
+        episodes: dataset.episodes().len(),
+        epochs: learner.history().to_vec(),
+        model: args.out.clone(),
+    };
+    if args.json {
+        return super::print_json(&report);
+    }
+    let last = report.epochs.last();
+    println!(
+        "trained on {} frames ({} episodes), {} epochs, last train loss {:.5}, validation {} -> {}",
+        report.frames,
+        report.episodes,
+        report.epochs.len(),
+        last.map_or(f64::NAN, |e| e.train),
+        last.and_then(|e| e.validation)
+            .map_or("–".into(), |v| format!("{v:.5}")),
+        args.out.display()
+    );
+    Ok(())
+}
