@@ -11,8 +11,11 @@ use crate::aggregation::{
 };
 use crate::dataset::{Dataset, DatasetWriter, Manifest};
 use crate::drive::{DriveConfig, ExpertConfig, Town, Weather};
+use crate::env::Environment;
 use crate::env::{PointLane, PointLaneConfig, PointLaneExpert};
+use crate::expert::Expert;
 use crate::policy::network::{NetworkLearner, NetworkLearnerConfig, NetworkPolicy};
+use crate::policy::Policy;
 use crate::policy::{Learner, LinearLearner};
 use crate::reproduce::{CycleExpert, WeatherCycle};
 use crate::rng::derive_seed;
@@ -186,21 +189,20 @@ fn collect_point_lane(
     let mut policy = LinearLearner::default().fit(&demonstrations, derive_seed(args.seed, 1))?;
     let mut ensemble = Bootstrap::new(LinearLearner::default(), 5)?
         .fit(&demonstrations, derive_seed(args.seed, 2))?;
-    let mut gate = make_gate(args)?;
-    let uncertainty = gate.uses_uncertainty().then_some((
+    let mut collector = Collector::new(&mut env, &mut expert);
+    let parts = (
+        &mut policy as &mut dyn Policy,
         &mut ensemble as &mut dyn UncertaintyEstimator,
-        &SampleVariance as &dyn UncertaintyScore,
-    ));
-    let stats = Collector::new(&mut env, &mut expert).resume(
-        &mut policy,
-        uncertainty,
-        gate.as_mut(),
+    );
+    one_round(
+        &mut collector,
+        parts,
+        &SampleVariance,
+        args,
         budget,
-        args.seed,
         progress,
         writer,
-    )?;
-    Ok((gate.name().to_string(), stats))
+    )
 }
 
 fn collect_drive(
@@ -237,13 +239,37 @@ fn collect_drive(
     let mut model = policy.clone();
     let mut estimator = McDropout::new(policy, 20)?;
     let score = PaperScore::default();
-    let mut gate = make_gate(args)?;
-    let uncertainty = gate.uses_uncertainty().then_some((
+    let mut collector = Collector::new(&mut env, &mut expert);
+    let parts = (
+        &mut model as &mut dyn Policy,
         &mut estimator as &mut dyn UncertaintyEstimator,
-        &score as &dyn UncertaintyScore,
-    ));
-    let stats = Collector::new(&mut env, &mut expert).resume(
-        &mut model,
+    );
+    one_round(
+        &mut collector,
+        parts,
+        &score,
+        args,
+        budget,
+        progress,
+        writer,
+    )
+}
+
+/// Runs (or resumes) the round with the gate of `args`; the estimator is
+/// sampled only when the gate uses uncertainty.
+fn one_round<'u, E: Environment, X: Expert<E>>(
+    collector: &mut Collector<'_, E, X>,
+    (policy, estimator): (&mut dyn Policy, &'u mut dyn UncertaintyEstimator),
+    score: &'u dyn UncertaintyScore,
+    args: &CollectArgs,
+    budget: &Budget,
+    progress: RoundStats,
+    writer: &mut DatasetWriter,
+) -> Result<(String, RoundStats)> {
+    let mut gate = make_gate(args)?;
+    let uncertainty = gate.uses_uncertainty().then_some((estimator, score));
+    let stats = collector.resume(
+        policy,
         uncertainty,
         gate.as_mut(),
         budget,
