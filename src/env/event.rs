@@ -8,7 +8,8 @@ pub enum Event {
     /// A traffic infraction, counted once per occurrence (the environment
     /// suppresses repeats of a continuing infraction, as CARLA's benchmark does).
     Infraction(InfractionKind),
-    /// Distance travelled along the route during the step, in metres.
+    /// Distance driven during the step, in metres (odometry, as CARLA's
+    /// km-per-infraction sums it).
     Progress {
         /// Metres.
         meters: f64,
