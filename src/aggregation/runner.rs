@@ -158,7 +158,7 @@ where
     pub fn demonstrations(&mut self, budget: Budget, seed: u64) -> Result<Dataset> {
         let mut dataset = Dataset::new();
         let mut bc = super::BehaviorCloning;
-        let mut zero = ZeroPolicy(self.env.action_dim());
+        let mut zero = crate::policy::ZeroPolicy(self.env.action_dim());
         Collector::new(&mut self.env, &mut self.expert).collect(
             &mut zero,
             None,
@@ -238,14 +238,5 @@ where
                 .fit(dataset, derive_seed(config.seed, config.rounds as u64))?,
         };
         Ok(Outcome { model, rounds })
-    }
-}
-
-/// The stand-in agent for pure demonstrations: it is never executed.
-struct ZeroPolicy(usize);
-
-impl crate::policy::Policy for ZeroPolicy {
-    fn act(&mut self, _: &crate::env::Observation) -> Result<Vec<f32>> {
-        Ok(vec![0.0; self.0])
     }
 }

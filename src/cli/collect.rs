@@ -220,7 +220,7 @@ fn collect_drive(
             let mut demo_env = world()?;
             let mut demo_expert = CycleExpert::new(ExpertConfig::default())?;
             let mut demonstrations = Dataset::new();
-            let mut idle = Idle;
+            let mut idle = crate::policy::ZeroPolicy(2);
             Collector::new(&mut demo_env, &mut demo_expert).collect(
                 &mut idle,
                 None,
@@ -289,13 +289,4 @@ fn same_run(saved: &CollectArgs, now: &CollectArgs) -> bool {
         && saved.demonstrations == now.demonstrations
         && saved.eta == now.eta
         && saved.seed == now.seed
-}
-
-/// The agent of pure demonstrations: asked for actions, never executed.
-struct Idle;
-
-impl crate::policy::Policy for Idle {
-    fn act(&mut self, _: &crate::env::Observation) -> Result<Vec<f32>> {
-        Ok(vec![0.0, 0.0])
-    }
 }

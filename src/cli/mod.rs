@@ -100,3 +100,15 @@ fn print_json(value: &impl serde::Serialize) -> crate::Result<()> {
     println!("{json}");
     Ok(())
 }
+
+/// Reads a JSON file into `T`, naming the file in any error.
+fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> crate::Result<T> {
+    let text = std::fs::read_to_string(path).map_err(|source| crate::Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|e| crate::Error::InvalidFile {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })
+}

@@ -46,16 +46,7 @@ fn parse_obs(name: &str) -> std::result::Result<ObservationMode, String> {
 /// Runs `uail reproduce`.
 pub fn run_command(args: &ReproduceArgs) -> Result<()> {
     let mut config = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-                path: path.clone(),
-                source,
-            })?;
-            serde_json::from_str(&text).map_err(|e| Error::InvalidFile {
-                path: path.clone(),
-                reason: e.to_string(),
-            })?
-        }
+        Some(path) => super::read_json(path)?,
         None if args.quick => ReproduceConfig::quick(),
         None => ReproduceConfig::full(),
     };

@@ -8,7 +8,7 @@ use serde::Serialize;
 use crate::dataset::Dataset;
 use crate::policy::network::{EpochLoss, NetworkLearner, NetworkLearnerConfig};
 use crate::policy::Learner;
-use crate::{Error, Result};
+use crate::Result;
 
 /// Arguments of `uail train`.
 #[derive(Debug, Args)]
@@ -44,16 +44,7 @@ struct TrainReport {
 /// Runs `uail train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
     let mut config: NetworkLearnerConfig = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-                path: path.clone(),
-                source,
-            })?;
-            serde_json::from_str(&text).map_err(|e| Error::InvalidFile {
-                path: path.clone(),
-                reason: e.to_string(),
-            })?
-        }
+        Some(path) => super::read_json(path)?,
         None => NetworkLearnerConfig::default(),
     };
     if let Some(epochs) = args.epochs {

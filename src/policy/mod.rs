@@ -76,6 +76,18 @@ impl<P: Policy + ?Sized> Policy for Box<P> {
     }
 }
 
+/// A policy that always answers zeros: the stand-in agent of pure
+/// demonstrations, where the expert drives every frame and the agent's
+/// action is never executed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ZeroPolicy(pub usize);
+
+impl Policy for ZeroPolicy {
+    fn act(&mut self, _observation: &Observation) -> Result<Action> {
+        Ok(vec![0.0; self.0])
+    }
+}
+
 /// Fits policies on aggregated data.
 pub trait Learner {
     /// The trained policy.

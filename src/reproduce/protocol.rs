@@ -19,10 +19,9 @@ use crate::aggregation::{
 use crate::dataset::{Dataset, Episode};
 use crate::drive::benchmark::{run_suite_with, Suite, SuiteConfig};
 use crate::drive::{DriveConfig, ExpertConfig, Style, Town, Weather, WeatherSet};
-use crate::env::Observation;
 use crate::eval::{Agent, PolicyAgent};
 use crate::policy::network::{NetworkLearner, NetworkPolicy};
-use crate::policy::{Learner, Policy};
+use crate::policy::Learner;
 use crate::report::MeanStd;
 use crate::rng::{derive_seed, rng_from_seed};
 use crate::uncertainty::{
@@ -260,7 +259,7 @@ impl Context<'_> {
                 style,
                 ..ExpertConfig::default()
             })?;
-            let mut idle = Idle;
+            let mut idle = crate::policy::ZeroPolicy(2);
             let mut part = Dataset::new();
             Collector::new(&mut env, &mut expert).collect(
                 &mut idle,
@@ -463,15 +462,6 @@ fn make_uail(config: &ReproduceConfig, held_out: &Dataset) -> Result<Uail> {
         window: config.uail_window,
     })?
     .with_target_rate(config.uail_target_rate, HeldOut::Given(held_out.clone()))
-}
-
-/// A stand-in agent for pure demonstrations: never executed.
-struct Idle;
-
-impl Policy for Idle {
-    fn act(&mut self, _: &Observation) -> Result<Vec<f32>> {
-        Ok(vec![0.0, 0.0])
-    }
 }
 
 fn effort(stats: &RoundStats) -> CollectionEffort {
