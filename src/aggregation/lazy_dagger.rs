@@ -193,15 +193,8 @@ mod tests {
     use super::*;
     use crate::dataset::{Dataset, Episode, Frame};
     use crate::env::Observation;
-    use crate::policy::Policy;
+    use crate::policy::ZeroPolicy;
     use crate::rng::rng_from_seed;
-
-    struct Zero;
-    impl Policy for Zero {
-        fn act(&mut self, _: &Observation) -> Result<Vec<f32>> {
-            Ok(vec![0.0])
-        }
-    }
 
     #[test]
     fn switch_back_is_stricter_than_switch_over() {
@@ -219,7 +212,7 @@ mod tests {
         }
         let data = Dataset::from_episodes([e]).unwrap();
         let mut gate = LazyDagger::new(LazyDaggerConfig::default()).unwrap();
-        let mut zero = Zero;
+        let mut zero = ZeroPolicy(1);
         gate.prepare_round(RoundContext {
             round: 0,
             dataset: &data,

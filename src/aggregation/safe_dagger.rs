@@ -201,15 +201,8 @@ pub(crate) fn classifier_p(
 mod tests {
     use super::*;
     use crate::dataset::{Episode, Frame};
+    use crate::policy::ZeroPolicy;
     use crate::rng::rng_from_seed;
-
-    /// Always answers 0: wrong wherever the label is far from 0.
-    struct Zero;
-    impl Policy for Zero {
-        fn act(&mut self, _: &Observation) -> Result<Vec<f32>> {
-            Ok(vec![0.0])
-        }
-    }
 
     #[test]
     fn classifier_finds_where_the_policy_is_wrong() {
@@ -225,7 +218,7 @@ mod tests {
         }
         let d = Dataset::from_episodes([e]).unwrap();
         let mut gate = SafeDagger::new(SafeDaggerConfig::default()).unwrap();
-        gate.fit_classifier(&d, &mut Zero).unwrap();
+        gate.fit_classifier(&d, &mut ZeroPolicy(1)).unwrap();
         let obs = |x: f32| Observation::from_features(vec![x]);
         assert!(gate.p_unsafe(&obs(0.4)).unwrap() > 0.5);
         assert!(gate.p_unsafe(&obs(0.02)).unwrap() < 0.5);
@@ -247,7 +240,9 @@ mod tests {
     #[test]
     fn empty_dataset_and_bad_parameters_are_errors() {
         let mut gate = SafeDagger::new(SafeDaggerConfig::default()).unwrap();
-        let err = gate.fit_classifier(&Dataset::new(), &mut Zero).unwrap_err();
+        let err = gate
+            .fit_classifier(&Dataset::new(), &mut ZeroPolicy(1))
+            .unwrap_err();
         assert!(
             err.to_string()
                 .contains("SafeDagger safety classifier (dataset)"),
