@@ -34,6 +34,8 @@ fn fast_path_matches_burn_on_the_same_masks() {
         (vec![64, 32, 16], vec![8, 8], 0.3),
         (vec![], vec![], 0.5),
         (vec![128, 128], vec![], 0.0),
+        // Widths that leave partial weight blocks (tiles of 16, 32 or 64).
+        (vec![200, 72], vec![40], 0.5),
     ] {
         let config = NetworkConfig {
             hidden,

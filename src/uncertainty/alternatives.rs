@@ -1,6 +1,6 @@
 //! The plain scores the paper compares `U` with, and ensemble disagreement.
 
-use super::paper_score::Binning;
+use super::Binning;
 use super::{Samples, UncertaintyScore};
 use crate::{Error, Result};
 

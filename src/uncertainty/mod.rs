@@ -24,6 +24,7 @@
 
 mod alternatives;
 pub mod bench;
+mod binning;
 mod bootstrap;
 mod ensemble;
 mod mc_dropout;
@@ -33,12 +34,11 @@ mod variance;
 mod window;
 
 pub use alternatives::{ControlDeviation, EnsembleDisagreement};
+pub use binning::{BinCount, Binning, Histogram};
 pub use bootstrap::{Bootstrap, BootstrapEnsemble};
 pub use ensemble::{DeepEnsemble, DeepEnsembleMembers};
 pub use mc_dropout::{McDropout, McDropoutBuilder};
-pub use paper_score::{
-    mode_action, BinCount, Binning, ControlTerms, Histogram, PaperScore, PaperScoreConfig,
-};
+pub use paper_score::{mode_action, ControlTerms, PaperScore, PaperScoreConfig};
 pub use trees::{bootstrapped_trees, TreeConfig, TreeLearner, TreePolicy};
 pub use variance::SampleVariance;
 pub use window::WindowedSum;

@@ -1,8 +1,11 @@
 //! The paper's uncertainty score `U` (Cui et al. 2019, Section III-A).
 
+use std::sync::OnceLock;
+
 use serde::{Deserialize, Serialize};
 
-use super::{Samples, UncertaintyScore};
+use super::binning::{check_finite_param, DenseCounts, DenseHistogram, KlTable, DENSE};
+use super::{Binning, Samples, UncertaintyScore};
 use crate::error::{check_len, check_non_negative};
 use crate::{Error, Result};
 
@@ -55,10 +58,20 @@ use crate::{Error, Result};
 /// assert!(score.score(&now, Some(&now))? > 0.0);
 /// # Ok::<(), uail::Error>(())
 /// ```
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct PaperScore {
     config: PaperScoreConfig,
     bins: usize,
+    /// `TD`'s terms for the first sample count scored (a cache: with the
+    /// counts of `N` samples there are only `(N + 1)²` distinct terms).
+    kl_table: OnceLock<KlTable>,
+}
+
+/// Equal when the configurations are (the cache aside).
+impl PartialEq for PaperScore {
+    fn eq(&self, other: &Self) -> bool {
+        self.config == other.config
+    }
 }
 
 /// Parameters of [`PaperScore`].
@@ -105,256 +118,6 @@ impl PaperScoreConfig {
     }
 }
 
-fn check_finite_param(name: &'static str, v: f64) -> Result<()> {
-    if v.is_finite() {
-        Ok(())
-    } else {
-        Err(Error::invalid(name, v, "must be finite"))
-    }
-}
-
-/// Fixed-width bins over `[low, high)`; values outside are clamped into the
-/// end bins.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Binning {
-    /// Lower edge of the first bin.
-    pub low: f64,
-    /// Upper edge of the last bin (the last bin may extend past it by less than a width).
-    pub high: f64,
-    /// Bin width (> 0).
-    pub width: f64,
-}
-
-impl Default for Binning {
-    fn default() -> Self {
-        Binning {
-            low: -1.0,
-            high: 1.0,
-            width: 0.05,
-        }
-    }
-}
-
-impl Binning {
-    /// Checks every field.
-    pub fn validate(&self) -> Result<()> {
-        check_finite_param("low", self.low)?;
-        check_finite_param("high", self.high)?;
-        if self.high <= self.low {
-            return Err(Error::invalid("high", self.high, "must exceed low"));
-        }
-        if !(self.width > 0.0 && self.width.is_finite()) {
-            return Err(Error::invalid(
-                "width",
-                self.width,
-                "must be finite and > 0",
-            ));
-        }
-        if (self.high - self.low) / self.width > 1e6 {
-            return Err(Error::invalid(
-                "width",
-                self.width,
-                "gives more than 10^6 bins",
-            ));
-        }
-        Ok(())
-    }
-
-    /// Number of bins `B`.
-    pub fn num_bins(&self) -> usize {
-        // The small slack keeps e.g. 2.0 / 0.05 = 40.000000000000004 at 40 bins.
-        (((self.high - self.low) / self.width) - 1e-9)
-            .ceil()
-            .max(1.0) as usize
-    }
-
-    /// The bin of `value`.
-    pub fn bin(&self, value: f64) -> usize {
-        let last = self.num_bins() - 1;
-        let raw = ((value - self.low) / self.width).floor();
-        if raw <= 0.0 {
-            0
-        } else {
-            (raw as usize).min(last)
-        }
-    }
-
-    /// The occupied bins of `values`, ascending, with their counts and the
-    /// mean of the values inside each.
-    pub fn histogram(&self, values: impl IntoIterator<Item = f32>) -> Histogram {
-        // Sorting makes every sum below independent of the sample order. f32
-        // keys sort as integers after flipping (IEEE total order).
-        let mut keys: Vec<u32> = values.into_iter().map(order_key).collect();
-        keys.sort_unstable();
-        let sorted: Vec<f64> = keys
-            .into_iter()
-            .map(|k| f64::from(from_order_key(k)))
-            .collect();
-        let last = self.num_bins() - 1;
-        let bin = |v: f64| {
-            let raw = ((v - self.low) / self.width).floor();
-            if raw <= 0.0 {
-                0
-            } else {
-                (raw as usize).min(last)
-            }
-        };
-        let mut bins: Vec<BinCount> = Vec::new();
-        for &v in &sorted {
-            let b = bin(v);
-            match bins.last_mut() {
-                Some(last) if last.bin == b => {
-                    last.count += 1;
-                    last.sum += v;
-                }
-                _ => bins.push(BinCount {
-                    bin: b,
-                    count: 1,
-                    sum: v,
-                }),
-            }
-        }
-        Histogram {
-            total: sorted.len(),
-            values: sorted,
-            bins,
-        }
-    }
-}
-
-fn order_key(v: f32) -> u32 {
-    let b = v.to_bits();
-    if b >> 31 == 1 {
-        !b
-    } else {
-        b | 0x8000_0000
-    }
-}
-
-fn from_order_key(k: u32) -> f32 {
-    f32::from_bits(if k >> 31 == 1 { k & 0x7FFF_FFFF } else { !k })
-}
-
-/// One occupied bin.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct BinCount {
-    /// Bin index.
-    pub bin: usize,
-    /// Samples in it.
-    pub count: usize,
-    /// Sum of those samples (sorted-order summation, so order-independent).
-    pub sum: f64,
-}
-
-/// The discretised samples of one control.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Histogram {
-    /// `N`.
-    pub total: usize,
-    /// The samples, sorted.
-    pub values: Vec<f64>,
-    /// Occupied bins, ascending.
-    pub bins: Vec<BinCount>,
-}
-
-impl Histogram {
-    /// The mode bin: most samples, lowest bin on ties (an empty bin 0 when
-    /// there are no samples).
-    pub fn mode(&self) -> BinCount {
-        let mut best = BinCount {
-            bin: 0,
-            count: 0,
-            sum: 0.0,
-        };
-        for b in &self.bins {
-            if b.count > best.count {
-                best = *b;
-            }
-        }
-        best
-    }
-
-    /// `c*` as a value: the mean of the samples in the mode bin (0 without samples).
-    pub fn mode_value(&self) -> f64 {
-        let m = self.mode();
-        if m.count == 0 {
-            0.0
-        } else {
-            m.sum / m.count as f64
-        }
-    }
-
-    /// Entropy of the bin frequencies (natural log).
-    pub fn entropy(&self) -> f64 {
-        let n = self.total as f64;
-        let h: f64 = self
-            .bins
-            .iter()
-            .map(|b| {
-                let f = b.count as f64 / n;
-                -f * f.ln()
-            })
-            .sum();
-        h.max(0.0)
-    }
-
-    /// Variation ratio `1 - n_{c*} / N` (0 without samples).
-    pub fn variation_ratio(&self) -> f64 {
-        if self.total == 0 {
-            return 0.0;
-        }
-        1.0 - self.mode().count as f64 / self.total as f64
-    }
-
-    /// Mean absolute deviation from `c*`.
-    pub fn deviation_from_mode(&self) -> f64 {
-        if self.total == 0 {
-            return 0.0;
-        }
-        let c = self.mode_value();
-        self.values.iter().map(|v| (v - c).abs()).sum::<f64>() / self.total as f64
-    }
-
-    /// `KL(self ‖ previous)` over `bins` bins, both smoothed with pseudo-count `eps`.
-    pub fn kl_smoothed(&self, previous: &Histogram, bins: usize, eps: f64) -> f64 {
-        let b = bins as f64;
-        let zp = self.total as f64 + eps * b;
-        let zq = previous.total as f64 + eps * b;
-        let (mut i, mut j) = (0, 0);
-        let (mut kl, mut seen) = (0.0, 0usize);
-        let term = |n: usize, m: usize| {
-            let p = (n as f64 + eps) / zp;
-            let q = (m as f64 + eps) / zq;
-            p * (p / q).ln()
-        };
-        // Merge the two sorted lists of occupied bins.
-        while i < self.bins.len() || j < previous.bins.len() {
-            let bi = self.bins.get(i).map_or(usize::MAX, |x| x.bin);
-            let bj = previous.bins.get(j).map_or(usize::MAX, |x| x.bin);
-            let (n, m) = if bi == bj {
-                i += 1;
-                j += 1;
-                (self.bins[i - 1].count, previous.bins[j - 1].count)
-            } else if bi < bj {
-                i += 1;
-                (self.bins[i - 1].count, 0)
-            } else {
-                j += 1;
-                (0, previous.bins[j - 1].count)
-            };
-            kl += term(n, m);
-            seen += 1;
-        }
-        // Bins empty in both contribute only through different normalisers.
-        let empty = bins.saturating_sub(seen);
-        if empty > 0 && zp != zq {
-            kl += empty as f64 * term(0, 0);
-        }
-        kl.max(0.0)
-    }
-}
-
 /// The five terms of one control at one step.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ControlTerms {
@@ -376,7 +139,11 @@ impl Default for PaperScore {
     fn default() -> Self {
         let config = PaperScoreConfig::default();
         let bins = config.binning.num_bins();
-        PaperScore { config, bins }
+        PaperScore {
+            config,
+            bins,
+            kl_table: OnceLock::new(),
+        }
     }
 }
 
@@ -385,7 +152,11 @@ impl PaperScore {
     pub fn new(config: PaperScoreConfig) -> Result<Self> {
         config.validate()?;
         let bins = config.binning.num_bins();
-        Ok(PaperScore { config, bins })
+        Ok(PaperScore {
+            config,
+            bins,
+            kl_table: OnceLock::new(),
+        })
     }
 
     /// The configuration.
@@ -407,16 +178,45 @@ impl PaperScore {
             )?;
         }
         let binning = &self.config.binning;
+        let (bins, eps) = (self.bins, self.config.smoothing);
+        let n = current.len();
+        let table = (n <= DENSE && bins <= DENSE)
+            .then(|| self.kl_table.get_or_init(|| KlTable::new(n, bins, eps)));
         Ok((0..current.dim())
             .map(|j| {
-                let hist = binning.histogram(current.column(j));
-                let h = hist.entropy();
-                let vr = hist.variation_ratio();
-                let sd = hist.deviation_from_mode();
-                let td = previous.map_or(0.0, |p| {
-                    let prev = binning.histogram(p.column(j));
-                    hist.kl_smoothed(&prev, self.bins, self.config.smoothing)
-                });
+                let (h, vr, sd, mode, td);
+                match DenseHistogram::new(binning, bins, current.column(j)) {
+                    Some(hist) => {
+                        (h, vr, sd, mode) = (
+                            hist.entropy(),
+                            hist.variation_ratio(),
+                            hist.deviation_from_mode(),
+                            hist.mode_value(),
+                        );
+                        td = previous.map_or(0.0, |p| {
+                            match DenseCounts::new(binning, bins, p.column(j)) {
+                                Some(prev) => hist.counts.kl_smoothed(&prev, eps, table),
+                                None => binning.histogram(current.column(j)).kl_smoothed(
+                                    &binning.histogram(p.column(j)),
+                                    bins,
+                                    eps,
+                                ),
+                            }
+                        });
+                    }
+                    None => {
+                        let hist = binning.histogram(current.column(j));
+                        (h, vr, sd, mode) = (
+                            hist.entropy(),
+                            hist.variation_ratio(),
+                            hist.deviation_from_mode(),
+                            hist.mode_value(),
+                        );
+                        td = previous.map_or(0.0, |p| {
+                            hist.kl_smoothed(&binning.histogram(p.column(j)), bins, eps)
+                        });
+                    }
+                }
                 let inner = td * h * vr + self.config.lambda * sd;
                 ControlTerms {
                     h,
@@ -424,7 +224,7 @@ impl PaperScore {
                     sd,
                     td,
                     u: inner * inner,
-                    mode: hist.mode_value(),
+                    mode,
                 }
             })
             .collect())
@@ -447,8 +247,15 @@ impl PaperScore {
 
 /// The per-control mode value of `samples` under `binning`.
 pub fn mode_action(binning: &Binning, samples: &Samples) -> Vec<f32> {
+    let bins = binning.num_bins();
     (0..samples.dim())
-        .map(|j| binning.histogram(samples.column(j)).mode_value() as f32)
+        .map(|j| {
+            let mode = match DenseHistogram::new(binning, bins, samples.column(j)) {
+                Some(hist) => hist.mode_value(),
+                None => binning.histogram(samples.column(j)).mode_value(),
+            };
+            mode as f32
+        })
         .collect()
 }
 
@@ -461,33 +268,6 @@ impl UncertaintyScore for PaperScore {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn bins_cover_the_range() {
-        let b = Binning::default();
-        assert_eq!(b.num_bins(), 40);
-        assert_eq!(b.bin(-1.0), 0);
-        assert_eq!(b.bin(-5.0), 0);
-        assert_eq!(b.bin(0.0), 20);
-        assert_eq!(b.bin(0.999), 39);
-        assert_eq!(b.bin(7.0), 39);
-    }
-
-    #[test]
-    fn empty_histograms_do_not_panic() {
-        let h = Binning::default().histogram(std::iter::empty());
-        assert_eq!(
-            (
-                h.entropy(),
-                h.variation_ratio(),
-                h.deviation_from_mode(),
-                h.mode_value()
-            ),
-            (0.0, 0.0, 0.0, 0.0)
-        );
-        let other = Binning::default().histogram([0.5f32]);
-        assert!(other.kl_smoothed(&h, 40, 0.1).is_finite());
-    }
 
     #[test]
     fn bad_config_names_the_field() {

@@ -14,8 +14,8 @@ use crate::Result;
 /// is the sampling pass's largest cost, so a byte rather than a word — hence
 /// rates are quantised to multiples of 1/256 (0.5 stays 0.5, 0.2 becomes
 /// 0.19922; [`rate`](Self::rate) reports the applied value). At exactly
-/// `p = 0.5` one bit per unit suffices and eight units share a byte. The scale uses the
-/// quantised rate, keeping the expectation exact.
+/// `p = 0.5` one bit per unit suffices and eight units share a byte. The
+/// scale uses the quantised rate, keeping the expectation exact.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DropoutPlan {
     sites: Vec<Site>,
@@ -27,18 +27,53 @@ struct Site {
     /// Drop when the byte drawn is below this (0: never drop).
     threshold: u32,
     scale: f32,
-    /// For p = 1/2: the 8 mask values of every byte, bit `b` of byte `v` at `8v + b`.
-    bits: Vec<f32>,
 }
 
-/// Masks of `rows` rows for every site of a [`DropoutPlan`]; sites with rate 0
-/// hold no values and mean "keep everything".
+/// Masks of `rows` rows for every site of a [`DropoutPlan`].
+///
+/// A mask is stored as one bit per unit (set: kept, and scaled by
+/// [`scale`](Self::scale)), each row padded to whole `u64` words, because the
+/// sampling pass works on bits: a kept-and-active unit is found with a
+/// trailing-zero count instead of a comparison per unit. Sites with rate 0
+/// hold no bits and mean "keep everything".
 #[derive(Debug, Clone, Default)]
 pub struct Masks {
     rows: usize,
-    widths: Vec<usize>,
-    sites: Vec<Vec<f32>>,
+    sites: Vec<SiteMask>,
     draws: Vec<u8>,
+}
+
+#[derive(Debug, Clone, Default, PartialEq)]
+struct SiteMask {
+    width: usize,
+    scale: f32,
+    /// `rows × words(width)` words; empty when the site keeps everything.
+    kept: Vec<u64>,
+}
+
+/// `u64` words per row of `width` units.
+fn words(width: usize) -> usize {
+    width.div_ceil(64)
+}
+
+/// Bits `start .. start + len` (`len <= 64`) of a little-endian bit stream.
+fn stream_bits(stream: &[u8], start: usize, len: usize) -> u64 {
+    let byte = start / 8;
+    let mut window = [0u8; 16];
+    match stream.get(byte..byte + 16) {
+        // A fixed-length copy compiles to two loads; the padded one to a memcpy call.
+        Some(full) => window.copy_from_slice(full),
+        None => {
+            let available = stream.len().saturating_sub(byte).min(9);
+            window[..available].copy_from_slice(&stream[byte..byte + available]);
+        }
+    }
+    let bits = (u128::from_le_bytes(window) >> (start % 8)) as u64;
+    if len >= 64 {
+        bits
+    } else {
+        bits & ((1u64 << len) - 1)
+    }
 }
 
 impl DropoutPlan {
@@ -50,20 +85,10 @@ impl DropoutPlan {
                 check_rate("dropout rate", p)?;
                 let threshold = ((p * 256.0).round() as u32).min(255);
                 let scale = (256.0 / f64::from(256 - threshold)) as f32;
-                let bits = if threshold == 128 {
-                    (0..256usize)
-                        .flat_map(|v| {
-                            (0..8).map(move |b| if (v >> b) & 1 == 0 { 0.0 } else { scale })
-                        })
-                        .collect()
-                } else {
-                    Vec::new()
-                };
                 Ok(Site {
                     width,
                     threshold,
                     scale,
-                    bits,
                 })
             })
             .collect::<Result<_>>()?;
@@ -98,36 +123,56 @@ impl DropoutPlan {
     }
 
     /// [`draw`](Self::draw) into existing buffers (no allocation once warm).
+    ///
+    /// The generator's output per site is a stream over the units in row-major
+    /// order: at `p = 1/2` bit `b` of byte `v` decides unit `8v + b`, otherwise
+    /// byte `u` decides unit `u` (dropped when below the rate's threshold).
     pub fn draw_into(&self, rows: usize, rng: &mut UailRng, masks: &mut Masks) {
         masks.rows = rows;
-        masks.widths.clear();
-        masks.sites.resize_with(self.sites.len(), Vec::new);
-        for (site, values) in self.sites.iter().zip(masks.sites.iter_mut()) {
-            masks.widths.push(site.width);
-            values.clear();
+        masks.sites.resize_with(self.sites.len(), SiteMask::default);
+        for (site, mask) in self.sites.iter().zip(masks.sites.iter_mut()) {
+            mask.width = site.width;
+            mask.scale = site.scale;
+            mask.kept.clear();
             if site.threshold == 0 {
+                mask.scale = 1.0;
                 continue;
             }
-            let n = rows * site.width;
-            values.resize(n, 0.0);
-            let (threshold, scale) = (site.threshold, site.scale);
-            if threshold == 128 {
-                // p = 1/2: one bit per unit is an exact coin, 8 units per byte.
-                masks.draws.resize(n.div_ceil(8), 0);
-                rng.fill(masks.draws.as_mut_slice());
-                let mut chunks = values.chunks_exact_mut(8);
-                for (chunk, &byte) in (&mut chunks).zip(&masks.draws) {
-                    chunk.copy_from_slice(&site.bits[usize::from(byte) * 8..][..8]);
+            let (width, per_row) = (site.width, words(site.width));
+            let units = rows * width;
+            mask.kept.resize(rows * per_row, 0);
+            if site.threshold == 128 {
+                // p = 1/2: one bit per unit is an exact coin.
+                if width % 64 == 0 {
+                    // Rows fill whole words: the words are the stream itself
+                    // (rand fills integer slices as little-endian bytes).
+                    rng.fill(mask.kept.as_mut_slice());
+                    continue;
                 }
-                let last = masks.draws.last().copied().unwrap_or(0);
-                for (bit, v) in chunks.into_remainder().iter_mut().enumerate() {
-                    *v = if (last >> bit) & 1 == 0 { 0.0 } else { scale };
+                masks.draws.resize(units.div_ceil(8), 0);
+                rng.fill(masks.draws.as_mut_slice());
+                for (r, row) in mask.kept.chunks_exact_mut(per_row).enumerate() {
+                    for (w, word) in row.iter_mut().enumerate() {
+                        let start = 64 * w;
+                        let len = (width - start).min(64);
+                        *word = stream_bits(&masks.draws, r * width + start, len);
+                    }
                 }
             } else {
-                masks.draws.resize(n, 0);
+                masks.draws.resize(units, 0);
                 rng.fill(masks.draws.as_mut_slice());
-                for (v, &d) in values.iter_mut().zip(&masks.draws) {
-                    *v = if u32::from(d) < threshold { 0.0 } else { scale };
+                let threshold = site.threshold as u8;
+                for (row, draws) in mask
+                    .kept
+                    .chunks_exact_mut(per_row)
+                    .zip(masks.draws.chunks_exact(width))
+                {
+                    for (word, chunk) in row.iter_mut().zip(draws.chunks(64)) {
+                        *word = chunk
+                            .iter()
+                            .enumerate()
+                            .fold(0, |acc, (b, &d)| acc | (u64::from(d >= threshold) << b));
+                    }
                 }
             }
         }
@@ -137,17 +182,24 @@ impl DropoutPlan {
     pub fn identity(&self, rows: usize) -> Masks {
         Masks {
             rows,
-            widths: self.sites.iter().map(|s| s.width).collect(),
-            sites: vec![Vec::new(); self.sites.len()],
+            sites: self
+                .sites
+                .iter()
+                .map(|s| SiteMask {
+                    width: s.width,
+                    scale: 1.0,
+                    kept: Vec::new(),
+                })
+                .collect(),
             draws: Vec::new(),
         }
     }
 }
 
-/// Equal when rows, widths and every mask value agree (scratch buffers aside).
+/// Equal when rows, widths, scales and every kept bit agree (scratch buffers aside).
 impl PartialEq for Masks {
     fn eq(&self, other: &Self) -> bool {
-        self.rows == other.rows && self.widths == other.widths && self.sites == other.sites
+        self.rows == other.rows && self.sites == other.sites
     }
 }
 
@@ -169,19 +221,51 @@ impl Masks {
 
     /// Width of `site`.
     pub fn width(&self, site: usize) -> usize {
-        self.widths[site]
+        self.sites[site].width
     }
 
-    /// All `rows × width` values of `site`, or `None` when it keeps everything.
-    pub fn site(&self, site: usize) -> Option<&[f32]> {
-        let v = &self.sites[site];
-        (!v.is_empty()).then_some(v.as_slice())
+    /// The factor of a kept unit at `site` (1 when the site keeps everything).
+    pub fn scale(&self, site: usize) -> f32 {
+        self.sites[site].scale
     }
 
-    /// Row `row` of `site`, or `None` when the site keeps everything.
-    pub fn row(&self, site: usize, row: usize) -> Option<&[f32]> {
-        let w = self.widths[site];
-        self.site(site).map(|v| &v[row * w..(row + 1) * w])
+    /// Whether `site` drops anything at all.
+    pub fn is_active(&self, site: usize) -> bool {
+        !self.sites[site].kept.is_empty()
+    }
+
+    /// Row `row` of `site` as bits (bit `u % 64` of word `u / 64` set: unit
+    /// `u` kept; padding bits clear), or `None` when the site keeps everything.
+    pub fn kept(&self, site: usize, row: usize) -> Option<&[u64]> {
+        let s = &self.sites[site];
+        let per_row = words(s.width);
+        (!s.kept.is_empty()).then(|| &s.kept[row * per_row..(row + 1) * per_row])
+    }
+
+    /// Row `row` of `site` as values (`0` or [`scale`](Self::scale)), or
+    /// `None` when the site keeps everything.
+    pub fn row_values(&self, site: usize, row: usize) -> Option<Vec<f32>> {
+        let (width, scale) = (self.width(site), self.scale(site));
+        self.kept(site, row).map(|bits| {
+            (0..width)
+                .map(|u| {
+                    if (bits[u / 64] >> (u % 64)) & 1 == 1 {
+                        scale
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        })
+    }
+
+    /// All `rows × width` values of `site` (row-major), or `None` when it keeps everything.
+    pub fn site_values(&self, site: usize) -> Option<Vec<f32>> {
+        self.is_active(site).then(|| {
+            (0..self.rows)
+                .flat_map(|r| self.row_values(site, r).unwrap_or_default())
+                .collect()
+        })
     }
 }
 
@@ -194,16 +278,66 @@ mod tests {
     fn rate_and_scale_match_the_plan() {
         let plan = DropoutPlan::new(&[(1000, 0.2), (10, 0.0)]).unwrap();
         let masks = plan.draw(100, &mut rng_from_seed(3));
-        let values = masks.site(0).unwrap();
+        let values = masks.site_values(0).unwrap();
+        assert_eq!(values.len(), 100 * 1000);
         let dropped = values.iter().filter(|&&v| v == 0.0).count() as f64 / values.len() as f64;
         assert!((dropped - 0.2).abs() < 0.01, "{dropped}");
         // Inverted dropout: the mean mask is 1.
         let mean = values.iter().map(|&v| f64::from(v)).sum::<f64>() / values.len() as f64;
         assert!((mean - 1.0).abs() < 0.02, "{mean}");
-        assert!(masks.site(1).is_none());
-        assert_eq!(masks.row(0, 3).unwrap().len(), 1000);
+        assert!(masks.site_values(1).is_none());
+        assert!(masks.kept(1, 0).is_none());
+        assert_eq!(masks.row_values(0, 3).unwrap().len(), 1000);
         assert!(DropoutPlan::new(&[(3, 1.0)]).is_err());
         assert!(DropoutPlan::new(&[(3, f64::NAN)]).is_err());
+    }
+
+    #[test]
+    fn half_rate_bits_follow_the_stream() {
+        // Rows of 12 units straddle byte boundaries (row r is bits 12r.. of
+        // the stream); rows of 128 fill whole words (drawn straight into them).
+        for width in [12usize, 70, 128] {
+            let plan = DropoutPlan::new(&[(width, 0.5)]).unwrap();
+            let masks = plan.draw(5, &mut rng_from_seed(4));
+            let mut stream = vec![0u8; (5 * width).div_ceil(8)];
+            rng_from_seed(4).fill(stream.as_mut_slice());
+            for r in 0..5 {
+                let bits = masks.kept(0, r).unwrap();
+                for u in 0..width {
+                    let k = r * width + u;
+                    let expected = (stream[k / 8] >> (k % 8)) & 1 == 1;
+                    let got = (bits[u / 64] >> (u % 64)) & 1 == 1;
+                    assert_eq!(got, expected, "width {width} row {r} unit {u}");
+                }
+                if width % 64 != 0 {
+                    let last = bits[width / 64];
+                    assert_eq!(last >> (width % 64), 0, "padding bits stay clear");
+                }
+            }
+            let dropped = (0..5)
+                .flat_map(|r| masks.row_values(0, r).unwrap())
+                .filter(|&v| v == 0.0)
+                .count();
+            let units = 5 * width;
+            assert!(dropped > units / 4 && dropped < 3 * units / 4, "{dropped}");
+        }
+    }
+
+    #[test]
+    fn other_rates_compare_bytes_with_the_threshold() {
+        let plan = DropoutPlan::new(&[(70, 0.3)]).unwrap();
+        let threshold = (0.3f64 * 256.0).round() as u8;
+        let masks = plan.draw(3, &mut rng_from_seed(5));
+        let mut stream = vec![0u8; 3 * 70];
+        rng_from_seed(5).fill(stream.as_mut_slice());
+        for r in 0..3 {
+            let values = masks.row_values(0, r).unwrap();
+            for (u, v) in values.iter().enumerate() {
+                let kept = stream[r * 70 + u] >= threshold;
+                assert_eq!(*v != 0.0, kept, "row {r} unit {u}");
+            }
+            assert_eq!(masks.kept(0, r).unwrap()[1] >> 6, 0);
+        }
     }
 
     #[test]

@@ -56,17 +56,17 @@ impl<B: Backend> BurnMasks<B> {
         let convs = layout.conv_out.len();
         let conv = (0..convs)
             .map(|i| {
-                masks.site(i).map(|v| {
+                masks.site_values(i).map(|v| {
                     let [c, h, w] = layout.conv_out[i];
-                    Tensor::from_data(TensorData::new(v.to_vec(), [rows, c, h, w]), device)
+                    Tensor::from_data(TensorData::new(v, [rows, c, h, w]), device)
                 })
             })
             .collect();
         let fc = (convs..masks.len())
             .map(|i| {
-                masks.site(i).map(|v| {
-                    Tensor::from_data(TensorData::new(v.to_vec(), [rows, masks.width(i)]), device)
-                })
+                masks
+                    .site_values(i)
+                    .map(|v| Tensor::from_data(TensorData::new(v, [rows, masks.width(i)]), device))
             })
             .collect();
         BurnMasks { conv, fc }

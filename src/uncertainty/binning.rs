@@ -1,0 +1,622 @@
+//! Discretised samples: the bins, histograms and smoothed KL divergence
+//! behind [`PaperScore`](super::PaperScore).
+//!
+//! Two implementations compute the same numbers: [`Histogram`], general and
+//! allocating, and a crate-private dense path for the common case (at most
+//! 64 samples in at most 64 bins: the paper's 20 samples in 40 bins) that
+//! needs no allocation, no comparison sort and no logarithm per call, since a
+//! UAIL decision scores two sample sets per control at every step. Tests pin
+//! the two to the same bits.
+
+use std::sync::OnceLock;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Result};
+
+/// Fixed-width bins over `[low, high)`; values outside are clamped into the
+/// end bins.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Binning {
+    /// Lower edge of the first bin.
+    pub low: f64,
+    /// Upper edge of the last bin (the last bin may extend past it by less than a width).
+    pub high: f64,
+    /// Bin width (> 0).
+    pub width: f64,
+}
+
+impl Default for Binning {
+    fn default() -> Self {
+        Binning {
+            low: -1.0,
+            high: 1.0,
+            width: 0.05,
+        }
+    }
+}
+
+pub(super) fn check_finite_param(name: &'static str, v: f64) -> Result<()> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::invalid(name, v, "must be finite"))
+    }
+}
+
+impl Binning {
+    /// Checks every field.
+    pub fn validate(&self) -> Result<()> {
+        check_finite_param("low", self.low)?;
+        check_finite_param("high", self.high)?;
+        if self.high <= self.low {
+            return Err(Error::invalid("high", self.high, "must exceed low"));
+        }
+        if !(self.width > 0.0 && self.width.is_finite()) {
+            return Err(Error::invalid(
+                "width",
+                self.width,
+                "must be finite and > 0",
+            ));
+        }
+        if (self.high - self.low) / self.width > 1e6 {
+            return Err(Error::invalid(
+                "width",
+                self.width,
+                "gives more than 10^6 bins",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Number of bins `B`.
+    pub fn num_bins(&self) -> usize {
+        // The small slack keeps e.g. 2.0 / 0.05 = 40.000000000000004 at 40 bins.
+        (((self.high - self.low) / self.width) - 1e-9)
+            .ceil()
+            .max(1.0) as usize
+    }
+
+    /// The bin of `value`.
+    pub fn bin(&self, value: f64) -> usize {
+        self.bin_below(value, (self.num_bins() - 1) as f64)
+    }
+
+    /// The bin of `value` given the last bin's index: `floor((v - low) / width)`
+    /// clamped to `[0, last]`, branch-free (for `raw >= 0` truncation is floor,
+    /// and `as usize` saturates).
+    #[inline(always)]
+    fn bin_below(&self, value: f64, last: f64) -> usize {
+        ((value - self.low) / self.width).max(0.0).min(last) as usize
+    }
+
+    /// The occupied bins of `values`, ascending, with their counts and the
+    /// mean of the values inside each.
+    pub fn histogram(&self, values: impl IntoIterator<Item = f32>) -> Histogram {
+        // Sorting makes every sum below independent of the sample order. f32
+        // keys sort as integers after flipping (IEEE total order).
+        let mut keys: Vec<u32> = values.into_iter().map(order_key).collect();
+        keys.sort_unstable();
+        let sorted: Vec<f64> = keys
+            .into_iter()
+            .map(|k| f64::from(from_order_key(k)))
+            .collect();
+        let last = (self.num_bins() - 1) as f64;
+        let mut bins: Vec<BinCount> = Vec::new();
+        for &v in &sorted {
+            let b = self.bin_below(v, last);
+            match bins.last_mut() {
+                Some(last) if last.bin == b => {
+                    last.count += 1;
+                    last.sum += v;
+                }
+                _ => bins.push(BinCount {
+                    bin: b,
+                    count: 1,
+                    sum: v,
+                }),
+            }
+        }
+        Histogram {
+            total: sorted.len(),
+            values: sorted,
+            bins,
+        }
+    }
+}
+
+fn order_key(v: f32) -> u32 {
+    let b = v.to_bits();
+    if b >> 31 == 1 {
+        !b
+    } else {
+        b | 0x8000_0000
+    }
+}
+
+fn from_order_key(k: u32) -> f32 {
+    f32::from_bits(if k >> 31 == 1 { k & 0x7FFF_FFFF } else { !k })
+}
+
+/// One occupied bin.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BinCount {
+    /// Bin index.
+    pub bin: usize,
+    /// Samples in it.
+    pub count: usize,
+    /// Sum of those samples (sorted-order summation, so order-independent).
+    pub sum: f64,
+}
+
+/// The discretised samples of one control.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Histogram {
+    /// `N`.
+    pub total: usize,
+    /// The samples, sorted.
+    pub values: Vec<f64>,
+    /// Occupied bins, ascending.
+    pub bins: Vec<BinCount>,
+}
+
+impl Histogram {
+    /// The mode bin: most samples, lowest bin on ties (an empty bin 0 when
+    /// there are no samples).
+    pub fn mode(&self) -> BinCount {
+        let mut best = BinCount::default();
+        for b in &self.bins {
+            if b.count > best.count {
+                best = *b;
+            }
+        }
+        best
+    }
+
+    /// `c*` as a value: the mean of the samples in the mode bin (0 without samples).
+    pub fn mode_value(&self) -> f64 {
+        let m = self.mode();
+        if m.count == 0 {
+            0.0
+        } else {
+            m.sum / m.count as f64
+        }
+    }
+
+    /// Entropy of the bin frequencies (natural log).
+    pub fn entropy(&self) -> f64 {
+        let h: f64 = self
+            .bins
+            .iter()
+            .map(|b| entropy_term(b.count, self.total))
+            .sum();
+        h.max(0.0)
+    }
+
+    /// Variation ratio `1 - n_{c*} / N` (0 without samples).
+    pub fn variation_ratio(&self) -> f64 {
+        if self.total == 0 {
+            return 0.0;
+        }
+        1.0 - self.mode().count as f64 / self.total as f64
+    }
+
+    /// Mean absolute deviation from `c*`.
+    pub fn deviation_from_mode(&self) -> f64 {
+        if self.total == 0 {
+            return 0.0;
+        }
+        let c = self.mode_value();
+        self.values.iter().map(|v| (v - c).abs()).sum::<f64>() / self.total as f64
+    }
+
+    /// `KL(self ‖ previous)` over `bins` bins, both smoothed with pseudo-count `eps`.
+    pub fn kl_smoothed(&self, previous: &Histogram, bins: usize, eps: f64) -> f64 {
+        let (np, nq) = (self.total, previous.total);
+        let term = |n: usize, m: usize| kl_term(n, m, np, nq, bins, eps);
+        let (mut i, mut j) = (0, 0);
+        let (mut kl, mut seen) = (0.0, 0usize);
+        // Merge the two sorted lists of occupied bins.
+        while i < self.bins.len() || j < previous.bins.len() {
+            let bi = self.bins.get(i).map_or(usize::MAX, |x| x.bin);
+            let bj = previous.bins.get(j).map_or(usize::MAX, |x| x.bin);
+            let (n, m) = if bi == bj {
+                i += 1;
+                j += 1;
+                (self.bins[i - 1].count, previous.bins[j - 1].count)
+            } else if bi < bj {
+                i += 1;
+                (self.bins[i - 1].count, 0)
+            } else {
+                j += 1;
+                (0, previous.bins[j - 1].count)
+            };
+            kl += term(n, m);
+            seen += 1;
+        }
+        // Bins empty in both contribute only through different normalisers.
+        let empty = bins.saturating_sub(seen);
+        if empty > 0 && np != nq {
+            kl += empty as f64 * term(0, 0);
+        }
+        kl.max(0.0)
+    }
+}
+
+/// `-f ln f` with `f = count / total`.
+fn entropy_term(count: usize, total: usize) -> f64 {
+    let f = count as f64 / total as f64;
+    -f * f.ln()
+}
+
+/// `p ln(p / q)` for smoothed frequencies `p = (n + ε) / (N_p + εB)` and
+/// `q = (m + ε) / (N_q + εB)`.
+fn kl_term(n: usize, m: usize, total_p: usize, total_q: usize, bins: usize, eps: f64) -> f64 {
+    let b = bins as f64;
+    let p = (n as f64 + eps) / (total_p as f64 + eps * b);
+    let q = (m as f64 + eps) / (total_q as f64 + eps * b);
+    p * (p / q).ln()
+}
+
+/// The dense path's limit on samples and on bins.
+pub(super) const DENSE: usize = 64;
+
+/// `entropy_term(c, n)` for `0 <= c <= n <= DENSE` at `[n * (DENSE + 1) + c]`
+/// (0 for `c = 0`, an empty bin).
+fn entropy_table() -> &'static [f64] {
+    static TABLE: OnceLock<Vec<f64>> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        let side = DENSE + 1;
+        let mut table = vec![0.0; side * side];
+        for n in 1..side {
+            for c in 1..=n {
+                table[n * side + c] = entropy_term(c, n);
+            }
+        }
+        table
+    })
+}
+
+/// The smoothed KL terms of one `(N, B, ε)` with both steps holding `N`
+/// samples: `[n * (N + 1) + m]` for a bin holding `n` samples now and `m`
+/// before. With counts of `N` samples there are only `(N + 1)²` terms.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct KlTable {
+    samples: usize,
+    bins: usize,
+    smoothing: f64,
+    terms: Vec<f64>,
+}
+
+impl KlTable {
+    pub(super) fn new(samples: usize, bins: usize, smoothing: f64) -> Self {
+        let side = samples + 1;
+        let mut terms = vec![0.0; side * side];
+        for n in 0..side {
+            for m in 0..side {
+                terms[n * side + m] = kl_term(n, m, samples, samples, bins, smoothing);
+            }
+        }
+        KlTable {
+            samples,
+            bins,
+            smoothing,
+            terms,
+        }
+    }
+
+    fn fits(&self, samples: usize, bins: usize, smoothing: f64) -> bool {
+        self.samples == samples && self.bins == bins && self.smoothing == smoothing
+    }
+}
+
+/// The counts of one control's samples in at most [`DENSE`] bins.
+pub(super) struct DenseCounts {
+    pub(super) total: usize,
+    bins: usize,
+    counts: [u32; DENSE],
+}
+
+/// [`DenseCounts`] plus what the terms other than `TD` need: the samples
+/// sorted and the per-bin sums (accumulated in sorted order).
+pub(super) struct DenseHistogram {
+    pub(super) counts: DenseCounts,
+    sorted: [f64; DENSE],
+    sums: [f64; DENSE],
+}
+
+impl DenseCounts {
+    /// `None` unless `total <= DENSE` and `bins <= DENSE`. Counting needs no
+    /// sort: the previous step's samples enter `TD` only through counts.
+    pub(super) fn new(
+        binning: &Binning,
+        bins: usize,
+        column: impl Iterator<Item = f32>,
+    ) -> Option<Self> {
+        if bins > DENSE {
+            return None;
+        }
+        let last = (bins - 1) as f64;
+        let mut counts = [0u32; DENSE];
+        let mut total = 0;
+        for v in column {
+            if total == DENSE {
+                return None;
+            }
+            counts[binning.bin_below(f64::from(v), last)] += 1;
+            total += 1;
+        }
+        Some(DenseCounts {
+            total,
+            bins,
+            counts,
+        })
+    }
+
+    /// [`Histogram::kl_smoothed`] of these counts against `previous`'s, the
+    /// same bits: bins empty in both add `0.0`, which leaves a sum unchanged.
+    pub(super) fn kl_smoothed(
+        &self,
+        previous: &DenseCounts,
+        eps: f64,
+        table: Option<&KlTable>,
+    ) -> f64 {
+        let (np, nq, bins) = (self.total, previous.total, self.bins);
+        let table = table.filter(|t| np == nq && t.fits(np, bins, eps));
+        let term = |n: usize, m: usize| match table {
+            Some(t) => t.terms[n * (t.samples + 1) + m],
+            None => kl_term(n, m, np, nq, bins, eps),
+        };
+        let mut kl = 0.0;
+        let mut seen = 0;
+        for (&n, &m) in self.counts[..bins].iter().zip(&previous.counts[..bins]) {
+            let occupied = (n | m) != 0;
+            let t = term(n as usize, m as usize);
+            kl += if occupied { t } else { 0.0 };
+            seen += usize::from(occupied);
+        }
+        let empty = bins - seen;
+        if empty > 0 && np != nq {
+            kl += empty as f64 * term(0, 0);
+        }
+        kl.max(0.0)
+    }
+}
+
+impl DenseHistogram {
+    /// `None` unless `total <= DENSE` and `bins <= DENSE`.
+    pub(super) fn new(
+        binning: &Binning,
+        bins: usize,
+        column: impl Iterator<Item = f32>,
+    ) -> Option<Self> {
+        if bins > DENSE {
+            return None;
+        }
+        let mut keys = [0u32; DENSE];
+        let mut total = 0;
+        for v in column {
+            if total == DENSE {
+                return None;
+            }
+            keys[total] = order_key(v);
+            total += 1;
+        }
+        let keys = rank_sort(&keys[..total]);
+        let last = (bins - 1) as f64;
+        let mut counts = [0u32; DENSE];
+        // -0.0 is the identity of addition (0.0 + -0.0 would lose a sign).
+        let mut sums = [-0.0f64; DENSE];
+        let mut sorted = [0.0f64; DENSE];
+        for (slot, &k) in sorted.iter_mut().zip(&keys[..total]) {
+            let v = f64::from(from_order_key(k));
+            *slot = v;
+            let b = binning.bin_below(v, last);
+            counts[b] += 1;
+            sums[b] += v;
+        }
+        Some(DenseHistogram {
+            counts: DenseCounts {
+                total,
+                bins,
+                counts,
+            },
+            sorted,
+            sums,
+        })
+    }
+
+    /// The mode bin's index and count (lowest bin on ties).
+    fn mode(&self) -> (usize, u32) {
+        let mut best = (0, 0);
+        for (b, &c) in self.counts.counts[..self.counts.bins].iter().enumerate() {
+            if c > best.1 {
+                best = (b, c);
+            }
+        }
+        best
+    }
+
+    /// As [`Histogram::mode_value`].
+    pub(super) fn mode_value(&self) -> f64 {
+        match self.mode() {
+            (_, 0) => 0.0,
+            (b, c) => self.sums[b] / f64::from(c),
+        }
+    }
+
+    /// As [`Histogram::entropy`].
+    pub(super) fn entropy(&self) -> f64 {
+        let n = self.counts.total;
+        let row = &entropy_table()[n * (DENSE + 1)..][..DENSE + 1];
+        let h: f64 = self.counts.counts[..self.counts.bins]
+            .iter()
+            .map(|&c| row[c as usize])
+            .sum();
+        h.max(0.0)
+    }
+
+    /// As [`Histogram::variation_ratio`].
+    pub(super) fn variation_ratio(&self) -> f64 {
+        if self.counts.total == 0 {
+            return 0.0;
+        }
+        1.0 - f64::from(self.mode().1) / self.counts.total as f64
+    }
+
+    /// As [`Histogram::deviation_from_mode`].
+    pub(super) fn deviation_from_mode(&self) -> f64 {
+        let n = self.counts.total;
+        if n == 0 {
+            return 0.0;
+        }
+        let c = self.mode_value();
+        self.sorted[..n].iter().map(|v| (v - c).abs()).sum::<f64>() / n as f64
+    }
+}
+
+/// `keys` sorted ascending, for at most [`DENSE`] keys, by counting ranks:
+/// `O(n²)` comparisons, but without a data-dependent branch, where a
+/// comparison sort of fresh network samples mispredicts at almost every step
+/// (measured: scoring changing samples took ~3× as long as scoring repeated ones).
+fn rank_sort(keys: &[u32]) -> [u32; DENSE] {
+    let mut sorted = [0u32; DENSE];
+    for (i, &k) in keys.iter().enumerate() {
+        // Equal keys are ordered by position, so the ranks are a permutation.
+        // u32 counters: four comparisons per SSE2 vector instead of two.
+        let below: u32 = keys.iter().map(|&u| u32::from(u < k)).sum();
+        let equal_before: u32 = keys[..i].iter().map(|&u| u32::from(u == k)).sum();
+        sorted[(below + equal_before) as usize] = k;
+    }
+    sorted
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::rng_from_seed;
+    use rand::Rng;
+
+    #[test]
+    fn bins_cover_the_range() {
+        let b = Binning::default();
+        assert_eq!(b.num_bins(), 40);
+        assert_eq!(b.bin(-1.0), 0);
+        assert_eq!(b.bin(-5.0), 0);
+        assert_eq!(b.bin(-0.97), 0);
+        assert_eq!(b.bin(-0.95), 1);
+        assert_eq!(b.bin(0.0), 20);
+        assert_eq!(b.bin(0.999), 39);
+        assert_eq!(b.bin(7.0), 39);
+        assert_eq!(b.bin(1e300), 39);
+    }
+
+    #[test]
+    fn empty_histograms_do_not_panic() {
+        let h = Binning::default().histogram(std::iter::empty());
+        assert_eq!(
+            (
+                h.entropy(),
+                h.variation_ratio(),
+                h.deviation_from_mode(),
+                h.mode_value()
+            ),
+            (0.0, 0.0, 0.0, 0.0)
+        );
+        let other = Binning::default().histogram([0.5f32]);
+        assert!(other.kl_smoothed(&h, 40, 0.1).is_finite());
+    }
+
+    #[test]
+    fn rank_sort_equals_a_comparison_sort() {
+        let mut rng = rng_from_seed(5);
+        for n in [0usize, 1, 2, 7, 20, 63, 64] {
+            for _ in 0..20 {
+                // Few distinct values, so ties are common.
+                let keys: Vec<u32> = (0..n).map(|_| rng.random_range(0..8u32) * 1000).collect();
+                let mut expected = keys.clone();
+                expected.sort_unstable();
+                assert_eq!(&rank_sort(&keys)[..n], &expected[..], "n = {n}");
+            }
+        }
+    }
+
+    /// Sample sets like a network's: clustered, with ties, zeros of both
+    /// signs and values outside the bins.
+    fn column(rng: &mut crate::rng::UailRng, n: usize) -> Vec<f32> {
+        let centre: f32 = rng.random_range(-1.2..1.2);
+        let spread: f32 = [0.0, 0.01, 0.1, 0.5][rng.random_range(0..4)];
+        (0..n)
+            .map(|_| match rng.random_range(0..10) {
+                0 => 0.0,
+                1 => -0.0,
+                2 => centre,
+                _ => centre + spread * rng.random_range(-1.0..1.0f32),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn dense_path_gives_the_same_bits_as_histograms() {
+        let mut rng = rng_from_seed(8);
+        for binning in [
+            Binning::default(),
+            Binning {
+                low: -0.5,
+                high: 0.5,
+                width: 0.3,
+            },
+            Binning {
+                low: -1.0,
+                high: 1.0,
+                width: 2.0 / 64.0,
+            },
+        ] {
+            let bins = binning.num_bins();
+            let table = KlTable::new(20, bins, 0.1);
+            for _ in 0..300 {
+                let n = [1usize, 2, 5, 20, 20, 20, 64][rng.random_range(0..7)];
+                let m = if rng.random_bool(0.8) {
+                    n
+                } else {
+                    rng.random_range(1..=64)
+                };
+                let (now, before) = (column(&mut rng, n), column(&mut rng, m));
+                let h = binning.histogram(now.iter().copied());
+                let p = binning.histogram(before.iter().copied());
+                let d = DenseHistogram::new(&binning, bins, now.iter().copied()).unwrap();
+                let q = DenseCounts::new(&binning, bins, before.iter().copied()).unwrap();
+                let pairs = [
+                    (h.entropy(), d.entropy()),
+                    (h.variation_ratio(), d.variation_ratio()),
+                    (h.deviation_from_mode(), d.deviation_from_mode()),
+                    (h.mode_value(), d.mode_value()),
+                    (
+                        h.kl_smoothed(&p, bins, 0.1),
+                        d.counts.kl_smoothed(&q, 0.1, Some(&table)),
+                    ),
+                    (
+                        h.kl_smoothed(&p, bins, 0.1),
+                        d.counts.kl_smoothed(&q, 0.1, None),
+                    ),
+                ];
+                for (k, (general, dense)) in pairs.into_iter().enumerate() {
+                    assert_eq!(
+                        general.to_bits(),
+                        dense.to_bits(),
+                        "term {k}: {general} vs {dense} ({now:?} / {before:?})"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn dense_path_declines_what_it_cannot_hold() {
+        let b = Binning::default();
+        assert!(DenseHistogram::new(&b, 40, std::iter::repeat_n(0.0, 65)).is_none());
+        assert!(DenseCounts::new(&b, 65, std::iter::once(0.0)).is_none());
+        assert!(DenseCounts::new(&b, 40, std::iter::repeat_n(0.0, 64)).is_some());
+    }
+}
