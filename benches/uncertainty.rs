@@ -57,8 +57,18 @@ fn decisions(c: &mut Criterion) {
 
     let mut group = c.benchmark_group("parts");
     group.bench_function("paper_score_20x2", |b| {
-        let now = estimator.sample(&observations[1], &mut rng).unwrap();
-        b.iter(|| score.score(&now, Some(&previous)).unwrap())
+        // Fresh sample sets each call, as in a rollout: scoring one set over
+        // and over lets the branch predictor learn it.
+        let sets: Vec<Samples> = (0..512)
+            .map(|i| estimator.sample(&observations[i % 64], &mut rng).unwrap())
+            .collect();
+        let mut i = 0;
+        b.iter(|| {
+            i = (i + 1) % sets.len();
+            score
+                .score(&sets[i], Some(&sets[(i + 1) % sets.len()]))
+                .unwrap()
+        })
     });
     group.bench_function("masks_20_rows", |b| {
         let mut masks = Masks::default();

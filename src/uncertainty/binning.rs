@@ -316,6 +316,20 @@ pub(super) struct DenseCounts {
     pub(super) total: usize,
     bins: usize,
     counts: [u32; DENSE],
+    /// Bit `b` set when bin `b` holds a sample: sums visit only these bins,
+    /// in ascending order as [`Histogram`] does.
+    occupied: u64,
+}
+
+/// The set bits of `mask`, ascending.
+fn bits(mut mask: u64) -> impl Iterator<Item = usize> {
+    std::iter::from_fn(move || {
+        (mask != 0).then(|| {
+            let b = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            b
+        })
+    })
 }
 
 /// [`DenseCounts`] plus what the terms other than `TD` need: the samples
@@ -338,24 +352,34 @@ impl DenseCounts {
             return None;
         }
         let last = (bins - 1) as f64;
-        let mut counts = [0u32; DENSE];
+        // Samples of one step mostly share a few bins: counting alternately
+        // into two arrays halves the chains of increments to one address.
+        let mut partial = [[0u32; DENSE]; 2];
+        let mut occupied = 0u64;
         let mut total = 0;
         for v in column {
             if total == DENSE {
                 return None;
             }
-            counts[binning.bin_below(f64::from(v), last)] += 1;
+            let b = binning.bin_below(f64::from(v), last);
+            partial[total & 1][b] += 1;
+            occupied |= 1 << b;
             total += 1;
+        }
+        let mut counts = partial[0];
+        for (c, p) in counts.iter_mut().zip(&partial[1]) {
+            *c += p;
         }
         Some(DenseCounts {
             total,
             bins,
             counts,
+            occupied,
         })
     }
 
-    /// [`Histogram::kl_smoothed`] of these counts against `previous`'s, the
-    /// same bits: bins empty in both add `0.0`, which leaves a sum unchanged.
+    /// [`Histogram::kl_smoothed`] of these counts against `previous`'s, to
+    /// the bit: the same terms over the same bins in the same order.
     pub(super) fn kl_smoothed(
         &self,
         previous: &DenseCounts,
@@ -368,15 +392,12 @@ impl DenseCounts {
             Some(t) => t.terms[n * (t.samples + 1) + m],
             None => kl_term(n, m, np, nq, bins, eps),
         };
+        let union = self.occupied | previous.occupied;
         let mut kl = 0.0;
-        let mut seen = 0;
-        for (&n, &m) in self.counts[..bins].iter().zip(&previous.counts[..bins]) {
-            let occupied = (n | m) != 0;
-            let t = term(n as usize, m as usize);
-            kl += if occupied { t } else { 0.0 };
-            seen += usize::from(occupied);
+        for b in bits(union) {
+            kl += term(self.counts[b] as usize, previous.counts[b] as usize);
         }
-        let empty = bins - seen;
+        let empty = bins - union.count_ones() as usize;
         if empty > 0 && np != nq {
             kl += empty as f64 * term(0, 0);
         }
@@ -406,21 +427,34 @@ impl DenseHistogram {
         let keys = rank_sort(&keys[..total]);
         let last = (bins - 1) as f64;
         let mut counts = [0u32; DENSE];
-        // -0.0 is the identity of addition (0.0 + -0.0 would lose a sign).
-        let mut sums = [-0.0f64; DENSE];
+        let mut sums = [0.0f64; DENSE];
         let mut sorted = [0.0f64; DENSE];
+        let mut occupied = 0u64;
+        // Sorted values fill each bin in one run: the run's count and sum
+        // stay in registers (stored every step, the last store wins), and a
+        // new run restarts them without a branch. -0.0 is the identity of
+        // addition (0.0 + -0.0 would lose a sign).
+        let (mut run_bin, mut run_count, mut run_sum) = (usize::MAX, 0u32, -0.0f64);
         for (slot, &k) in sorted.iter_mut().zip(&keys[..total]) {
             let v = f64::from(from_order_key(k));
             *slot = v;
             let b = binning.bin_below(v, last);
-            counts[b] += 1;
-            sums[b] += v;
+            let same = b == run_bin;
+            let keep = u64::from(same).wrapping_neg();
+            run_count = u32::from(same) * run_count + 1;
+            run_sum =
+                f64::from_bits((run_sum.to_bits() & keep) | ((-0.0f64).to_bits() & !keep)) + v;
+            run_bin = b;
+            counts[b] = run_count;
+            sums[b] = run_sum;
+            occupied |= 1 << b;
         }
         Some(DenseHistogram {
             counts: DenseCounts {
                 total,
                 bins,
                 counts,
+                occupied,
             },
             sorted,
             sums,
@@ -430,7 +464,8 @@ impl DenseHistogram {
     /// The mode bin's index and count (lowest bin on ties).
     fn mode(&self) -> (usize, u32) {
         let mut best = (0, 0);
-        for (b, &c) in self.counts.counts[..self.counts.bins].iter().enumerate() {
+        for b in bits(self.counts.occupied) {
+            let c = self.counts.counts[b];
             if c > best.1 {
                 best = (b, c);
             }
@@ -450,9 +485,8 @@ impl DenseHistogram {
     pub(super) fn entropy(&self) -> f64 {
         let n = self.counts.total;
         let row = &entropy_table()[n * (DENSE + 1)..][..DENSE + 1];
-        let h: f64 = self.counts.counts[..self.counts.bins]
-            .iter()
-            .map(|&c| row[c as usize])
+        let h: f64 = bits(self.counts.occupied)
+            .map(|b| row[self.counts.counts[b] as usize])
             .sum();
         h.max(0.0)
     }

@@ -585,6 +585,8 @@ fn sparse_layer<const FMA: bool, const TILE: usize>(
             }
             continue;
         }
+        // Rows of `TILE` weights: one bounds check per input, not two.
+        let (weights, _) = block.as_chunks::<TILE>();
         let mut r = 0;
         while r + 2 <= rows {
             let (a, b) = (list(r), list(r + 1));
@@ -594,21 +596,14 @@ fn sparse_layer<const FMA: bool, const TILE: usize>(
             acc_b.copy_from_slice(bias);
             let common = a.len().min(b.len());
             for (&(ia, va), &(ib, vb)) in a[..common].iter().zip(&b[..common]) {
-                let wa = &block[ia as usize * TILE..][..TILE];
-                let wb = &block[ib as usize * TILE..][..TILE];
+                let (wa, wb) = (&weights[ia as usize], &weights[ib as usize]);
                 for j in 0..TILE {
                     acc_a[j] = fmadd::<FMA>(va, wa[j], acc_a[j]);
                     acc_b[j] = fmadd::<FMA>(vb, wb[j], acc_b[j]);
                 }
             }
-            for (rest, acc) in [(&a[common..], &mut acc_a), (&b[common..], &mut acc_b)] {
-                for &(i, v) in rest {
-                    let w = &block[i as usize * TILE..][..TILE];
-                    for (o, &wi) in acc.iter_mut().zip(w) {
-                        *o = fmadd::<FMA>(v, wi, *o);
-                    }
-                }
-            }
+            accumulate::<FMA, TILE>(&mut acc_a, &a[common..], weights);
+            accumulate::<FMA, TILE>(&mut acc_b, &b[common..], weights);
             out[r * n + start..][..TILE].copy_from_slice(&acc_a);
             out[(r + 1) * n + start..][..TILE].copy_from_slice(&acc_b);
             r += 2;
@@ -616,13 +611,23 @@ fn sparse_layer<const FMA: bool, const TILE: usize>(
         if r < rows {
             let mut acc = [0.0f32; TILE];
             acc.copy_from_slice(bias);
-            for &(i, v) in list(r) {
-                let w = &block[i as usize * TILE..][..TILE];
-                for (o, &wi) in acc.iter_mut().zip(w) {
-                    *o = fmadd::<FMA>(v, wi, *o);
-                }
-            }
+            accumulate::<FMA, TILE>(&mut acc, list(r), weights);
             out[r * n + start..][..TILE].copy_from_slice(&acc);
+        }
+    }
+}
+
+/// `acc += Σ_{(i, v) ∈ active} v · weights[i]`, in order.
+#[inline(always)]
+fn accumulate<const FMA: bool, const TILE: usize>(
+    acc: &mut [f32; TILE],
+    active: &[(u32, f32)],
+    weights: &[[f32; TILE]],
+) {
+    for &(i, v) in active {
+        let w = &weights[i as usize];
+        for j in 0..TILE {
+            acc[j] = fmadd::<FMA>(v, w[j], acc[j]);
         }
     }
 }
