@@ -72,9 +72,21 @@ use serde::{Deserialize, Serialize};
 use crate::error::{check_positive, check_probability};
 use crate::{Error, Result};
 
-/// The backend inference runs on (CPU, no autodiff).
+/// The backend burn's passes run on, chosen at compile time: ndarray on the
+/// CPU by default, burn's `wgpu` or `cuda` backend with the crate feature of
+/// that name (`cuda` wins when both are on). Training, the burn reference
+/// pass and camera networks' sampling run there; feature networks' MC-Dropout
+/// samples always run on the CPU through [`FastMlp`], which copies the
+/// weights out once per trained model.
+#[cfg(not(any(feature = "wgpu", feature = "cuda")))]
 pub type InferenceBackend = burn::backend::NdArray<f32>;
-/// The backend training runs on.
+/// The backend burn's passes run on (here burn's `wgpu` backend).
+#[cfg(all(feature = "wgpu", not(feature = "cuda")))]
+pub type InferenceBackend = burn::backend::Wgpu<f32, i32>;
+/// The backend burn's passes run on (here burn's `cuda` backend).
+#[cfg(feature = "cuda")]
+pub type InferenceBackend = burn::backend::Cuda<f32, i32>;
+/// The backend training runs on: [`InferenceBackend`] with autodiff.
 pub type TrainingBackend = burn::backend::Autodiff<InferenceBackend>;
 
 /// Architecture of a [`BranchedNet`].
