@@ -64,7 +64,7 @@ fn camera_network_beats_a_constant_predictor() {
         ..NetworkLearnerConfig::default()
     };
     let mut policy = NetworkLearner::new(config).unwrap().fit(&train, 3).unwrap();
-    assert!(!policy.has_fast_path());
+    assert!(policy.has_fast_path());
     let frames: Vec<&Frame> = test.frames().collect();
     let obs: Vec<Observation> = frames.iter().map(|f| f.observation.clone()).collect();
     let actions = policy.act_batch(&obs).unwrap();

@@ -67,8 +67,78 @@ fn fast_path_matches_burn_on_the_same_masks() {
     }
 }
 
+fn camera_observation(
+    features: usize,
+    [c, h, w]: [usize; 3],
+    seed: usize,
+    command: u8,
+) -> Observation {
+    let mut image = Image::zeros(c, h, w);
+    for (i, p) in image.pixels.iter_mut().enumerate() {
+        *p = ((i + seed) * 37 % 256) as u8;
+    }
+    Observation {
+        features: (0..features).map(|j| 0.3 - 0.2 * j as f32).collect(),
+        image: Some(image),
+        command,
+    }
+}
+
 #[test]
-fn camera_network_samples_on_burn() {
+fn camera_fast_path_matches_burn_on_the_same_masks() {
+    for (conv, hidden, head_hidden, image) in [
+        (NetworkConfig::default().conv, vec![32], vec![], [3, 24, 32]),
+        (
+            NetworkConfig::default().conv,
+            vec![128, 128],
+            vec![],
+            [3, 64, 64],
+        ),
+        (
+            vec![uail::policy::network::ConvLayer {
+                channels: 4,
+                kernel: 3,
+                stride: 1,
+            }],
+            vec![16],
+            vec![8],
+            [1, 9, 11],
+        ),
+    ] {
+        let config = NetworkConfig {
+            conv,
+            hidden,
+            head_hidden,
+            dropout_conv: 0.2,
+            dropout_fc: 0.5,
+            ..NetworkConfig::default()
+        };
+        let shape = InputShape {
+            features: 2,
+            image: Some(image),
+            actions: 2,
+        };
+        let mut policy = NetworkPolicy::init(config, shape, ActionConfig::default(), 7).unwrap();
+        assert!(policy.has_fast_path());
+        let obs: Vec<Observation> = (0..3)
+            .map(|i| camera_observation(2, image, i, i as u8))
+            .collect();
+        let copies = 5;
+        let masks = policy
+            .plan()
+            .draw(obs.len() * copies, &mut rng_from_seed(2));
+        let fast = policy.forward_masked(&obs, copies, &masks).unwrap();
+        let burn = policy.forward_masked_burn(&obs, copies, &masks).unwrap();
+        assert_close(&fast, &burn);
+        assert!(
+            fast.iter().any(|&v| v != fast[0]),
+            "masks should spread the outputs"
+        );
+    }
+}
+
+#[test]
+fn camera_network_samples_are_seeded() {
     let config = NetworkConfig {
         hidden: vec![32],
         ..NetworkConfig::default()
@@ -79,16 +149,7 @@ fn camera_network_samples_on_burn() {
         actions: 2,
     };
     let mut policy = NetworkPolicy::init(config, shape, ActionConfig::default(), 5).unwrap();
-    assert!(!policy.has_fast_path());
-    let mut image = Image::zeros(3, 24, 32);
-    for (i, p) in image.pixels.iter_mut().enumerate() {
-        *p = (i * 37 % 256) as u8;
-    }
-    let obs = Observation {
-        features: vec![0.3],
-        image: Some(image),
-        command: 2,
-    };
+    let obs = camera_observation(1, [3, 24, 32], 0, 2);
     let a = policy.sample(&obs, 20, &mut rng_from_seed(1)).unwrap();
     let b = policy.sample(&obs, 20, &mut rng_from_seed(1)).unwrap();
     assert_eq!(a, b);

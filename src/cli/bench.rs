@@ -101,6 +101,10 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 report.target_batched_us,
                 report.burn_single_us
             );
+            println!(
+                "camera network (3x64x64 + 5 features), one decision: {:.0} us; through burn: {:.0} us",
+                report.camera_single_us, report.camera_burn_single_us
+            );
             Ok(())
         }
     }

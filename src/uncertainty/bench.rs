@@ -86,6 +86,12 @@ pub struct LatencyReport {
     /// The same single decision's samples through burn's ndarray forward pass
     /// (the reference the fast path replaces), for comparison.
     pub burn_single_us: f64,
+    /// One decision of the default camera network (3×64×64 raster plus
+    /// 5 features, as the driving simulator's camera mode gives) on its
+    /// hand-written path ([`FastCnn`](crate::policy::network::FastCnn)).
+    pub camera_single_us: f64,
+    /// The same camera decision's samples through burn's forward pass.
+    pub camera_burn_single_us: f64,
     /// Target for `single_us` (issue 4).
     pub target_single_us: f64,
     /// Target for `batched_us_per_decision` (issue 4).
@@ -222,6 +228,7 @@ pub fn decision_latency(config: &LatencyConfig) -> Result<LatencyReport> {
             burn.push(start.elapsed().as_secs_f64() * 1e6 / burn_iterations as f64);
         }
     }
+    let (camera_single_us, camera_burn_single_us) = camera_latency(config, &score, &mut sink)?;
     std::hint::black_box(sink);
     Ok(LatencyReport {
         config: config.clone(),
@@ -232,9 +239,75 @@ pub fn decision_latency(config: &LatencyConfig) -> Result<LatencyReport> {
         single_cpu_us: median_opt(single_cpu),
         batched_cpu_us_per_decision: median_opt(batched_cpu),
         burn_single_us: median(burn),
+        camera_single_us,
+        camera_burn_single_us,
         target_single_us: 50.0,
         target_batched_us: 10.0,
     })
+}
+
+/// Median wall time of one camera decision on the fast path and on burn's,
+/// over a few dozen decisions (each takes milliseconds).
+fn camera_latency(
+    config: &LatencyConfig,
+    score: &PaperScore,
+    sink: &mut f64,
+) -> Result<(f64, f64)> {
+    use crate::env::Image;
+    let shape = InputShape {
+        features: 5,
+        image: Some([3, 64, 64]),
+        actions: 2,
+    };
+    let network = NetworkConfig {
+        dropout_fc: config.dropout,
+        ..NetworkConfig::default()
+    };
+    let mut policy = NetworkPolicy::init(network, shape, ActionConfig::default(), config.seed)?;
+    let mut rng = rng_from_seed(config.seed ^ 0xCA3E);
+    let observations: Vec<Observation> = (0..8)
+        .map(|i| {
+            let mut image = Image::zeros(3, 64, 64);
+            for (j, p) in image.pixels.iter_mut().enumerate() {
+                *p = ((j * 7 + i * 131) % 256) as u8;
+            }
+            Observation {
+                features: vec![0.5, 1.0, 0.0, 0.0, 0.0],
+                image: Some(image),
+                command: (i % 4) as u8,
+            }
+        })
+        .collect();
+    let iterations = (config.iterations / 500).clamp(1, 40);
+    let mut fast = Vec::new();
+    let mut burn = Vec::new();
+    let mut masks = Masks::default();
+    for repeat in 0..=config.repeats.min(3) {
+        let start = Instant::now();
+        for i in 0..iterations {
+            let now = policy.sample(
+                &observations[i % observations.len()],
+                config.samples,
+                &mut rng,
+            )?;
+            *sink += score.score(&now, None)?;
+        }
+        let fast_us = start.elapsed().as_secs_f64() * 1e6 / iterations as f64;
+        let start = Instant::now();
+        for i in 0..iterations {
+            let obs = std::slice::from_ref(&observations[i % observations.len()]);
+            policy
+                .plan()
+                .draw_into(config.samples, &mut rng, &mut masks);
+            let out = policy.forward_masked_burn(obs, config.samples, &masks)?;
+            *sink += score.score(&Samples::new(2, out)?, None)?;
+        }
+        if repeat > 0 {
+            fast.push(fast_us);
+            burn.push(start.elapsed().as_secs_f64() * 1e6 / iterations as f64);
+        }
+    }
+    Ok((median(fast), median(burn)))
 }
 
 #[cfg(test)]
@@ -255,6 +328,8 @@ mod tests {
             report.single_us > 0.0
                 && report.batched_us_per_decision > 0.0
                 && report.burn_single_us > 0.0
+                && report.camera_single_us > 0.0
+                && report.camera_burn_single_us > 0.0
         );
         assert!(report.fast_path);
         assert_eq!(report.network, "16-8-4x2");

@@ -56,6 +56,7 @@
 
 mod dropout;
 mod fast;
+mod fast_cnn;
 mod io;
 mod learner;
 mod model;
@@ -63,6 +64,7 @@ mod policy;
 
 pub use dropout::{DropoutPlan, Masks};
 pub use fast::FastMlp;
+pub use fast_cnn::FastCnn;
 pub use learner::{EpochLoss, Loss, NetworkLearner, NetworkLearnerConfig};
 pub use model::{BranchedNet, Head};
 pub use policy::{ActionConfig, ActionMode, NetworkPolicy, Normalizer};

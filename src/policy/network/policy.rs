@@ -8,7 +8,8 @@ use serde::{Deserialize, Serialize};
 use super::fast::FastScratch;
 use super::model::{BurnMasks, NetInput};
 use super::{
-    BranchedNet, DropoutPlan, FastMlp, InferenceBackend, InputShape, Layout, Masks, NetworkConfig,
+    BranchedNet, DropoutPlan, FastCnn, FastMlp, InferenceBackend, InputShape, Layout, Masks,
+    NetworkConfig,
 };
 use crate::env::{Action, Observation};
 use crate::error::{check_finite, check_len, check_positive};
@@ -126,6 +127,7 @@ pub struct NetworkPolicy {
     pub(crate) normalizer: Normalizer,
     pub(crate) net: BranchedNet<InferenceBackend>,
     pub(crate) fast: Option<Arc<FastMlp>>,
+    pub(crate) fast_cnn: Option<Arc<FastCnn>>,
     pub(crate) plan: DropoutPlan,
     pub(crate) action: ActionConfig,
     rng: UailRng,
@@ -138,6 +140,7 @@ struct Scratch {
     masks: Masks,
     fast: FastScratch,
     x: Vec<f32>,
+    pixels: Vec<f32>,
     out: Vec<f32>,
 }
 
@@ -163,6 +166,12 @@ impl NetworkPolicy {
         } else {
             None
         };
+        let fast_cnn = match shape.image {
+            Some(image) if !net.convs.is_empty() => {
+                Some(Arc::new(FastCnn::from_net(&net, image, shape.features)?))
+            }
+            _ => None,
+        };
         Ok(NetworkPolicy {
             config,
             shape,
@@ -170,6 +179,7 @@ impl NetworkPolicy {
             normalizer,
             net,
             fast,
+            fast_cnn,
             plan,
             action,
             rng: rng_from_seed(0),
@@ -223,9 +233,10 @@ impl NetworkPolicy {
         &self.plan
     }
 
-    /// Whether sampling runs on the hand-written [`FastMlp`] path.
+    /// Whether sampling runs on a hand-written path ([`FastMlp`] for feature
+    /// networks, [`FastCnn`] for camera networks) rather than burn's.
     pub fn has_fast_path(&self) -> bool {
-        self.fast.is_some()
+        self.fast.is_some() || self.fast_cnn.is_some()
     }
 
     /// The same weights with another action setting.
@@ -401,7 +412,30 @@ impl NetworkPolicy {
                     )?;
                 }
             }
-            None => s.out = self.burn_forward(observations, copies, &s.masks)?,
+            None => match &self.fast_cnn {
+                Some(fast) => {
+                    s.out.resize(observations.len() * copies * a, 0.0);
+                    for (m, o) in observations.iter().enumerate() {
+                        self.normalizer.apply(&o.features, &mut s.x);
+                        s.pixels.clear();
+                        if let Some(image) = &o.image {
+                            s.pixels
+                                .extend(image.pixels.iter().map(|&p| f32::from(p) / 255.0));
+                        }
+                        let out = &mut s.out[m * copies * a..(m + 1) * copies * a];
+                        fast.forward(
+                            &s.pixels,
+                            &s.x,
+                            usize::from(o.command),
+                            copies,
+                            &s.masks,
+                            m * copies,
+                            out,
+                        )?;
+                    }
+                }
+                None => s.out = self.burn_forward(observations, copies, &s.masks)?,
+            },
         }
         Ok(())
     }
