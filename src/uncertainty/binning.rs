@@ -348,23 +348,16 @@ impl DenseCounts {
         bins: usize,
         column: impl Iterator<Item = f32>,
     ) -> Option<Self> {
-        if bins > DENSE {
-            return None;
-        }
+        let (values, total) = gather(bins, column)?;
         let last = (bins - 1) as f64;
         // Samples of one step mostly share a few bins: counting alternately
         // into two arrays halves the chains of increments to one address.
         let mut partial = [[0u32; DENSE]; 2];
         let mut occupied = 0u64;
-        let mut total = 0;
-        for v in column {
-            if total == DENSE {
-                return None;
-            }
+        for (i, &v) in values[..total].iter().enumerate() {
             let b = binning.bin_below(f64::from(v), last);
-            partial[total & 1][b] += 1;
+            partial[i & 1][b] += 1;
             occupied |= 1 << b;
-            total += 1;
         }
         let mut counts = partial[0];
         for (c, p) in counts.iter_mut().zip(&partial[1]) {
@@ -412,17 +405,10 @@ impl DenseHistogram {
         bins: usize,
         column: impl Iterator<Item = f32>,
     ) -> Option<Self> {
-        if bins > DENSE {
-            return None;
-        }
+        let (values, total) = gather(bins, column)?;
         let mut keys = [0u32; DENSE];
-        let mut total = 0;
-        for v in column {
-            if total == DENSE {
-                return None;
-            }
-            keys[total] = order_key(v);
-            total += 1;
+        for (k, &v) in keys.iter_mut().zip(&values[..total]) {
+            *k = order_key(v);
         }
         let keys = rank_sort(&keys[..total]);
         let last = (bins - 1) as f64;
@@ -507,6 +493,49 @@ impl DenseHistogram {
         }
         let c = self.mode_value();
         self.sorted[..n].iter().map(|v| (v - c).abs()).sum::<f64>() / n as f64
+    }
+}
+
+/// The column's values and their number, or `None` when they or the `bins`
+/// are more than the dense path holds.
+fn gather(bins: usize, column: impl Iterator<Item = f32>) -> Option<([f32; DENSE], usize)> {
+    if bins > DENSE {
+        return None;
+    }
+    let mut values = [0.0f32; DENSE];
+    let mut total = 0;
+    for v in column {
+        *values.get_mut(total)? = v;
+        total += 1;
+    }
+    Some((values, total))
+}
+
+/// The four per-step terms of one control's binned samples, however stored.
+pub(super) trait BinnedTerms {
+    /// `(H, VR, SD, c*)`.
+    fn terms(&self) -> (f64, f64, f64, f64);
+}
+
+impl BinnedTerms for Histogram {
+    fn terms(&self) -> (f64, f64, f64, f64) {
+        (
+            self.entropy(),
+            self.variation_ratio(),
+            self.deviation_from_mode(),
+            self.mode_value(),
+        )
+    }
+}
+
+impl BinnedTerms for DenseHistogram {
+    fn terms(&self) -> (f64, f64, f64, f64) {
+        (
+            self.entropy(),
+            self.variation_ratio(),
+            self.deviation_from_mode(),
+            self.mode_value(),
+        )
     }
 }
 

@@ -4,7 +4,9 @@ use std::sync::OnceLock;
 
 use serde::{Deserialize, Serialize};
 
-use super::binning::{check_finite_param, DenseCounts, DenseHistogram, KlTable, DENSE};
+use super::binning::{
+    check_finite_param, BinnedTerms, DenseCounts, DenseHistogram, KlTable, DENSE,
+};
 use super::{Binning, Samples, UncertaintyScore};
 use crate::error::{check_len, check_non_negative};
 use crate::{Error, Result};
@@ -184,39 +186,30 @@ impl PaperScore {
             .then(|| self.kl_table.get_or_init(|| KlTable::new(n, bins, eps)));
         Ok((0..current.dim())
             .map(|j| {
-                let (h, vr, sd, mode, td);
-                match DenseHistogram::new(binning, bins, current.column(j)) {
-                    Some(hist) => {
-                        (h, vr, sd, mode) = (
-                            hist.entropy(),
-                            hist.variation_ratio(),
-                            hist.deviation_from_mode(),
-                            hist.mode_value(),
-                        );
-                        td = previous.map_or(0.0, |p| {
-                            match DenseCounts::new(binning, bins, p.column(j)) {
-                                Some(prev) => hist.counts.kl_smoothed(&prev, eps, table),
-                                None => binning.histogram(current.column(j)).kl_smoothed(
-                                    &binning.histogram(p.column(j)),
-                                    bins,
-                                    eps,
-                                ),
-                            }
-                        });
-                    }
-                    None => {
-                        let hist = binning.histogram(current.column(j));
-                        (h, vr, sd, mode) = (
-                            hist.entropy(),
-                            hist.variation_ratio(),
-                            hist.deviation_from_mode(),
-                            hist.mode_value(),
-                        );
-                        td = previous.map_or(0.0, |p| {
-                            hist.kl_smoothed(&binning.histogram(p.column(j)), bins, eps)
-                        });
-                    }
-                }
+                let general = || binning.histogram(current.column(j));
+                let ((h, vr, sd, mode), td) =
+                    match DenseHistogram::new(binning, bins, current.column(j)) {
+                        Some(hist) => (
+                            hist.terms(),
+                            previous.map_or(0.0, |p| {
+                                match DenseCounts::new(binning, bins, p.column(j)) {
+                                    Some(prev) => hist.counts.kl_smoothed(&prev, eps, table),
+                                    None => general().kl_smoothed(
+                                        &binning.histogram(p.column(j)),
+                                        bins,
+                                        eps,
+                                    ),
+                                }
+                            }),
+                        ),
+                        None => {
+                            let hist = general();
+                            let td = previous.map_or(0.0, |p| {
+                                hist.kl_smoothed(&binning.histogram(p.column(j)), bins, eps)
+                            });
+                            (hist.terms(), td)
+                        }
+                    };
                 let inner = td * h * vr + self.config.lambda * sd;
                 ControlTerms {
                     h,
