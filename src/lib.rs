@@ -6,7 +6,7 @@
 //!
 //! | part | trait | module |
 //! |---|---|---|
-//! | the task | [`Environment`](env::Environment) | [`env`] |
+//! | the task | [`Environment`](env::Environment) | [`env`](mod@env) |
 //! | the demonstrator | [`Expert`](expert::Expert) | [`expert`] |
 //! | the learner | [`Policy`](policy::Policy), [`Learner`](policy::Learner) | [`policy`] |
 //! | "does it know?" | [`UncertaintyEstimator`](uncertainty::UncertaintyEstimator), [`UncertaintyScore`](uncertainty::UncertaintyScore) | [`uncertainty`] |

@@ -81,7 +81,7 @@ impl PointLaneConfig {
     }
 }
 
-/// The lane-keeping point mass. See the [module docs](self).
+/// The lane-keeping point mass (see the `env::point_lane` module docs).
 #[derive(Debug, Clone)]
 pub struct PointLane {
     config: PointLaneConfig,
