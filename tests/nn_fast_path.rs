@@ -154,6 +154,19 @@ fn camera_network_samples_are_seeded() {
     let b = policy.sample(&obs, 20, &mut rng_from_seed(1)).unwrap();
     assert_eq!(a, b);
     assert_eq!(a.len(), 20);
+    // Threads sampling at once, each with its own clone and generator, agree
+    // with the single-threaded samples.
+    let threaded: Vec<_> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..3)
+            .map(|_| {
+                let mut clone = policy.clone();
+                let obs = obs.clone();
+                scope.spawn(move || clone.sample(&obs, 20, &mut rng_from_seed(1)).unwrap())
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    assert!(threaded.iter().all(|t| *t == a));
     let distinct: std::collections::HashSet<u32> = a.column(0).map(f32::to_bits).collect();
     assert!(
         distinct.len() > 10,
