@@ -394,48 +394,26 @@ impl NetworkPolicy {
         s: &mut Scratch,
     ) -> Result<()> {
         self.check_masks(&s.masks, observations.len() * copies)?;
+        if self.fast.is_none() && self.fast_cnn.is_none() {
+            s.out = self.burn_forward(observations, copies, &s.masks)?;
+            return Ok(());
+        }
         let a = self.shape.actions;
-        match &self.fast {
-            Some(fast) => {
-                s.out.resize(observations.len() * copies * a, 0.0);
-                for (m, o) in observations.iter().enumerate() {
-                    self.normalizer.apply(&o.features, &mut s.x);
-                    let out = &mut s.out[m * copies * a..(m + 1) * copies * a];
-                    fast.forward(
-                        &s.x,
-                        usize::from(o.command),
-                        copies,
-                        &s.masks,
-                        m * copies,
-                        out,
-                        &mut s.fast,
-                    )?;
+        s.out.resize(observations.len() * copies * a, 0.0);
+        for (m, o) in observations.iter().enumerate() {
+            self.normalizer.apply(&o.features, &mut s.x);
+            let out = &mut s.out[m * copies * a..(m + 1) * copies * a];
+            let (command, row0) = (usize::from(o.command), m * copies);
+            if let Some(fast) = &self.fast {
+                fast.forward(&s.x, command, copies, &s.masks, row0, out, &mut s.fast)?;
+            } else if let Some(fast) = &self.fast_cnn {
+                s.pixels.clear();
+                if let Some(image) = &o.image {
+                    s.pixels
+                        .extend(image.pixels.iter().map(|&p| f32::from(p) / 255.0));
                 }
+                fast.forward(&s.pixels, &s.x, command, copies, &s.masks, row0, out)?;
             }
-            None => match &self.fast_cnn {
-                Some(fast) => {
-                    s.out.resize(observations.len() * copies * a, 0.0);
-                    for (m, o) in observations.iter().enumerate() {
-                        self.normalizer.apply(&o.features, &mut s.x);
-                        s.pixels.clear();
-                        if let Some(image) = &o.image {
-                            s.pixels
-                                .extend(image.pixels.iter().map(|&p| f32::from(p) / 255.0));
-                        }
-                        let out = &mut s.out[m * copies * a..(m + 1) * copies * a];
-                        fast.forward(
-                            &s.pixels,
-                            &s.x,
-                            usize::from(o.command),
-                            copies,
-                            &s.masks,
-                            m * copies,
-                            out,
-                        )?;
-                    }
-                }
-                None => s.out = self.burn_forward(observations, copies, &s.masks)?,
-            },
         }
         Ok(())
     }
