@@ -25,6 +25,7 @@
 
 use burn::tensor::backend::Backend;
 
+use super::weights::linear_values;
 use super::{BranchedNet, Masks};
 use crate::{Error, Result};
 
@@ -157,23 +158,8 @@ pub struct FastScratch {
     offsets: Vec<usize>,
 }
 
-fn tensor_vec<B: Backend, const D: usize>(t: burn::tensor::Tensor<B, D>) -> Result<Vec<f32>> {
-    t.into_data()
-        .convert::<f32>()
-        .to_vec::<f32>()
-        .map_err(|e| Error::Model {
-            what: "FastMlp",
-            reason: format!("reading weights: {e:?}"),
-        })
-}
-
 fn dense<B: Backend>(l: &burn::nn::Linear<B>, tile: usize) -> Result<Dense> {
-    let [n_in, n_out] = l.weight.val().dims();
-    let w = tensor_vec(l.weight.val())?;
-    let b = match &l.bias {
-        Some(b) => tensor_vec(b.val())?,
-        None => vec![0.0; n_out],
-    };
+    let ([n_in, n_out], w, b) = linear_values("FastMlp", l)?;
     let mut flat = Vec::with_capacity(w.len().next_multiple_of(16));
     for start in (0..n_out).step_by(tile) {
         let end = (start + tile).min(n_out);

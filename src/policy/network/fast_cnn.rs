@@ -15,6 +15,7 @@
 use burn::tensor::backend::Backend;
 use ndarray::{s, Array2, ArrayView2, Axis};
 
+use super::weights::{bias_values, linear_values, tensor_values};
 use super::{BranchedNet, Masks};
 use crate::error::check_len;
 use crate::{Error, Result};
@@ -49,16 +50,6 @@ struct Linear {
     b: Vec<f32>,
 }
 
-fn values<B: Backend, const D: usize>(t: burn::tensor::Tensor<B, D>) -> Result<Vec<f32>> {
-    t.into_data()
-        .convert::<f32>()
-        .to_vec::<f32>()
-        .map_err(|e| Error::Model {
-            what: "FastCnn",
-            reason: format!("reading weights: {e:?}"),
-        })
-}
-
 fn shape_error(e: ndarray::ShapeError) -> Error {
     Error::Model {
         what: "FastCnn",
@@ -67,12 +58,8 @@ fn shape_error(e: ndarray::ShapeError) -> Error {
 }
 
 fn linear<B: Backend>(l: &burn::nn::Linear<B>) -> Result<Linear> {
-    let [n_in, n_out] = l.weight.val().dims();
-    let w = Array2::from_shape_vec((n_in, n_out), values(l.weight.val())?).map_err(shape_error)?;
-    let b = match &l.bias {
-        Some(b) => values(b.val())?,
-        None => vec![0.0; n_out],
-    };
+    let ([n_in, n_out], w, b) = linear_values("FastCnn", l)?;
+    let w = Array2::from_shape_vec((n_in, n_out), w).map_err(shape_error)?;
     Ok(Linear { w, b })
 }
 
@@ -108,12 +95,9 @@ impl FastCnn {
                     reason: "only square, undilated, ungrouped, unpadded convolutions".into(),
                 });
             }
-            let w = Array2::from_shape_vec((out, c_in * kh * kw), values(conv.weight.val())?)
-                .map_err(shape_error)?;
-            let b = match &conv.bias {
-                Some(b) => values(b.val())?,
-                None => vec![0.0; out],
-            };
+            let w = tensor_values("FastCnn", conv.weight.val())?;
+            let w = Array2::from_shape_vec((out, c_in * kh * kw), w).map_err(shape_error)?;
+            let b = bias_values("FastCnn", &conv.bias, out)?;
             let output = [
                 out,
                 (input[1] - kh) / stride + 1,

@@ -61,6 +61,7 @@ mod io;
 mod learner;
 mod model;
 mod policy;
+mod weights;
 
 pub use dropout::{DropoutPlan, Masks};
 pub use fast::FastMlp;
