@@ -9,7 +9,7 @@ use super::recording::{EpisodeRecord, RecordingEnv, RecordingExpert, RecordingGa
 use super::{BedParts, TestBed};
 use crate::aggregation::{
     AggregationConfig, AggregationPolicy, Aggregator, BehaviorCloning, Budget, Controller,
-    RoundStats,
+    Decision, RoundStats,
 };
 use crate::dataset::Dataset;
 use crate::error::check_positive;
@@ -448,7 +448,7 @@ pub fn check_recording(
 /// perturb (UAIL with η = ∞, DAgger with β = 0).
 pub fn check_never_hands_over<T, G, F>(
     bed: &T,
-    mut make: F,
+    make: F,
     config: &ConformanceConfig,
 ) -> std::result::Result<Recording, ConformanceError>
 where
@@ -456,28 +456,36 @@ where
     G: AggregationPolicy,
     F: FnMut() -> G,
 {
-    let rec = record(bed, &mut make, config)?;
-    check_recording(&rec, config)?;
-    if let Some(f) = rec
-        .frames()
-        .find(|f| f.decision.controller != Controller::Agent || f.decision.perturbation.is_some())
-    {
-        return Err(violation(
-            &rec.gate,
-            "never hands over",
-            format!("round {}, step {}", f.round, f.step),
-            format!("{:?}", f.decision),
-        ));
-    }
-    Ok(rec)
+    check_every_decision(bed, make, config, "never hands over", |d| {
+        d.controller == Controller::Agent && d.perturbation.is_none()
+    })
 }
 
 /// Checks that gates from `make` always hand control to the expert (UAIL
 /// with η = 0, DAgger with β = 1).
 pub fn check_always_hands_over<T, G, F>(
     bed: &T,
+    make: F,
+    config: &ConformanceConfig,
+) -> std::result::Result<Recording, ConformanceError>
+where
+    T: TestBed,
+    G: AggregationPolicy,
+    F: FnMut() -> G,
+{
+    check_every_decision(bed, make, config, "always hands over", |d| {
+        d.controller == Controller::Expert
+    })
+}
+
+/// Records gates from `make`, runs the general checks, then requires `holds`
+/// of every decision (the first that breaks it is the violation).
+fn check_every_decision<T, G, F>(
+    bed: &T,
     mut make: F,
     config: &ConformanceConfig,
+    property: &'static str,
+    holds: impl Fn(&Decision) -> bool,
 ) -> std::result::Result<Recording, ConformanceError>
 where
     T: TestBed,
@@ -486,13 +494,10 @@ where
 {
     let rec = record(bed, &mut make, config)?;
     check_recording(&rec, config)?;
-    if let Some(f) = rec
-        .frames()
-        .find(|f| f.decision.controller != Controller::Expert)
-    {
+    if let Some(f) = rec.frames().find(|f| !holds(&f.decision)) {
         return Err(violation(
             &rec.gate,
-            "always hands over",
+            property,
             format!("round {}, step {}", f.round, f.step),
             format!("{:?}", f.decision),
         ));
