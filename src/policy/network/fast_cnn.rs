@@ -10,7 +10,7 @@
 //! Activations stay in burn's channel-major order, so a unit's mask bit and
 //! the flattening into the fully connected trunk are burn's. Results equal
 //! burn's pass on the same masks up to float rounding
-//! (`tests/nn_fast_path.rs`).
+//! (`tests/it/nn_fast_path.rs`).
 
 use burn::tensor::backend::Backend;
 use ndarray::{s, Array2, ArrayView2, Axis};

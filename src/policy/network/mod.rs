@@ -26,7 +26,7 @@
 //!
 //! For feature observations the sampling pass runs on a hand-written f32 path
 //! ([`FastMlp`]) that reads the trained burn weights and skips the units that
-//! ReLU or dropout zeroed; `tests/nn_fast_path.rs` proves it equals burn's
+//! ReLU or dropout zeroed; `tests/it/nn_fast_path.rs` proves it equals burn's
 //! forward pass on the same masks.
 //!
 //! ```
