@@ -5,9 +5,10 @@ use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use std::hint::black_box;
 use uail::aggregation::*;
 use uail::dataset::{Dataset, Episode, Frame};
-use uail::env::{Observation, PointLane, PointLaneConfig, PointLaneExpert};
+use uail::env::Observation;
 use uail::policy::{LinearLearner, LinearPolicy};
 use uail::rng::rng_from_seed;
+use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::uncertainty::{Bootstrap, SampleVariance, Samples};
 
 fn calibration() -> Dataset {

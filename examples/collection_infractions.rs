@@ -9,8 +9,8 @@ use uail::aggregation::{
     AggregationConfig, AggregationPolicy, Aggregator, Budget, Dagger, HeldOut, RoundStats, Uail,
     UailConfig,
 };
-use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::policy::LinearLearner;
+use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::uncertainty::{Bootstrap, SampleVariance};
 
 const ROUNDS: usize = 3;

@@ -2,7 +2,7 @@
 //! decides where the expert *must* drive; elsewhere DAgger's stochastic
 //! mixing shares control. Run: `cargo run --release --example compose_gate`.
 use uail::aggregation::*;
-use uail::{env::*, policy::LinearLearner, rng::UailRng, testing, uncertainty::*};
+use uail::{policy::LinearLearner, rng::UailRng, tasks::*, testing, uncertainty::*};
 
 /// Expert when UAIL's window sum reaches η, else a β-coin as in DAgger.
 struct UncertainMixing(Uail, Dagger);

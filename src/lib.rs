@@ -18,7 +18,7 @@
 //!
 //! ```
 //! use uail::aggregation::{AggregationConfig, Aggregator, Budget, Uail, UailConfig};
-//! use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+//! use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 //! use uail::policy::LinearLearner;
 //! use uail::uncertainty::{Bootstrap, SampleVariance};
 //!
@@ -49,6 +49,8 @@ pub mod policy;
 pub mod report;
 pub mod reproduce;
 pub mod rng;
+pub mod samples;
+pub mod tasks;
 pub mod testing;
 pub mod uncertainty;
 

@@ -53,7 +53,7 @@ impl EnsembleDaggerConfig {
 ///
 /// ```
 /// use uail::aggregation::{AggregationConfig, Aggregator, Budget, EnsembleDagger, EnsembleDaggerConfig};
-/// use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+/// use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 /// use uail::policy::LinearLearner;
 /// use uail::uncertainty::{Bootstrap, SampleVariance};
 ///

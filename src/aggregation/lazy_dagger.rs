@@ -97,7 +97,7 @@ impl LazyDaggerConfig {
 ///
 /// ```
 /// use uail::aggregation::{AggregationConfig, Aggregator, Budget, LazyDagger, LazyDaggerConfig};
-/// use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+/// use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 /// use uail::policy::LinearLearner;
 ///
 /// let gate = LazyDagger::new(LazyDaggerConfig { tau_sup: 1e-4, threshold: 0.3, ..Default::default() })?;

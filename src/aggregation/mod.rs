@@ -44,7 +44,6 @@ mod hg_dagger;
 mod lazy_dagger;
 mod runner;
 mod safe_dagger;
-mod stats;
 mod thrifty_dagger;
 mod uail;
 
@@ -59,11 +58,10 @@ pub use hg_dagger::{HgDagger, HgDaggerConfig};
 pub use lazy_dagger::{LazyDagger, LazyDaggerConfig};
 pub use runner::{AggregationConfig, Aggregator, Outcome};
 pub use safe_dagger::{SafeDagger, SafeDaggerConfig};
-pub use stats::RoundStats;
 pub use thrifty_dagger::{ThriftyCounters, ThriftyDagger, ThriftyDaggerConfig};
 pub use uail::{Uail, UailConfig};
 
-use serde::{Deserialize, Serialize};
+pub use crate::dataset::{Controller, RoundStats};
 
 use crate::dataset::Dataset;
 use crate::env::{Action, Event, Observation};
@@ -71,16 +69,6 @@ use crate::policy::Policy;
 use crate::rng::UailRng;
 use crate::uncertainty::{Samples, UncertaintyEstimator, UncertaintyScore};
 use crate::Result;
-
-/// Who is driving a frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Controller {
-    /// The learner's policy.
-    Agent,
-    /// The expert (the human, in the paper).
-    Expert,
-}
 
 /// The learner's uncertainty at one frame.
 #[derive(Debug, Clone, Copy)]

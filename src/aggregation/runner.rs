@@ -71,7 +71,7 @@ impl<M> Outcome<M> {
 ///
 /// ```
 /// use uail::aggregation::{AggregationConfig, Aggregator, Budget, Dagger};
-/// use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+/// use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 /// use uail::policy::LinearLearner;
 ///
 /// let mut aggregator = Aggregator::new(

@@ -69,7 +69,7 @@ impl SafeDaggerConfig {
 ///
 /// ```
 /// use uail::aggregation::{AggregationConfig, Aggregator, Budget, SafeDagger, SafeDaggerConfig};
-/// use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+/// use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 /// use uail::policy::LinearLearner;
 ///
 /// let gate = SafeDagger::new(SafeDaggerConfig { tau: 0.02, threshold: 0.3, ..Default::default() })?;

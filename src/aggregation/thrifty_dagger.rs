@@ -106,7 +106,7 @@ pub struct ThriftyCounters {
 ///
 /// ```
 /// use uail::aggregation::{AggregationConfig, Aggregator, Budget, ThriftyDagger, ThriftyDaggerConfig};
-/// use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+/// use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 /// use uail::policy::LinearLearner;
 /// use uail::uncertainty::{Bootstrap, SampleVariance};
 ///

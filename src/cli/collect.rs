@@ -12,13 +12,13 @@ use crate::aggregation::{
 use crate::dataset::{Dataset, DatasetWriter, Manifest};
 use crate::drive::{DriveConfig, ExpertConfig, Town, Weather};
 use crate::env::Environment;
-use crate::env::{PointLane, PointLaneConfig, PointLaneExpert};
 use crate::expert::Expert;
 use crate::policy::network::{NetworkLearner, NetworkLearnerConfig, NetworkPolicy};
 use crate::policy::Policy;
 use crate::policy::{Learner, LinearLearner};
 use crate::reproduce::{CycleExpert, WeatherCycle};
 use crate::rng::derive_seed;
+use crate::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 use crate::uncertainty::{
     Bootstrap, McDropout, PaperScore, SampleVariance, UncertaintyEstimator, UncertaintyScore,
 };

@@ -7,9 +7,10 @@ use crate::aggregation::{
     AggregationConfig, AggregationPolicy, Aggregator, BehaviorCloning, Budget, Dagger, RoundStats,
     Uail, UailConfig,
 };
-use crate::env::{Environment, Event, PointLane, PointLaneConfig, PointLaneExpert};
+use crate::env::{Environment, Event};
 use crate::policy::{LinearLearner, LinearPolicy, Policy};
 use crate::rng::derive_seed;
+use crate::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 use crate::uncertainty::{Bootstrap, SampleVariance};
 use crate::Result;
 

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::aggregation::Controller;
+use super::Controller;
 use crate::env::{Action, Observation};
 
 /// One labelled frame.

@@ -26,11 +26,15 @@
 //! # Ok::<(), uail::Error>(())
 //! ```
 
+mod controller;
 mod episode;
+mod round_stats;
 mod sink;
 mod store;
 
+pub use controller::Controller;
 pub use episode::{Episode, Frame};
+pub use round_stats::RoundStats;
 pub use sink::{EpisodeSink, Tee};
 pub use store::{decode_episode, DatasetWriter, EpisodeEntry, Manifest, SCHEMA_VERSION};
 

@@ -1,6 +1,6 @@
 //! Where the collector puts finished episodes.
 
-use crate::aggregation::RoundStats;
+use super::RoundStats;
 use crate::dataset::{Dataset, Episode};
 use crate::Result;
 

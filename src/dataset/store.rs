@@ -21,8 +21,8 @@ use ndarray::{Array1, Array2, Array4, Ix1, Ix2, Ix4, OwnedRepr};
 use ndarray_npy::{NpzReader, NpzWriter};
 use serde::{Deserialize, Serialize};
 
+use super::{Controller, RoundStats};
 use super::{Dataset, Episode, EpisodeSink, Frame};
-use crate::aggregation::{Controller, RoundStats};
 use crate::env::{Image, Observation};
 use crate::{Error, Result};
 

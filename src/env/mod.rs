@@ -10,7 +10,8 @@
 //! such as infractions per km read.
 //!
 //! ```
-//! use uail::env::{Environment, PointLane, PointLaneConfig};
+//! use uail::env::Environment;
+//! use uail::tasks::{PointLane, PointLaneConfig};
 //!
 //! let mut env = PointLane::new(PointLaneConfig::default())?;
 //! let first = env.reset(42)?;
@@ -24,11 +25,9 @@
 
 mod event;
 mod observation;
-mod point_lane;
 
 pub use event::{Event, InfractionKind};
 pub use observation::{Image, Observation};
-pub use point_lane::{PointLane, PointLaneConfig, PointLaneExpert};
 
 use crate::Result;
 

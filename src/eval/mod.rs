@@ -11,7 +11,7 @@
 //! per label. Nothing here depends on the driving simulator.
 //!
 //! ```
-//! use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
+//! use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 //! use uail::eval::{evaluate, EpisodeSpec, ExpertAgent};
 //!
 //! let mut env = PointLane::new(PointLaneConfig::default())?;
@@ -346,7 +346,7 @@ pub fn summarize_with_kinds(episodes: &[EpisodeReport], kinds: &[&str]) -> Summa
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{PointLane, PointLaneConfig};
+    use crate::tasks::{PointLane, PointLaneConfig};
 
     fn ep(success: bool, m: f64, inf: &[(&str, usize)], label: &str) -> EpisodeReport {
         EpisodeReport {

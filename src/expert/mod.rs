@@ -7,7 +7,8 @@
 //! learner drives into.
 //!
 //! ```
-//! use uail::env::{Environment, PointLane, PointLaneConfig, PointLaneExpert};
+//! use uail::env::Environment;
+//! use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 //! use uail::expert::Expert;
 //!
 //! let mut env = PointLane::new(PointLaneConfig::default())?;

@@ -3,11 +3,12 @@
 use serde::{Deserialize, Serialize};
 
 use crate::drive::{DriveConfig, DriveEnv, DriveExpert, ExpertConfig};
-use crate::env::{Environment, PointLane, PointLaneConfig, PointLaneExpert};
+use crate::env::Environment;
 use crate::error::check_positive;
 use crate::expert::Expert;
 use crate::policy::network::ActionMode;
 use crate::policy::{Learner, LinearLearner, NetworkLearner, NetworkLearnerConfig};
+use crate::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 use crate::uncertainty::{
     Bootstrap, EstimatorBuilder, McDropoutBuilder, PaperScore, SampleVariance, UncertaintyScore,
 };

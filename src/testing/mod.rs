@@ -1,7 +1,7 @@
 //! Conformance testing for aggregation policies, your own included.
 //!
 //! [`check_gate`] runs gates through the generic loop ([`Aggregator::run`](crate::aggregation::Aggregator::run))
-//! on a [`TestBed`] — by default [`PointLaneBed`]: the [`PointLane`](crate::env::PointLane) task, a
+//! on a [`TestBed`] — by default [`PointLaneBed`]: the [`PointLane`](crate::tasks::PointLane) task, a
 //! linear learner, a bootstrap ensemble for gates that use uncertainty; implement
 //! the trait for your own task — records every frame, and checks
 //! the rules any data-aggregation algorithm must keep: labels are the expert's

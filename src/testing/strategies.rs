@@ -4,7 +4,8 @@ use proptest::prelude::*;
 
 use super::{ConformanceConfig, PointLaneBed};
 use crate::aggregation::{Controller, FrameUncertainty, GateInput, UailConfig};
-use crate::env::{Observation, PointLaneConfig};
+use crate::env::Observation;
+use crate::tasks::PointLaneConfig;
 use crate::uncertainty::Samples;
 
 /// Run configurations: any seed, 1–2 rounds, varied budgets and episode limits.

@@ -24,7 +24,6 @@
 
 mod alternatives;
 pub mod bench;
-mod binning;
 mod bootstrap;
 mod ensemble;
 mod mc_dropout;
@@ -33,94 +32,20 @@ mod trees;
 mod variance;
 mod window;
 
+pub use crate::samples::{mode_action, BinCount, Binning, Histogram, Samples};
 pub use alternatives::{ControlDeviation, EnsembleDisagreement};
-pub use binning::{BinCount, Binning, Histogram};
 pub use bootstrap::{Bootstrap, BootstrapEnsemble};
 pub use ensemble::{DeepEnsemble, DeepEnsembleMembers};
 pub use mc_dropout::{McDropout, McDropoutBuilder};
-pub use paper_score::{mode_action, ControlTerms, PaperScore, PaperScoreConfig};
+pub use paper_score::{ControlTerms, PaperScore, PaperScoreConfig};
 pub use trees::{bootstrapped_trees, TreeConfig, TreeLearner, TreePolicy};
 pub use variance::SampleVariance;
 pub use window::WindowedSum;
 
 use crate::dataset::Dataset;
 use crate::env::Observation;
-use crate::error::{check_finite, check_len};
 use crate::rng::UailRng;
 use crate::{Error, Result};
-
-/// `N` samples of a `dim`-dimensional action, stored row by row.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Samples {
-    dim: usize,
-    values: Vec<f32>,
-}
-
-impl Samples {
-    /// Samples from row-major `values` (`N * dim` of them, all finite, `N >= 1`).
-    pub fn new(dim: usize, values: Vec<f32>) -> Result<Self> {
-        if dim == 0 {
-            return Err(Error::invalid("dim", 0, "must be >= 1"));
-        }
-        if values.is_empty() || !values.len().is_multiple_of(dim) {
-            return Err(Error::DimensionMismatch {
-                what: format!("samples of a {dim}-dimensional action"),
-                expected: dim * (values.len() / dim).max(1),
-                got: values.len(),
-            });
-        }
-        check_finite(|| "uncertainty samples".into(), &values)?;
-        Ok(Samples { dim, values })
-    }
-
-    /// Stacks equal-length sample rows.
-    pub fn from_rows(rows: &[Vec<f32>]) -> Result<Self> {
-        let dim = rows.first().map_or(0, Vec::len);
-        let mut values = Vec::with_capacity(rows.len() * dim);
-        for row in rows {
-            check_len(|| "uncertainty sample row".into(), dim, row.len())?;
-            values.extend_from_slice(row);
-        }
-        Samples::new(dim, values)
-    }
-
-    /// Number of samples `N`.
-    pub fn len(&self) -> usize {
-        self.values.len() / self.dim
-    }
-
-    /// Always false: a sample set holds at least one sample.
-    pub fn is_empty(&self) -> bool {
-        false
-    }
-
-    /// Action dimension.
-    pub fn dim(&self) -> usize {
-        self.dim
-    }
-
-    /// Sample `n`.
-    pub fn row(&self, n: usize) -> &[f32] {
-        &self.values[n * self.dim..(n + 1) * self.dim]
-    }
-
-    /// All samples of action component `j` (e.g. all steering samples).
-    pub fn column(&self, j: usize) -> impl ExactSizeIterator<Item = f32> + '_ {
-        self.values.iter().skip(j).step_by(self.dim).copied()
-    }
-
-    /// The per-component mean.
-    pub fn mean(&self) -> Vec<f32> {
-        (0..self.dim)
-            .map(|j| (self.column(j).map(f64::from).sum::<f64>() / self.len() as f64) as f32)
-            .collect()
-    }
-
-    /// The raw row-major values.
-    pub fn values(&self) -> &[f32] {
-        &self.values
-    }
-}
 
 /// Draws output samples whose spread measures the learner's uncertainty.
 pub trait UncertaintyEstimator {

@@ -4,11 +4,11 @@ use std::sync::OnceLock;
 
 use serde::{Deserialize, Serialize};
 
-use super::binning::{
-    check_finite_param, BinnedTerms, DenseCounts, DenseHistogram, KlTable, DENSE,
-};
 use super::{Binning, Samples, UncertaintyScore};
 use crate::error::{check_len, check_non_negative};
+use crate::samples::binning::{
+    check_finite_param, BinnedTerms, DenseCounts, DenseHistogram, KlTable, DENSE,
+};
 use crate::{Error, Result};
 
 /// The paper's uncertainty score `U` (Cui et al. 2019, Section III-A).
@@ -234,22 +234,8 @@ impl PaperScore {
 
     /// The per-control mode `c*` of `samples`: the paper's control output.
     pub fn mode_action(&self, samples: &Samples) -> Vec<f32> {
-        mode_action(&self.config.binning, samples)
+        crate::samples::mode_action(&self.config.binning, samples)
     }
-}
-
-/// The per-control mode value of `samples` under `binning`.
-pub fn mode_action(binning: &Binning, samples: &Samples) -> Vec<f32> {
-    let bins = binning.num_bins();
-    (0..samples.dim())
-        .map(|j| {
-            let mode = match DenseHistogram::new(binning, bins, samples.column(j)) {
-                Some(hist) => hist.mode_value(),
-                None => binning.histogram(samples.column(j)).mode_value(),
-            };
-            mode as f32
-        })
-        .collect()
 }
 
 impl UncertaintyScore for PaperScore {

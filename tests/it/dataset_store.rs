@@ -8,8 +8,9 @@ use ndarray::{Array1, Array2};
 use ndarray_npy::NpzWriter;
 use uail::aggregation::{Aggregator, BehaviorCloning, Budget, Controller};
 use uail::dataset::{Dataset, Episode, Frame, Manifest};
-use uail::env::{Image, Observation, PointLane, PointLaneConfig, PointLaneExpert};
+use uail::env::{Image, Observation};
 use uail::policy::LinearLearner;
+use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::Error;
 
 fn temp_dir(name: &str) -> PathBuf {

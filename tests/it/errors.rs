@@ -4,9 +4,10 @@ use uail::aggregation::{
     AggregationConfig, Aggregator, BehaviorCloning, Budget, Dagger, Uail, UailConfig,
 };
 use uail::dataset::Dataset;
-use uail::env::{Observation, PointLane, PointLaneConfig, PointLaneExpert};
+use uail::env::Observation;
 use uail::expert::Expert;
 use uail::policy::{Learner, LinearLearner, Policy};
+use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::uncertainty::Bootstrap;
 use uail::Error;
 

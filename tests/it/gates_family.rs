@@ -6,8 +6,8 @@ use uail::aggregation::{
     EnsembleDaggerConfig, HgDagger, HgDaggerConfig, LazyDagger, LazyDaggerConfig, ThriftyDagger,
     ThriftyDaggerConfig,
 };
-use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::policy::LinearLearner;
+use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::testing::{record, ConformanceConfig, PointLaneBed, Recording};
 use uail::uncertainty::{Bootstrap, SampleVariance};
 

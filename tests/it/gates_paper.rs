@@ -6,8 +6,8 @@ use uail::aggregation::{
     HeldOut, SafeDagger, SafeDaggerConfig, Uail, UailConfig,
 };
 use uail::dataset::Dataset;
-use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::policy::LinearLearner;
+use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::uncertainty::{Bootstrap, SampleVariance};
 use uail::Error;
 

@@ -11,8 +11,8 @@ use uail::aggregation::{
     Uail, UailConfig,
 };
 use uail::dataset::Dataset;
-use uail::env::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::policy::LinearLearner;
+use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::testing::strategies::{invalid_probabilities, invalid_thresholds, probabilities};
 use uail::Error;
 

@@ -11,10 +11,11 @@ use uail::aggregation::{
     Decision, GateInput,
 };
 use uail::dataset::Dataset;
-use uail::env::{Environment, PointLane, PointLaneConfig, PointLaneExpert};
+use uail::env::Environment;
 use uail::expert::Expert;
 use uail::policy::LinearLearner;
 use uail::rng::{episode_seed, UailRng};
+use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 
 /// A gate that hands over and labels at random.
 struct RandomGate {

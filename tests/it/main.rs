@@ -13,6 +13,7 @@ mod gates_family;
 mod gates_paper;
 mod gates_params;
 mod loop_properties;
+mod module_graph;
 mod nn_camera;
 mod nn_drive_acceptance;
 mod nn_estimators;

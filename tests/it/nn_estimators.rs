@@ -3,11 +3,12 @@
 
 use uail::aggregation::{AggregationConfig, Aggregator, Budget, Uail, UailConfig};
 use uail::dataset::{Dataset, Episode, Frame};
-use uail::env::{Environment, Observation, PointLane, PointLaneConfig, PointLaneExpert};
+use uail::env::{Environment, Observation};
 use uail::expert::Expert;
 use uail::policy::network::{ActionConfig, ActionMode, NetworkConfig};
 use uail::policy::{NetworkLearner, NetworkLearnerConfig};
 use uail::rng::rng_from_seed;
+use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::uncertainty::{
     bootstrapped_trees, DeepEnsemble, EnsembleDisagreement, McDropoutBuilder, PaperScore,
     TreeConfig, UncertaintyEstimator, UncertaintyScore,

@@ -1,10 +1,11 @@
 //! The branched network learns from expert demonstrations (PointLane).
 
 use uail::dataset::{Dataset, Episode, Frame};
-use uail::env::{Environment, PointLane, PointLaneConfig, PointLaneExpert};
+use uail::env::Environment;
 use uail::expert::Expert;
 use uail::policy::network::{ActionConfig, ActionMode, Loss, NetworkConfig};
 use uail::policy::{Learner, NetworkLearner, NetworkLearnerConfig, Policy, TrainingStart};
+use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 
 fn demonstrations(seeds: std::ops::Range<u64>) -> Dataset {
     let mut env = PointLane::new(PointLaneConfig::default()).unwrap();
@@ -12,7 +13,7 @@ fn demonstrations(seeds: std::ops::Range<u64>) -> Dataset {
     let mut episodes = Vec::new();
     for seed in seeds {
         let mut obs = env.reset(seed).unwrap();
-        expert.reset(seed);
+        Expert::<PointLane>::reset(&mut expert, seed);
         let mut episode = Episode::new(seed);
         for step in 0..200 {
             let action = expert.act(&env).unwrap();

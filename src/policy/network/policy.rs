@@ -15,7 +15,7 @@ use crate::env::{Action, Observation};
 use crate::error::{check_finite, check_len, check_positive};
 use crate::policy::Policy;
 use crate::rng::{derive_seed, rng_from_seed, UailRng};
-use crate::uncertainty::{mode_action, Binning, Samples};
+use crate::samples::{mode_action, Binning, Samples};
 use crate::{Error, Result};
 
 /// How a [`NetworkPolicy`] turns the network into one action.

@@ -11,7 +11,7 @@ use rand::Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use super::{Environment, Event, InfractionKind, Observation, Step};
+use crate::env::{Environment, Event, InfractionKind, Observation, Step};
 use crate::error::{check_finite, check_len, check_non_negative, check_positive};
 use crate::expert::Expert;
 use crate::rng::{rng_from_seed, UailRng};

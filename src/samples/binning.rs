@@ -37,7 +37,7 @@ impl Default for Binning {
     }
 }
 
-pub(super) fn check_finite_param(name: &'static str, v: f64) -> Result<()> {
+pub(crate) fn check_finite_param(name: &'static str, v: f64) -> Result<()> {
     if v.is_finite() {
         Ok(())
     } else {
@@ -260,7 +260,7 @@ fn kl_term(n: usize, m: usize, total_p: usize, total_q: usize, bins: usize, eps:
 }
 
 /// The dense path's limit on samples and on bins.
-pub(super) const DENSE: usize = 64;
+pub(crate) const DENSE: usize = 64;
 
 /// `entropy_term(c, n)` for `0 <= c <= n <= DENSE` at `[n * (DENSE + 1) + c]`
 /// (0 for `c = 0`, an empty bin).
@@ -282,7 +282,7 @@ fn entropy_table() -> &'static [f64] {
 /// samples: `[n * (N + 1) + m]` for a bin holding `n` samples now and `m`
 /// before. With counts of `N` samples there are only `(N + 1)²` terms.
 #[derive(Debug, Clone, PartialEq)]
-pub(super) struct KlTable {
+pub(crate) struct KlTable {
     samples: usize,
     bins: usize,
     smoothing: f64,
@@ -290,7 +290,7 @@ pub(super) struct KlTable {
 }
 
 impl KlTable {
-    pub(super) fn new(samples: usize, bins: usize, smoothing: f64) -> Self {
+    pub(crate) fn new(samples: usize, bins: usize, smoothing: f64) -> Self {
         let side = samples + 1;
         let mut terms = vec![0.0; side * side];
         for n in 0..side {
@@ -312,8 +312,8 @@ impl KlTable {
 }
 
 /// The counts of one control's samples in at most [`DENSE`] bins.
-pub(super) struct DenseCounts {
-    pub(super) total: usize,
+pub(crate) struct DenseCounts {
+    pub(crate) total: usize,
     bins: usize,
     counts: [u32; DENSE],
     /// Bit `b` set when bin `b` holds a sample: sums visit only these bins,
@@ -334,8 +334,8 @@ fn bits(mut mask: u64) -> impl Iterator<Item = usize> {
 
 /// [`DenseCounts`] plus what the terms other than `TD` need: the samples
 /// sorted and the per-bin sums (accumulated in sorted order).
-pub(super) struct DenseHistogram {
-    pub(super) counts: DenseCounts,
+pub(crate) struct DenseHistogram {
+    pub(crate) counts: DenseCounts,
     sorted: [f64; DENSE],
     sums: [f64; DENSE],
 }
@@ -343,7 +343,7 @@ pub(super) struct DenseHistogram {
 impl DenseCounts {
     /// `None` unless `total <= DENSE` and `bins <= DENSE`. Counting needs no
     /// sort: the previous step's samples enter `TD` only through counts.
-    pub(super) fn new(
+    pub(crate) fn new(
         binning: &Binning,
         bins: usize,
         column: impl Iterator<Item = f32>,
@@ -373,7 +373,7 @@ impl DenseCounts {
 
     /// [`Histogram::kl_smoothed`] of these counts against `previous`'s, to
     /// the bit: the same terms over the same bins in the same order.
-    pub(super) fn kl_smoothed(
+    pub(crate) fn kl_smoothed(
         &self,
         previous: &DenseCounts,
         eps: f64,
@@ -400,7 +400,7 @@ impl DenseCounts {
 
 impl DenseHistogram {
     /// `None` unless `total <= DENSE` and `bins <= DENSE`.
-    pub(super) fn new(
+    pub(crate) fn new(
         binning: &Binning,
         bins: usize,
         column: impl Iterator<Item = f32>,
@@ -460,7 +460,7 @@ impl DenseHistogram {
     }
 
     /// As [`Histogram::mode_value`].
-    pub(super) fn mode_value(&self) -> f64 {
+    pub(crate) fn mode_value(&self) -> f64 {
         match self.mode() {
             (_, 0) => 0.0,
             (b, c) => self.sums[b] / f64::from(c),
@@ -468,7 +468,7 @@ impl DenseHistogram {
     }
 
     /// As [`Histogram::entropy`].
-    pub(super) fn entropy(&self) -> f64 {
+    pub(crate) fn entropy(&self) -> f64 {
         let n = self.counts.total;
         let row = &entropy_table()[n * (DENSE + 1)..][..DENSE + 1];
         let h: f64 = bits(self.counts.occupied)
@@ -478,7 +478,7 @@ impl DenseHistogram {
     }
 
     /// As [`Histogram::variation_ratio`].
-    pub(super) fn variation_ratio(&self) -> f64 {
+    pub(crate) fn variation_ratio(&self) -> f64 {
         if self.counts.total == 0 {
             return 0.0;
         }
@@ -486,7 +486,7 @@ impl DenseHistogram {
     }
 
     /// As [`Histogram::deviation_from_mode`].
-    pub(super) fn deviation_from_mode(&self) -> f64 {
+    pub(crate) fn deviation_from_mode(&self) -> f64 {
         let n = self.counts.total;
         if n == 0 {
             return 0.0;
@@ -512,7 +512,7 @@ fn gather(bins: usize, column: impl Iterator<Item = f32>) -> Option<([f32; DENSE
 }
 
 /// The four per-step terms of one control's binned samples, however stored.
-pub(super) trait BinnedTerms {
+pub(crate) trait BinnedTerms {
     /// `(H, VR, SD, c*)`.
     fn terms(&self) -> (f64, f64, f64, f64);
 }
