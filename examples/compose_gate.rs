@@ -1,45 +1,23 @@
 //! A new algorithm from existing parts: UAIL's windowed-uncertainty gate
 //! decides where the expert *must* drive; elsewhere DAgger's stochastic
-//! mixing shares control. Run: `cargo run --release --example compose_gate`.
+//! mixing shares control. `Either` forwards every hook to both parts, so the
+//! target-rate UAIL is calibrated each round as it would be alone.
+//! Run: `cargo run --release --example compose_gate`.
 use uail::aggregation::*;
-use uail::{policy::LinearLearner, rng::UailRng, tasks::*, testing, uncertainty::*};
-
-/// Expert when UAIL's window sum reaches η, else a β-coin as in DAgger.
-struct UncertainMixing(Uail, Dagger);
-
-impl AggregationPolicy for UncertainMixing {
-    fn name(&self) -> &str {
-        "uncertain-mixing"
-    }
-    fn uses_uncertainty(&self) -> bool {
-        true
-    }
-    fn prepare_round(&mut self, c: RoundContext<'_>) -> uail::Result<()> {
-        self.1.prepare_round(c)
-    }
-    fn begin_episode(&mut self, seed: u64) {
-        self.0.begin_episode(seed)
-    }
-    fn decide(&mut self, input: &GateInput<'_>, rng: &mut UailRng) -> uail::Result<Decision> {
-        let uail = self.0.decide(input, rng)?; // always updates the window
-        let mixed = self.1.decide(input, rng)?; // always draws: the rng stream stays aligned
-        Ok(if uail.controller == Controller::Expert {
-            uail
-        } else {
-            mixed
-        })
-    }
-}
+use uail::{policy::LinearLearner, tasks::*, testing, uncertainty::*};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let make = || {
-        UncertainMixing(
+        // UAIL's η follows a 10% target rate, recalibrated every round even
+        // inside the composite; elsewhere a coin lets the agent drive 80% of frames.
+        Either::new(
             Uail::new(UailConfig {
                 eta: 2e-4,
                 window: 5,
             })
-            .unwrap(),
-            Dagger::stochastic_mixing(0.8).unwrap(),
+            .and_then(|g| g.with_target_rate(0.1, HeldOut::Training))
+            .expect("valid UAIL parameters"),
+            Dagger::stochastic_mixing(0.8).expect("valid β"),
         )
     };
     let report = testing::check_gate(

@@ -78,6 +78,17 @@ pub enum Error {
         reason: String,
     },
 
+    /// A name that matches nothing known (a gate, a suite, a town).
+    #[error("unknown {what} `{name}`; known: {known}")]
+    UnknownName {
+        /// What kind of thing was named.
+        what: &'static str,
+        /// The name given.
+        name: String,
+        /// The names that would be accepted, comma-separated.
+        known: String,
+    },
+
     /// An error raised by a user's environment, expert or policy.
     #[error("{0}")]
     User(String),

@@ -46,6 +46,7 @@ pub mod error;
 pub mod eval;
 pub mod expert;
 pub mod policy;
+pub mod prelude;
 pub mod report;
 pub mod reproduce;
 pub mod rng;

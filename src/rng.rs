@@ -6,6 +6,11 @@
 
 use rand::SeedableRng;
 
+/// The `rand` release `uail` is built on, so that code of yours drawing from a
+/// [`UailRng`] (`use uail::rng::rand::Rng;`) needs no dependency of its own and
+/// never meets a second, incompatible `rand`.
+pub use rand;
+
 /// The generator used everywhere in the crate: ChaCha8, portable and reproducible
 /// across platforms and `rand` releases.
 pub type UailRng = rand_chacha::ChaCha8Rng;

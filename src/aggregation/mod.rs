@@ -37,13 +37,16 @@ mod behavior_cloning;
 mod calibration;
 mod classifier;
 mod collector;
+mod combinators;
 mod dagger;
 mod dart;
 mod ensemble_dagger;
 mod hg_dagger;
 mod lazy_dagger;
+mod registry;
 mod runner;
 mod safe_dagger;
+mod target_rate;
 mod thrifty_dagger;
 mod uail;
 
@@ -51,13 +54,18 @@ pub use behavior_cloning::BehaviorCloning;
 pub use calibration::{discrepancy, quantile_threshold, windowed_scores, HeldOut};
 pub use classifier::LogisticClassifier;
 pub use collector::{Budget, Collector, OnBadValue};
+pub use combinators::{Both, Either, FirstThen, Windowed};
 pub use dagger::{BetaSchedule, Dagger};
 pub use dart::{Dart, DartNoise, GaussianNoise, HeadingNoise};
 pub use ensemble_dagger::{EnsembleDagger, EnsembleDaggerConfig};
 pub use hg_dagger::{HgDagger, HgDaggerConfig};
 pub use lazy_dagger::{LazyDagger, LazyDaggerConfig};
+pub use registry::{
+    find_gate, gate_names, BoxedGate, GateOptions, GateSpec, ScoreKind, BUILTIN_GATES,
+};
 pub use runner::{AggregationConfig, Aggregator, Outcome};
 pub use safe_dagger::{SafeDagger, SafeDaggerConfig};
+pub use target_rate::{TargetRate, Thresholds};
 pub use thrifty_dagger::{ThriftyCounters, ThriftyDagger, ThriftyDaggerConfig};
 pub use uail::{Uail, UailConfig};
 
@@ -68,7 +76,7 @@ use crate::env::{Action, Event, Observation};
 use crate::policy::Policy;
 use crate::rng::UailRng;
 use crate::uncertainty::{Samples, UncertaintyEstimator, UncertaintyScore};
-use crate::Result;
+use crate::{Error, Result};
 
 /// The learner's uncertainty at one frame.
 #[derive(Debug, Clone, Copy)]
@@ -97,6 +105,16 @@ pub struct GateInput<'a> {
     pub uncertainty: Option<FrameUncertainty<'a>>,
     /// Who drove the previous frame (`None` at an episode's first frame).
     pub previous: Option<Controller>,
+}
+
+impl<'a> GateInput<'a> {
+    /// The frame's uncertainty, or [`Error::MissingUncertainty`] naming
+    /// `gate` (the loop supplies it only to gates whose
+    /// [`uses_uncertainty`](AggregationPolicy::uses_uncertainty) is true).
+    pub fn require_uncertainty(&self, gate: &str) -> Result<FrameUncertainty<'a>> {
+        self.uncertainty
+            .ok_or_else(|| Error::MissingUncertainty { gate: gate.into() })
+    }
 }
 
 /// What a gate decided for one frame.
@@ -151,6 +169,36 @@ pub struct RoundContext<'a> {
     pub score: Option<&'a dyn UncertaintyScore>,
     /// Seed for anything random the preparation does.
     pub seed: u64,
+}
+
+impl RoundContext<'_> {
+    /// A shorter-lived view of the same context, so that one context can
+    /// prepare several gates in turn (a composite gate prepares each of its
+    /// parts with `context.reborrow()`, see [`Either`]).
+    pub fn reborrow(&mut self) -> RoundContext<'_> {
+        RoundContext {
+            round: self.round,
+            dataset: self.dataset,
+            policy: &mut *self.policy,
+            estimator: match &mut self.estimator {
+                Some(estimator) => Some(&mut **estimator),
+                None => None,
+            },
+            score: self.score,
+            seed: self.seed,
+        }
+    }
+
+    /// The estimator and score, or [`Error::MissingUncertainty`] naming `gate`.
+    pub fn require_uncertainty(
+        &mut self,
+        gate: &str,
+    ) -> Result<(&mut dyn UncertaintyEstimator, &dyn UncertaintyScore)> {
+        match (&mut self.estimator, self.score) {
+            (Some(estimator), Some(score)) => Ok((&mut **estimator, score)),
+            _ => Err(Error::MissingUncertainty { gate: gate.into() }),
+        }
+    }
 }
 
 /// What happened when a decided frame was executed; given to

@@ -1,15 +1,16 @@
 //! UAIL: the paper's uncertainty-gated aggregation.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
 use super::{
-    windowed_scores, AggregationPolicy, Controller, Decision, GateInput, HeldOut, RoundContext,
+    AggregationPolicy, Controller, Decision, GateInput, HeldOut, RoundContext, TargetRate,
+    Thresholds,
 };
-use crate::error::{check_non_negative, check_positive, check_probability};
-use crate::rng::{rng_from_seed, UailRng};
-use crate::{Error, Result};
+use crate::error::{check_non_negative, check_positive};
+use crate::rng::UailRng;
+use crate::Result;
 
 /// Parameters of [`Uail`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -73,10 +74,9 @@ impl UailConfig {
 #[derive(Debug, Clone)]
 pub struct Uail {
     config: UailConfig,
-    target: Option<(f64, HeldOut)>,
+    target: Option<TargetRate>,
     per_command: bool,
-    eta: f64,
-    command_eta: BTreeMap<u8, f64>,
+    thresholds: Thresholds,
     window: VecDeque<f64>,
 }
 
@@ -86,11 +86,10 @@ impl Uail {
         config.validate()?;
         let window = VecDeque::with_capacity(config.window);
         Ok(Uail {
-            eta: config.eta,
+            thresholds: Thresholds::fixed(config.eta),
             config,
             target: None,
             per_command: false,
-            command_eta: BTreeMap::new(),
             window,
         })
     }
@@ -98,21 +97,28 @@ impl Uail {
     /// Derives η each round so that the expert would drive `rate` of the
     /// frames of `held_out` (`config.eta` is used only until the first round
     /// is prepared).
-    pub fn with_target_rate(mut self, rate: f64, held_out: HeldOut) -> Result<Self> {
-        check_probability("target_rate", rate)?;
-        self.target = Some((rate, held_out));
-        Ok(self)
+    pub fn with_target_rate(self, rate: f64, held_out: HeldOut) -> Result<Self> {
+        let per_command = self.per_command;
+        Ok(self.with_calibration(TargetRate::new(rate, held_out)?.per_command(per_command)))
+    }
+
+    /// Derives η each round with `calibration` (see [`TargetRate`]).
+    pub fn with_calibration(mut self, calibration: TargetRate) -> Self {
+        self.per_command = calibration.is_per_command();
+        self.target = Some(calibration);
+        self
     }
 
     /// With a target rate, derive one η per high-level command.
     pub fn per_command(mut self, on: bool) -> Self {
         self.per_command = on;
+        self.target = self.target.map(|t| t.per_command(on));
         self
     }
 
     /// The η used for frames with `command` this round.
     pub fn eta_for(&self, command: u8) -> f64 {
-        self.command_eta.get(&command).copied().unwrap_or(self.eta)
+        self.thresholds.for_command(command)
     }
 
     /// The configuration.
@@ -122,12 +128,12 @@ impl Uail {
 
     /// The η in use this round (the given one, or the derived one).
     pub fn eta(&self) -> f64 {
-        self.eta
+        self.thresholds.overall()
     }
 
     /// The target expert-control rate, when η is derived.
     pub fn target_rate(&self) -> Option<f64> {
-        self.target.as_ref().map(|(rate, _)| *rate)
+        self.target.as_ref().map(TargetRate::rate)
     }
 
     /// The current windowed sum.
@@ -145,39 +151,10 @@ impl AggregationPolicy for Uail {
         true
     }
 
-    fn prepare_round(&mut self, context: RoundContext<'_>) -> Result<()> {
-        let Some((rate, held_out)) = &self.target else {
-            return Ok(());
-        };
-        let (Some(estimator), Some(score)) = (context.estimator, context.score) else {
-            return Err(Error::MissingUncertainty {
-                gate: self.name().into(),
-            });
-        };
-        let data = held_out.pick(context.dataset);
-        let mut rng = rng_from_seed(context.seed);
-        let scores = windowed_scores(data, estimator, score, self.config.window, &mut rng)?;
-        let Some(eta) = super::quantile_threshold(&scores, *rate)? else {
-            return Err(Error::EmptyDataset {
-                what: "Uail target-rate calibration (held-out data)",
-            });
-        };
-        self.eta = eta;
-        self.command_eta.clear();
-        if self.per_command {
-            // windowed_scores yields one score per frame, in dataset order.
-            let mut by_command: BTreeMap<u8, Vec<f64>> = BTreeMap::new();
-            for (frame, score) in data.frames().zip(&scores) {
-                by_command
-                    .entry(frame.observation.command)
-                    .or_default()
-                    .push(*score);
-            }
-            for (command, values) in by_command {
-                if let Some(eta) = super::quantile_threshold(&values, *rate)? {
-                    self.command_eta.insert(command, eta);
-                }
-            }
+    fn prepare_round(&mut self, mut context: RoundContext<'_>) -> Result<()> {
+        if let Some(target) = &self.target {
+            self.thresholds =
+                target.calibrate_windowed(&mut context, self.config.window, "uail")?;
         }
         Ok(())
     }
@@ -187,11 +164,7 @@ impl AggregationPolicy for Uail {
     }
 
     fn decide(&mut self, input: &GateInput<'_>, _rng: &mut UailRng) -> Result<Decision> {
-        let Some(uncertainty) = input.uncertainty else {
-            return Err(Error::MissingUncertainty {
-                gate: self.name().into(),
-            });
-        };
+        let uncertainty = input.require_uncertainty("uail")?;
         if self.window.len() == self.config.window {
             self.window.pop_front();
         }
@@ -212,6 +185,7 @@ mod tests {
     use crate::env::Observation;
     use crate::rng::rng_from_seed;
     use crate::uncertainty::Samples;
+    use crate::Error;
 
     #[test]
     fn hands_over_when_the_window_sum_reaches_eta() {

@@ -6,8 +6,8 @@ use clap::{Args, ValueEnum};
 use serde::{Deserialize, Serialize};
 
 use crate::aggregation::{
-    AggregationPolicy, Aggregator, BehaviorCloning, Budget, Collector, Dagger, Dart, HeadingNoise,
-    RoundStats, Uail, UailConfig,
+    find_gate, gate_names, Aggregator, BehaviorCloning, BoxedGate, Budget, Collector, GateOptions,
+    RoundStats, ScoreKind,
 };
 use crate::dataset::{Dataset, DatasetWriter, Manifest};
 use crate::drive::{DriveConfig, ExpertConfig, Town, Weather};
@@ -35,21 +35,6 @@ pub enum Task {
     Drive,
 }
 
-/// The gates `collect` offers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Algorithm {
-    /// Behaviour cloning: the expert always drives.
-    Bc,
-    /// DAgger's stochastic mixing with 40% agent control.
-    Dagger,
-    /// The paper's random noise: the expert drives, steering perturbed by up
-    /// to 30 degrees of heading every 5 frames.
-    Dart,
-    /// UAIL's windowed-uncertainty gate.
-    Uail,
-}
-
 /// Arguments of `uail collect`.
 #[derive(Debug, Clone, Args, Serialize, Deserialize)]
 pub struct CollectArgs {
@@ -70,9 +55,9 @@ pub struct CollectArgs {
     #[arg(long)]
     #[serde(default)]
     pub model: Option<PathBuf>,
-    /// The gate.
-    #[arg(long, value_enum, default_value_t = Algorithm::Dagger)]
-    pub algorithm: Algorithm,
+    /// The gate: any built-in gate by name (see `uail::aggregation::BUILTIN_GATES`).
+    #[arg(long, default_value = "dagger", value_parser = clap::builder::PossibleValuesParser::new(gate_names()))]
+    pub algorithm: String,
     /// Frames to collect (collection time).
     #[arg(long, default_value_t = 10_000)]
     pub frames: usize,
@@ -154,15 +139,10 @@ pub fn run(args: &CollectArgs) -> Result<()> {
     Ok(())
 }
 
-fn make_gate(args: &CollectArgs) -> Result<Box<dyn AggregationPolicy>> {
-    Ok(match args.algorithm {
-        Algorithm::Bc => Box::new(BehaviorCloning),
-        Algorithm::Dagger => Box::new(Dagger::stochastic_mixing(0.4)?),
-        Algorithm::Dart => Box::new(Dart::heading(HeadingNoise::default())?),
-        Algorithm::Uail => Box::new(Uail::new(UailConfig {
-            eta: args.eta,
-            window: 5,
-        })?),
+fn make_gate(args: &CollectArgs) -> Result<BoxedGate> {
+    find_gate(&args.algorithm)?.build(&GateOptions {
+        eta: Some(args.eta),
+        ..Default::default()
     })
 }
 
@@ -238,21 +218,18 @@ fn collect_drive(
     let mut expert = CycleExpert::new(ExpertConfig::default())?;
     let mut model = policy.clone();
     let mut estimator = McDropout::new(policy, 20)?;
-    let score = PaperScore::default();
+    let paper = PaperScore::default();
+    // Each gate reads the score it was designed for.
+    let score: &dyn UncertaintyScore = match find_gate(&args.algorithm)?.score {
+        ScoreKind::Variance => &SampleVariance,
+        ScoreKind::Paper | ScoreKind::None => &paper,
+    };
     let mut collector = Collector::new(&mut env, &mut expert);
     let parts = (
         &mut model as &mut dyn Policy,
         &mut estimator as &mut dyn UncertaintyEstimator,
     );
-    one_round(
-        &mut collector,
-        parts,
-        &score,
-        args,
-        budget,
-        progress,
-        writer,
-    )
+    one_round(&mut collector, parts, score, args, budget, progress, writer)
 }
 
 /// Runs (or resumes) the round with the gate of `args`; the estimator is

@@ -2,9 +2,8 @@
 
 use clap::{Args, ValueEnum};
 
-use crate::drive::benchmark::{run_suite, run_suite_with, Driver, Suite, SuiteConfig, SuiteReport};
-use crate::drive::{DriveEnv, ExpertConfig, Style, WeatherSet};
-use crate::eval::{Agent, PolicyAgent};
+use crate::drive::benchmark::{run_suite, Driver, Suite, SuiteConfig, SuiteReport};
+use crate::drive::{run_suite_policy, ExpertConfig, Style, WeatherSet};
 use crate::policy::network::NetworkPolicy;
 use crate::Result;
 
@@ -107,17 +106,11 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     };
     let report = match &args.model {
         None => run_suite(&config)?,
-        Some(stem) => {
-            // burn modules are Send but not Sync: each worker clones its own.
-            let shared = std::sync::Mutex::new(NetworkPolicy::load(stem)?);
-            run_suite_with(&config, &stem.display().to_string(), || {
-                let policy = match shared.lock() {
-                    Ok(guard) => guard.clone(),
-                    Err(poisoned) => poisoned.into_inner().clone(),
-                };
-                Box::new(PolicyAgent(policy)) as Box<dyn Agent<DriveEnv> + Send>
-            })?
-        }
+        Some(stem) => run_suite_policy(
+            &config,
+            &stem.display().to_string(),
+            &NetworkPolicy::load(stem)?,
+        )?,
     };
     if args.json {
         super::print_json(&report)

@@ -99,6 +99,13 @@ impl<S: UncertaintyScore + ?Sized> UncertaintyScore for &S {
 /// MC-Dropout wraps the model's own network; a bootstrap ensemble ignores the
 /// model and fits its members on the dataset. Closures
 /// `FnMut(&M, &Dataset, u64) -> Result<E>` are builders too.
+#[diagnostic::on_unimplemented(
+    message = "`{Self}` cannot build an uncertainty estimator for models of type `{M}`",
+    label = "this builds estimators for another learner's models",
+    note = "`Aggregator::with_uncertainty` needs a builder for the models its learner fits: \
+            `McDropoutBuilder` for `NetworkLearner`, `Bootstrap::new(learner, k)` around \
+            the same learner, or a closure `|model: &M, dataset: &Dataset, seed: u64| ...`"
+)]
 pub trait EstimatorBuilder<M> {
     /// The estimator built.
     type Estimator: UncertaintyEstimator;

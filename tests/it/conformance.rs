@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use proptest::prelude::*;
 use uail::aggregation::{
     AggregationPolicy, BehaviorCloning, BetaSchedule, Controller, Dagger, Dart, Decision,
-    GateInput, GaussianNoise, HeadingNoise, HeldOut, SafeDagger, SafeDaggerConfig, Uail,
-    UailConfig,
+    GateInput, GateOptions, GaussianNoise, HeadingNoise, HeldOut, SafeDagger, SafeDaggerConfig,
+    Uail, UailConfig, BUILTIN_GATES,
 };
 use uail::rng::UailRng;
 use uail::testing::strategies::{conformance_configs, point_lane_beds, uail_configs};
@@ -19,80 +19,72 @@ use uail::testing::{
 /// Builds a fresh gate for each run.
 type GateFactory = Box<dyn Fn() -> Box<dyn AggregationPolicy>>;
 
-/// Every built-in gate, by name, as a boxed factory.
+/// Every gate of the registry (UAIL at an η that suits PointLane's variances),
+/// then the variants the registry does not list, by name, as boxed factories.
 pub fn builtin_gates() -> Vec<(&'static str, GateFactory)> {
-    vec![
-        ("bc", Box::new(|| Box::new(BehaviorCloning))),
-        (
-            "dagger-mixing",
-            Box::new(|| Box::new(Dagger::stochastic_mixing(0.4).unwrap())),
-        ),
-        (
-            "dagger-linear",
-            Box::new(|| Box::new(Dagger::new(BetaSchedule::Linear { rounds: 2 }).unwrap())),
-        ),
-        (
-            "dart-heading",
-            Box::new(|| Box::new(Dart::heading(HeadingNoise::default()).unwrap())),
-        ),
-        (
-            "dart-heading-held",
-            Box::new(|| {
-                Box::new(
-                    Dart::heading(HeadingNoise {
-                        hold: 5,
-                        ..Default::default()
-                    })
-                    .unwrap(),
-                )
-            }),
-        ),
-        (
-            "dart-gaussian",
-            Box::new(|| {
-                Box::new(Dart::gaussian(GaussianNoise::default(), HeldOut::Training).unwrap())
-            }),
-        ),
-        (
-            "safe-dagger",
-            Box::new(|| {
-                Box::new(
-                    SafeDagger::new(SafeDaggerConfig {
-                        tau: 0.02,
-                        threshold: 0.3,
-                        ..Default::default()
-                    })
-                    .unwrap(),
-                )
-            }),
-        ),
-        (
-            "uail",
-            Box::new(|| {
-                Box::new(
-                    Uail::new(UailConfig {
-                        eta: 2e-4,
-                        window: 5,
-                    })
-                    .unwrap(),
-                )
-            }),
-        ),
-        (
-            "uail-target",
-            Box::new(|| {
-                Box::new(
-                    Uail::new(UailConfig {
-                        eta: 0.0,
-                        window: 5,
-                    })
-                    .unwrap()
-                    .with_target_rate(0.25, HeldOut::Training)
-                    .unwrap(),
-                )
-            }),
-        ),
-    ]
+    let registry = BUILTIN_GATES.iter().map(|spec| {
+        let make: GateFactory = Box::new(move || {
+            let options = GateOptions {
+                eta: Some(2e-4),
+                ..Default::default()
+            };
+            spec.build(&options).unwrap() as Box<dyn AggregationPolicy>
+        });
+        (spec.name, make)
+    });
+    registry
+        .chain::<Vec<(&'static str, GateFactory)>>(vec![
+            (
+                "dagger-linear",
+                Box::new(|| Box::new(Dagger::new(BetaSchedule::Linear { rounds: 2 }).unwrap())),
+            ),
+            (
+                "dart-heading-held",
+                Box::new(|| {
+                    Box::new(
+                        Dart::heading(HeadingNoise {
+                            hold: 5,
+                            ..Default::default()
+                        })
+                        .unwrap(),
+                    )
+                }),
+            ),
+            (
+                "dart-gaussian",
+                Box::new(|| {
+                    Box::new(Dart::gaussian(GaussianNoise::default(), HeldOut::Training).unwrap())
+                }),
+            ),
+            (
+                "safe-dagger",
+                Box::new(|| {
+                    Box::new(
+                        SafeDagger::new(SafeDaggerConfig {
+                            tau: 0.02,
+                            threshold: 0.3,
+                            ..Default::default()
+                        })
+                        .unwrap(),
+                    )
+                }),
+            ),
+            (
+                "uail-target",
+                Box::new(|| {
+                    Box::new(
+                        Uail::new(UailConfig {
+                            eta: 0.0,
+                            window: 5,
+                        })
+                        .unwrap()
+                        .with_target_rate(0.25, HeldOut::Training)
+                        .unwrap(),
+                    )
+                }),
+            ),
+        ])
+        .collect()
 }
 
 #[test]

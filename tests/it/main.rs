@@ -2,6 +2,7 @@
 
 mod cli_errors;
 mod collect_resume;
+mod compose;
 mod conformance;
 mod dataset_store;
 mod drive_env;

@@ -1,0 +1,237 @@
+//! The built-in gates in one list: name, display label, constructor, and
+//! which uncertainty score each reads.
+//!
+//! The CLI (`--algorithm`), `reproduce`, the conformance tests and the
+//! benches all build gates from [`BUILTIN_GATES`], so a gate added here is
+//! offered everywhere at once.
+//!
+//! ```
+//! use uail::aggregation::{find_gate, GateOptions, BUILTIN_GATES};
+//!
+//! let spec = find_gate("uail")?;
+//! assert!(spec.needs_uncertainty());
+//! let gate = spec.build(&GateOptions { eta: Some(0.5), ..Default::default() })?;
+//! assert_eq!(gate.name(), "uail");
+//! // Display labels are accepted too, in any case.
+//! assert_eq!(find_gate("hg-dagger")?.label, find_gate("HG-DAgger")?.label);
+//! assert!(BUILTIN_GATES.len() >= 9);
+//! # Ok::<(), uail::Error>(())
+//! ```
+
+use super::{
+    AggregationPolicy, BehaviorCloning, Dagger, Dart, EnsembleDagger, EnsembleDaggerConfig,
+    HeadingNoise, HeldOut, HgDagger, HgDaggerConfig, LazyDagger, LazyDaggerConfig, SafeDagger,
+    SafeDaggerConfig, ThriftyDagger, ThriftyDaggerConfig, Uail, UailConfig,
+};
+use crate::{Error, Result};
+
+/// A gate built from the registry, ready to be moved to another thread.
+pub type BoxedGate = Box<dyn AggregationPolicy + Send>;
+
+/// What the caller may set when building a built-in gate; everything else
+/// is the gate's documented default.
+#[derive(Debug, Clone, Default)]
+pub struct GateOptions {
+    /// UAIL's fixed threshold η (ignored when `target_rate` is set; default
+    /// [`UailConfig::default`]'s).
+    pub eta: Option<f64>,
+    /// UAIL's window T (default [`UailConfig::default`]'s).
+    pub window: Option<usize>,
+    /// A target expert-control rate from which UAIL derives η each round.
+    pub target_rate: Option<f64>,
+    /// Where the gates that calibrate (UAIL with a target rate, SafeDAgger,
+    /// LazyDAgger, ThriftyDAgger) measure their learner.
+    pub held_out: HeldOut,
+}
+
+/// The uncertainty score a gate reads, which decides the estimator the
+/// loop must supply.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ScoreKind {
+    /// The gate reads no uncertainty.
+    None,
+    /// The paper's score `U` on MC-Dropout samples.
+    Paper,
+    /// The variance of an ensemble's (or MC-Dropout's) samples.
+    Variance,
+}
+
+/// One built-in gate.
+#[derive(Debug, Clone, Copy)]
+pub struct GateSpec {
+    /// The CLI value (`--algorithm NAME`), lowercase with dashes.
+    pub name: &'static str,
+    /// The label in tables and figures (the paper's names where it has them).
+    pub label: &'static str,
+    /// One line for `--help`.
+    pub summary: &'static str,
+    /// The score it reads.
+    pub score: ScoreKind,
+    build: fn(&GateOptions) -> Result<BoxedGate>,
+}
+
+impl GateSpec {
+    /// A fresh gate with `options`.
+    pub fn build(&self, options: &GateOptions) -> Result<BoxedGate> {
+        (self.build)(options)
+    }
+
+    /// Whether the loop must supply an estimator.
+    pub fn needs_uncertainty(&self) -> bool {
+        self.score != ScoreKind::None
+    }
+}
+
+fn uail(options: &GateOptions) -> Result<BoxedGate> {
+    let defaults = UailConfig::default();
+    let gate = Uail::new(UailConfig {
+        eta: options.eta.unwrap_or(defaults.eta),
+        window: options.window.unwrap_or(defaults.window),
+    })?;
+    Ok(Box::new(match options.target_rate {
+        Some(rate) => gate.with_target_rate(rate, options.held_out.clone())?,
+        None => gate,
+    }))
+}
+
+/// Every built-in gate, in the order tables list them.
+pub static BUILTIN_GATES: &[GateSpec] = &[
+    GateSpec {
+        name: "bc",
+        label: "BC",
+        summary: "behaviour cloning: the expert always drives",
+        score: ScoreKind::None,
+        build: |_| Ok(Box::new(BehaviorCloning)),
+    },
+    GateSpec {
+        name: "dagger",
+        label: "Stochastic mix",
+        summary: "DAgger's stochastic mixing with 40% agent control",
+        score: ScoreKind::None,
+        build: |_| Ok(Box::new(Dagger::stochastic_mixing(0.4)?)),
+    },
+    GateSpec {
+        name: "dart",
+        label: "Random noise",
+        summary: "the expert drives, steering perturbed by up to 30 degrees every 5 frames",
+        score: ScoreKind::None,
+        build: |_| Ok(Box::new(Dart::heading(HeadingNoise::default())?)),
+    },
+    GateSpec {
+        name: "uail",
+        label: "UAIL",
+        summary: "UAIL's windowed-uncertainty gate (the paper)",
+        score: ScoreKind::Paper,
+        build: uail,
+    },
+    GateSpec {
+        name: "safe-dagger",
+        label: "SafeDAgger",
+        summary: "SafeDAgger: a classifier predicts when the learner would deviate",
+        score: ScoreKind::None,
+        build: |o| {
+            Ok(Box::new(
+                SafeDagger::new(SafeDaggerConfig::default())?.with_held_out(o.held_out.clone()),
+            ))
+        },
+    },
+    GateSpec {
+        name: "hg-dagger",
+        label: "HG-DAgger",
+        summary: "HG-DAgger: the (simulated) human takes over when the learner strays",
+        score: ScoreKind::None,
+        build: |_| Ok(Box::new(HgDagger::new(HgDaggerConfig::default())?)),
+    },
+    GateSpec {
+        name: "ensemble-dagger",
+        label: "EnsembleDAgger",
+        summary: "EnsembleDAgger: hand over on discrepancy or ensemble doubt",
+        score: ScoreKind::Variance,
+        build: |_| {
+            Ok(Box::new(EnsembleDagger::new(
+                EnsembleDaggerConfig::default(),
+            )?))
+        },
+    },
+    GateSpec {
+        name: "lazy-dagger",
+        label: "LazyDAgger",
+        summary: "LazyDAgger: predicted discrepancy with hysteresis",
+        score: ScoreKind::None,
+        build: |o| {
+            Ok(Box::new(
+                LazyDagger::new(LazyDaggerConfig::default())?.with_held_out(o.held_out.clone()),
+            ))
+        },
+    },
+    GateSpec {
+        name: "thrifty-dagger",
+        label: "ThriftyDAgger",
+        summary: "ThriftyDAgger: novelty and risk thresholds from a target rate",
+        score: ScoreKind::Variance,
+        build: |o| {
+            Ok(Box::new(
+                ThriftyDagger::new(ThriftyDaggerConfig::default())?
+                    .with_held_out(o.held_out.clone()),
+            ))
+        },
+    },
+];
+
+/// The built-in gate called `name` (its CLI name or its label, in any case).
+pub fn find_gate(name: &str) -> Result<&'static GateSpec> {
+    BUILTIN_GATES
+        .iter()
+        .find(|g| g.name.eq_ignore_ascii_case(name) || g.label.eq_ignore_ascii_case(name))
+        .ok_or_else(|| Error::UnknownName {
+            what: "gate",
+            name: name.into(),
+            known: gate_names().collect::<Vec<_>>().join(", "),
+        })
+}
+
+/// The CLI names of the built-in gates.
+pub fn gate_names() -> impl Iterator<Item = &'static str> {
+    BUILTIN_GATES.iter().map(|g| g.name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_gate_builds_with_defaults_and_declares_its_uncertainty() {
+        for spec in BUILTIN_GATES {
+            let gate = spec.build(&GateOptions::default()).unwrap();
+            assert_eq!(
+                gate.uses_uncertainty(),
+                spec.needs_uncertainty(),
+                "{}",
+                spec.name
+            );
+            assert!(find_gate(spec.name).is_ok());
+            assert!(find_gate(spec.label).is_ok());
+        }
+        let names: std::collections::BTreeSet<_> = gate_names().collect();
+        assert_eq!(names.len(), BUILTIN_GATES.len(), "names are unique");
+    }
+
+    #[test]
+    fn unknown_names_and_bad_options_are_errors() {
+        let err = find_gate("dagger2").unwrap_err().to_string();
+        assert!(
+            err.contains("dagger2") && err.contains("thrifty-dagger"),
+            "{err}"
+        );
+        let bad = GateOptions {
+            eta: Some(f64::NAN),
+            ..Default::default()
+        };
+        assert!(find_gate("uail").unwrap().build(&bad).is_err());
+        let bad_rate = GateOptions {
+            target_rate: Some(2.0),
+            ..Default::default()
+        };
+        assert!(find_gate("uail").unwrap().build(&bad_rate).is_err());
+    }
+}
