@@ -1,0 +1,482 @@
+//! Algorithm 1's collection with Python callbacks: the library's
+//! [`Collector`] drives, a Python policy (and sampler, and optionally expert)
+//! answers, the library's [`DatasetWriter`] stores crash-safe episodes.
+
+use std::cell::RefCell;
+use std::path::PathBuf;
+use std::rc::Rc;
+
+use numpy::PyArray1;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyTuple};
+use uail::aggregation::{Budget, Collector, RoundStats};
+use uail::dataset::{Dataset, DatasetWriter, Episode, EpisodeSink};
+use uail::drive::DriveExpert;
+use uail::env::{Action, Environment, Observation, Step};
+use uail::expert::Expert;
+use uail::policy::Policy;
+use uail::rng::UailRng;
+use uail::uncertainty::{Samples, UncertaintyEstimator};
+use uail::{Error, Result};
+
+use crate::env::parse_spec;
+use crate::gates::{samples_from, Gate, Score};
+use crate::sim::{Sim, SimTemplate};
+use crate::{convert, IntoPy, UailError};
+
+/// The first Python exception a callback raised, kept so that it reaches
+/// the caller unchanged (the library sees a plain error and stops).
+#[derive(Clone, Default)]
+pub struct CallbackError(Rc<RefCell<Option<PyErr>>>);
+
+impl CallbackError {
+    fn keep(&self, e: PyErr, what: &str) -> Error {
+        let message = format!("the Python {what} raised: {e}");
+        let mut slot = self.0.borrow_mut();
+        if slot.is_none() {
+            *slot = Some(e);
+        }
+        Error::User(message)
+    }
+
+    /// The callback's exception if one was raised, else `result` converted.
+    pub fn raise_or<T>(&self, _py: Python<'_>, result: Result<T>) -> PyResult<T> {
+        if let Some(e) = self.0.borrow_mut().take() {
+            return Err(e);
+        }
+        result.py_err()
+    }
+}
+
+type Stash = Rc<RefCell<Option<Samples>>>;
+
+/// A Python callable `policy(obs) -> action` or `-> (action, samples)`; its
+/// `reset(seed)` method, when present, is called at each episode's start.
+pub struct PyPolicy {
+    callback: Py<PyAny>,
+    stash: Stash,
+    errors: CallbackError,
+}
+
+impl PyPolicy {
+    pub fn new(callback: Py<PyAny>, errors: CallbackError) -> Self {
+        PyPolicy {
+            callback,
+            stash: Stash::default(),
+            errors,
+        }
+    }
+
+    /// Where the samples a policy returned with its action wait for the estimator.
+    pub fn stash(&self) -> Stash {
+        Rc::clone(&self.stash)
+    }
+}
+
+impl Policy for PyPolicy {
+    fn reset(&mut self, seed: u64) {
+        Python::attach(|py| {
+            let cb = self.callback.bind(py);
+            if let Ok(true) = cb.hasattr("reset") {
+                if let Err(e) = cb.call_method1("reset", (seed,)) {
+                    self.errors.keep(e, "policy's reset");
+                }
+            }
+        });
+        self.stash.borrow_mut().take();
+    }
+
+    fn act(&mut self, observation: &Observation) -> Result<Action> {
+        Python::attach(|py| -> PyResult<Action> {
+            let obs = convert::observation(py, observation)?;
+            let out = self.callback.bind(py).call1((obs,))?;
+            if let Ok(t) = out.cast::<PyTuple>() {
+                if t.len() == 2 {
+                    let (_, action) = convert::float_array(&t.get_item(0)?, "policy action")?;
+                    *self.stash.borrow_mut() = Some(samples_from(&t.get_item(1)?)?);
+                    return Ok(action);
+                }
+            }
+            let (shape, action) = convert::float_array(&out, "policy action")?;
+            if shape.len() > 1 {
+                return Err(pyo3::exceptions::PyValueError::new_err(format!(
+                    "policy action must be 1-D, got shape {shape:?}"
+                )));
+            }
+            Ok(action)
+        })
+        .map_err(|e| self.errors.keep(e, "policy"))
+    }
+}
+
+/// Samples for the gate: from a `sampler(obs) -> (N, A)` callable, or the
+/// samples the policy returned with its action.
+pub struct PyEstimator {
+    sampler: Option<Py<PyAny>>,
+    stash: Stash,
+    errors: CallbackError,
+    last_n: usize,
+}
+
+impl PyEstimator {
+    pub fn new(sampler: Option<Py<PyAny>>, stash: Stash, errors: CallbackError) -> Self {
+        PyEstimator {
+            sampler,
+            stash,
+            errors,
+            last_n: 0,
+        }
+    }
+}
+
+impl UncertaintyEstimator for PyEstimator {
+    fn num_samples(&self) -> usize {
+        self.last_n
+    }
+
+    fn sample(&mut self, observation: &Observation, _rng: &mut UailRng) -> Result<Samples> {
+        let samples = match &self.sampler {
+            Some(cb) => Python::attach(|py| -> PyResult<Samples> {
+                let obs = convert::observation(py, observation)?;
+                samples_from(&cb.bind(py).call1((obs,))?)
+            })
+            .map_err(|e| self.errors.keep(e, "sampler"))?,
+            None => self.stash.borrow_mut().take().ok_or_else(|| {
+                Error::User(
+                    "the gate uses uncertainty: pass sampler=, or let the policy return (action, samples)"
+                        .into(),
+                )
+            })?,
+        };
+        self.last_n = samples.len();
+        Ok(samples)
+    }
+}
+
+/// The driving environment as the collector sees it.
+pub struct CollectEnv {
+    sim: Sim,
+}
+
+impl Environment for CollectEnv {
+    fn action_dim(&self) -> usize {
+        2
+    }
+
+    fn reset(&mut self, seed: u64) -> Result<Observation> {
+        self.sim.reset_exact(seed, None, None)?;
+        Ok(self.sim.observation.clone())
+    }
+
+    fn step(&mut self, action: &[f32]) -> Result<Step> {
+        self.sim.step_raw(action)
+    }
+}
+
+/// The bundled expert, or a Python callable `expert(obs, info) -> action`
+/// whose `info` holds the bundled expert's action, the command and the pose.
+pub enum AnyExpert {
+    Bundled(DriveExpert),
+    Python(Py<PyAny>, CallbackError),
+}
+
+impl Expert<CollectEnv> for AnyExpert {
+    fn reset(&mut self, seed: u64) {
+        match self {
+            AnyExpert::Bundled(x) => x.reset(seed),
+            AnyExpert::Python(cb, errors) => Python::attach(|py| {
+                let cb = cb.bind(py);
+                if let Ok(true) = cb.hasattr("reset") {
+                    if let Err(e) = cb.call_method1("reset", (seed,)) {
+                        errors.keep(e, "expert's reset");
+                    }
+                }
+            }),
+        }
+    }
+
+    fn act(&mut self, env: &CollectEnv) -> Result<Action> {
+        match self {
+            AnyExpert::Bundled(x) => x.act(&env.sim.env),
+            AnyExpert::Python(cb, errors) => Python::attach(|py| -> PyResult<Action> {
+                let obs = convert::observation(py, &env.sim.observation)?;
+                let info = PyDict::new(py);
+                info.set_item(
+                    "expert_action",
+                    PyArray1::from_slice(py, &env.sim.last.expert_action),
+                )?;
+                info.set_item("command", env.sim.observation.command)?;
+                info.set_item("pose", env.sim.pose())?;
+                let out = cb.bind(py).call1((obs, info))?;
+                Ok(convert::float_array(&out, "expert action")?.1)
+            })
+            .map_err(|e| errors.keep(e, "expert")),
+        }
+    }
+
+    fn on_control_change(&mut self, in_control: bool) {
+        match self {
+            AnyExpert::Bundled(x) => x.on_control_change(in_control),
+            AnyExpert::Python(cb, errors) => Python::attach(|py| {
+                let cb = cb.bind(py);
+                if let Ok(true) = cb.hasattr("on_control_change") {
+                    if let Err(e) = cb.call_method1("on_control_change", (in_control,)) {
+                        errors.keep(e, "expert's on_control_change");
+                    }
+                }
+            }),
+        }
+    }
+}
+
+/// Ends the collection after episode `end` (exclusive) and numbers episodes
+/// by their index, so that a shard's episodes carry the ids a single run
+/// would give them.
+struct ShardSink<'a> {
+    writer: &'a mut DatasetWriter,
+    first: usize,
+    end: Option<usize>,
+    reached: bool,
+}
+
+impl EpisodeSink for ShardSink<'_> {
+    fn next_episode_id(&self) -> u64 {
+        self.writer.next_episode_id().max(self.first as u64)
+    }
+
+    fn accept(&mut self, episode: Episode, progress: &RoundStats) -> Result<()> {
+        self.writer.accept(episode, progress)?;
+        if self.end.is_some_and(|e| progress.episodes >= e) {
+            self.reached = true;
+            return Err(Error::User("episode budget reached".into()));
+        }
+        Ok(())
+    }
+}
+
+/// Runs one round of collection (or one shard of it) into the dataset
+/// directory `out`; returns the round's statistics as JSON.
+#[pyfunction]
+#[pyo3(signature = (env_spec, out, policy, gate, *, expert=None, sampler=None, score=None, seed=0, round=0, frames=None, labels=None, episodes=None, first_episode=0, max_episode_steps=None, collection=None))]
+#[allow(clippy::too_many_arguments)]
+fn collect(
+    py: Python<'_>,
+    env_spec: &str,
+    out: PathBuf,
+    policy: Py<PyAny>,
+    mut gate: PyRefMut<'_, Gate>,
+    expert: Option<Py<PyAny>>,
+    sampler: Option<Py<PyAny>>,
+    score: Option<PyRef<'_, Score>>,
+    seed: u64,
+    round: usize,
+    frames: Option<usize>,
+    labels: Option<usize>,
+    episodes: Option<usize>,
+    first_episode: usize,
+    max_episode_steps: Option<usize>,
+    collection: Option<&str>,
+) -> PyResult<String> {
+    if frames.is_none() && episodes.is_none() && labels.is_none() {
+        return Err(UailError::new_err(
+            "give a budget: frames=, labels= and/or episodes=",
+        ));
+    }
+    if episodes == Some(0) {
+        return Err(UailError::new_err("episodes must be >= 1"));
+    }
+    let budget = Budget {
+        labels,
+        frames: frames.unwrap_or(usize::MAX),
+        max_episode_steps,
+    };
+    budget.validate().py_err()?;
+    let spec = parse_spec(env_spec)?;
+    let template = SimTemplate::new(&spec).py_err()?;
+    let mut env = CollectEnv {
+        sim: template.build().py_err()?,
+    };
+    let errors = CallbackError::default();
+    let mut expert = match expert {
+        None => AnyExpert::Bundled(DriveExpert::new(env.sim.expert_config()).py_err()?),
+        Some(cb) => AnyExpert::Python(cb, errors.clone()),
+    };
+    let mut policy = PyPolicy::new(policy, errors.clone());
+    let mut estimator = PyEstimator::new(sampler, policy.stash(), errors.clone());
+    let uses = gate.gate().uses_uncertainty();
+    if uses && score.is_none() {
+        return Err(UailError::new_err(format!(
+            "gate `{}` uses uncertainty: pass score= (for example uail.scores.PaperScore())",
+            gate.gate().name()
+        )));
+    }
+    let mut writer = DatasetWriter::create(&out).py_err()?;
+    if let Some(c) = collection {
+        let value: serde_json::Value = serde_json::from_str(c)
+            .map_err(|e| UailError::new_err(format!("collection metadata: {e}")))?;
+        writer.set_collection(value).py_err()?;
+    }
+    let mut sink = ShardSink {
+        writer: &mut writer,
+        first: first_episode,
+        end: episodes.map(|n| first_episode + n),
+        reached: false,
+    };
+    let progress = RoundStats {
+        round,
+        episodes: first_episode,
+        ..RoundStats::default()
+    };
+    let score_ref = score.as_ref().map(|s| &*s.inner);
+    let uncertainty = match (uses, score_ref) {
+        (true, Some(s)) => Some((
+            &mut estimator as &mut dyn UncertaintyEstimator,
+            s as &dyn uail::uncertainty::UncertaintyScore,
+        )),
+        _ => None,
+    };
+    let result = Collector::new(&mut env, &mut expert).resume(
+        &mut policy,
+        uncertainty,
+        gate.gate(),
+        &budget,
+        seed,
+        progress,
+        &mut sink,
+    );
+    let reached = sink.reached;
+    let stats = match result {
+        Err(_) if reached && errors.0.borrow().is_none() => {
+            // Stopped by the episode budget: the last progress recorded.
+            writer
+                .manifest()
+                .progress
+                .iter()
+                .find(|p| p.round == round)
+                .cloned()
+                .unwrap_or_default()
+        }
+        other => errors.raise_or(py, other)?,
+    };
+    serde_json::to_string(&stats).map_err(|e| UailError::new_err(e.to_string()))
+}
+
+/// Merges shard datasets (in order) into a new dataset `out`; the episodes
+/// keep their ids, the statistics of each round are summed (with the shards'
+/// episode offsets removed). Returns the merged statistics as JSON.
+#[pyfunction]
+#[pyo3(signature = (shards, out, first_episodes, collection=None))]
+fn merge(
+    py: Python<'_>,
+    shards: Vec<PathBuf>,
+    out: PathBuf,
+    first_episodes: Vec<usize>,
+    collection: Option<&str>,
+) -> PyResult<String> {
+    if shards.len() != first_episodes.len() || shards.is_empty() {
+        return Err(UailError::new_err(
+            "merge needs one first episode per shard and at least one shard",
+        ));
+    }
+    py.detach(|| -> Result<String> {
+        let mut totals: Vec<RoundStats> = Vec::new();
+        let mut all = Vec::new();
+        for (dir, &first) in shards.iter().zip(&first_episodes) {
+            let manifest = uail::dataset::Manifest::load(dir)?;
+            for p in &manifest.progress {
+                let mut p = p.clone();
+                p.episodes = p.episodes.saturating_sub(first);
+                match totals.iter_mut().find(|t| t.round == p.round) {
+                    Some(t) => t.accumulate(&p),
+                    None => totals.push(p),
+                }
+            }
+            all.push(Dataset::load(dir)?);
+        }
+        let mut writer = DatasetWriter::create(&out)?;
+        if let Some(c) = collection {
+            let value: serde_json::Value = serde_json::from_str(c)
+                .map_err(|e| Error::User(format!("collection metadata: {e}")))?;
+            writer.set_collection(value)?;
+        }
+        for dataset in &all {
+            for episode in dataset.episodes() {
+                let stats = totals
+                    .iter()
+                    .find(|t| t.round == episode.round)
+                    .cloned()
+                    .unwrap_or_default();
+                writer.accept(episode.clone(), &stats)?;
+            }
+        }
+        serde_json::to_string(&totals).map_err(|e| Error::User(e.to_string()))
+    })
+    .py_err()
+}
+
+/// A dataset directory as numpy arrays: a list of episode dicts.
+#[pyfunction]
+fn load_dataset<'py>(py: Python<'py>, dir: PathBuf) -> PyResult<Bound<'py, PyAny>> {
+    let (dataset, manifest) = py
+        .detach(|| -> Result<_> {
+            Ok((Dataset::load(&dir)?, uail::dataset::Manifest::load(&dir)?))
+        })
+        .py_err()?;
+    let episodes = pyo3::types::PyList::empty(py);
+    for e in dataset.episodes() {
+        let d = PyDict::new(py);
+        let t = e.frames.len();
+        let f = dataset.feature_dim().unwrap_or(0);
+        let a = dataset.action_dim().unwrap_or(0);
+        let mut obs = Vec::with_capacity(t * f);
+        let mut labels = Vec::with_capacity(t * a);
+        let mut executed = Vec::with_capacity(t * a);
+        let mut controller = Vec::with_capacity(t);
+        let mut uncertainty = Vec::with_capacity(t);
+        let mut steps = Vec::with_capacity(t);
+        let mut commands = Vec::with_capacity(t);
+        for fr in &e.frames {
+            obs.extend_from_slice(&fr.observation.features);
+            labels.extend_from_slice(&fr.label);
+            executed.extend_from_slice(&fr.executed);
+            controller.push(u8::from(
+                fr.controller == uail::aggregation::Controller::Expert,
+            ));
+            uncertainty.push(fr.uncertainty.unwrap_or(f64::NAN));
+            steps.push(fr.step as u64);
+            commands.push(fr.observation.command);
+        }
+        d.set_item("id", e.id)?;
+        d.set_item("round", e.round)?;
+        d.set_item("seed", e.seed)?;
+        d.set_item("visited", e.visited)?;
+        d.set_item("infractions", e.infractions)?;
+        d.set_item("observations", PyArray1::from_vec(py, obs).reshape([t, f])?)?;
+        d.set_item("labels", PyArray1::from_vec(py, labels).reshape([t, a])?)?;
+        d.set_item(
+            "executed",
+            PyArray1::from_vec(py, executed).reshape([t, a])?,
+        )?;
+        d.set_item("expert_in_control", PyArray1::from_vec(py, controller))?;
+        d.set_item("uncertainty", PyArray1::from_vec(py, uncertainty))?;
+        d.set_item("steps", PyArray1::from_vec(py, steps))?;
+        d.set_item("commands", PyArray1::from_vec(py, commands))?;
+        episodes.append(d)?;
+    }
+    let result = PyDict::new(py);
+    result.set_item("episodes", episodes)?;
+    result.set_item(
+        "progress",
+        serde_json::to_string(&manifest.progress).map_err(|e| UailError::new_err(e.to_string()))?,
+    )?;
+    Ok(result.into_any())
+}
+
+use numpy::PyArrayMethods;
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(collect, m)?)?;
+    m.add_function(wrap_pyfunction!(merge, m)?)?;
+    m.add_function(wrap_pyfunction!(load_dataset, m)?)?;
+    Ok(())
+}
