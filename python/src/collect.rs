@@ -176,7 +176,7 @@ impl Environment for CollectEnv {
 /// The bundled expert, or a Python callable `expert(obs, info) -> action`
 /// whose `info` holds the bundled expert's action, the command and the pose.
 pub enum AnyExpert {
-    Bundled(DriveExpert),
+    Bundled(Box<DriveExpert>),
     Python(Py<PyAny>, CallbackError),
 }
 
@@ -298,7 +298,9 @@ fn collect(
     };
     let errors = CallbackError::default();
     let mut expert = match expert {
-        None => AnyExpert::Bundled(DriveExpert::new(env.sim.expert_config()).py_err()?),
+        None => AnyExpert::Bundled(Box::new(
+            DriveExpert::new(env.sim.expert_config()).py_err()?,
+        )),
         Some(cb) => AnyExpert::Python(cb, errors.clone()),
     };
     let mut policy = PyPolicy::new(policy, errors.clone());

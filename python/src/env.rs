@@ -13,6 +13,9 @@ pub fn parse_spec(spec_json: &str) -> PyResult<SimSpec> {
         .map_err(|e| UailError::new_err(format!("environment keyword arguments: {e}")))
 }
 
+/// `(obs, reward, terminated, truncated, info)`.
+type StepTuple<'py> = (Bound<'py, PyAny>, f64, bool, bool, Bound<'py, PyDict>);
+
 /// One driving environment.
 #[pyclass(module = "uail._native")]
 pub struct DriveCore {
@@ -110,7 +113,7 @@ impl DriveCore {
         &mut self,
         py: Python<'py>,
         action: &Bound<'py, PyAny>,
-    ) -> PyResult<(Bound<'py, PyAny>, f64, bool, bool, Bound<'py, PyDict>)> {
+    ) -> PyResult<StepTuple<'py>> {
         let a = convert::action(action, 2)?;
         self.sim.step(&a).py_err()?;
         let last = &self.sim.last;

@@ -112,6 +112,9 @@ pub fn build_gate(kind: &str, json: &str) -> PyResult<Box<dyn AggregationPolicy 
     })
 }
 
+/// `(controller, label, perturbation)`.
+type DecisionTuple<'py> = (&'static str, bool, Option<Bound<'py, PyArray1<f32>>>);
+
 /// A gate of the DAgger family with its own random stream and frame counter.
 #[pyclass(module = "uail._native")]
 pub struct Gate {
@@ -209,7 +212,7 @@ impl Gate {
         step: Option<usize>,
         round: Option<usize>,
         previous: Option<&str>,
-    ) -> PyResult<(&'static str, bool, Option<Bound<'py, PyArray1<f32>>>)> {
+    ) -> PyResult<DecisionTuple<'py>> {
         let (ashape, agent) = convert::float_array(agent_action, "agent_action")?;
         let (eshape, expert) = convert::float_array(expert_action, "expert_action")?;
         if ashape.len() != 1 || ashape != eshape {

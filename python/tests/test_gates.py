@@ -54,7 +54,9 @@ def test_scores_equal_the_rust_scores():
     previous = None
     for frame in FIXTURE["frames"]:
         s = np.array(frame["samples"], np.float32)
-        assert score.score(s, previous) == frame["score"]
+        # Equal up to the last bits: the extension and the test binary are two
+        # builds of the library (different dependency features).
+        assert score.score(s, previous) == pytest.approx(frame["score"], rel=1e-12, abs=1e-12)
         previous = s
 
 
