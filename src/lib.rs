@@ -45,6 +45,8 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod expert;
+#[cfg(feature = "ui")]
+pub mod human;
 pub mod policy;
 pub mod report;
 pub mod reproduce;

@@ -4,6 +4,8 @@
 mod bench;
 mod collect;
 mod demo;
+#[cfg(feature = "ui")]
+mod drive_ui;
 mod eval;
 mod reproduce;
 mod study;
@@ -44,6 +46,10 @@ pub enum Command {
     /// Reproduces the paper: Tables I-II, Fig. 3's ROC curves, map views and
     /// learning curves, written to --out as results.json, REPORT.md and PNGs.
     Reproduce(reproduce::ReproduceArgs),
+    /// Serves a browser page where a person drives: demonstrate, UAIL
+    /// takeover requests, HG-DAgger, any gate; episodes go to --data.
+    #[cfg(feature = "ui")]
+    DriveUi(drive_ui::DriveUiArgs),
 }
 
 /// Entry point of the `uail` binary; returns the process exit code.
@@ -83,6 +89,8 @@ pub fn main() -> i32 {
         Command::Train(args) => train::run(&args),
         Command::Roc(args) => study::roc(&args),
         Command::UncertaintyTable(args) => study::uncertainty_table(&args),
+        #[cfg(feature = "ui")]
+        Command::DriveUi(args) => drive_ui::run(&args),
     };
     match result {
         Ok(()) => 0,

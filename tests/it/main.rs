@@ -12,6 +12,8 @@ mod gates_drive;
 mod gates_family;
 mod gates_paper;
 mod gates_params;
+mod human_server;
+mod human_session;
 mod loop_properties;
 mod nn_camera;
 mod nn_drive_acceptance;

@@ -1,0 +1,144 @@
+//! `uail drive-ui`: a person drives the simulator in a browser page.
+
+use std::net::{IpAddr, Ipv4Addr};
+use std::path::PathBuf;
+
+use clap::Args;
+
+use crate::drive::Weather;
+use crate::human::{gate_by_name, Mode, ServerConfig, SessionConfig};
+use crate::Result;
+
+/// Arguments of `uail drive-ui`.
+#[derive(Debug, Clone, Args)]
+pub struct DriveUiArgs {
+    /// Dataset directory the session appends episodes to (created if it
+    /// holds no dataset). The page can read and write nothing else.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// A saved model (STEM of STEM.mpk / STEM.json) that drives in the
+    /// uail, hg-dagger and gate modes.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// The starting mode (the page can switch).
+    #[arg(long, value_enum, default_value_t = Mode::Demonstrate)]
+    pub mode: Mode,
+    /// The library gate of `--mode gate` (bc, dagger, dart, uail, hg-dagger,
+    /// safe-dagger, lazy-dagger, ensemble-dagger, thrifty-dagger).
+    #[arg(long, value_parser = parse_gate)]
+    pub gate: Option<String>,
+    /// UAIL's threshold η on the windowed uncertainty.
+    #[arg(long, default_value_t = 0.002)]
+    pub eta: f64,
+    /// UAIL's window T in frames.
+    #[arg(long, default_value_t = 5)]
+    pub window: usize,
+    /// Address to listen on. Anything but a loopback address makes the
+    /// page reachable from other machines: only with this explicit flag.
+    #[arg(long, default_value_t = IpAddr::V4(Ipv4Addr::LOCALHOST))]
+    pub bind: IpAddr,
+    /// Port (0 picks a free one).
+    #[arg(long, default_value_t = 8765)]
+    pub port: u16,
+    /// `town1`, `town2`, or the path of a map file.
+    #[arg(long, default_value = "town1")]
+    pub town: String,
+    /// NPC cars.
+    #[arg(long, default_value_t = 20)]
+    pub npcs: usize,
+    /// Weather (clear_noon, wet_noon, hard_rain_noon, clear_sunset, ...).
+    #[arg(long, default_value = "clear_noon", value_parser = parse_weather)]
+    pub weather: Weather,
+    /// Master seed of routes, traffic and the estimator's sampling.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Drive with the simulated human-response expert instead of a person
+    /// (for running the page without anyone at the controls).
+    #[arg(long)]
+    pub simulated_expert: bool,
+    /// Simulated seconds per wall-clock second (1 = real time).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Start driving at once instead of waiting for the page's Start.
+    #[arg(long)]
+    pub autostart: bool,
+    /// MC-Dropout samples per frame.
+    #[arg(long, default_value_t = 20)]
+    pub samples: usize,
+    /// After taking over, the person keeps control at least this long (s).
+    #[arg(long, default_value_t = 1.5)]
+    pub min_hold: f64,
+    /// HG-DAgger: control returns this long after the person lets go (s).
+    #[arg(long, default_value_t = 1.0)]
+    pub release: f64,
+    /// Epochs of "train on what I drove".
+    #[arg(long, default_value_t = 30)]
+    pub train_epochs: usize,
+}
+
+fn parse_gate(name: &str) -> std::result::Result<String, String> {
+    gate_by_name(name, 1.0, 5)
+        .map(|_| name.to_string())
+        .map_err(|e| e.to_string())
+}
+
+fn parse_weather(name: &str) -> std::result::Result<Weather, String> {
+    serde_json::from_value(serde_json::Value::String(name.to_string()))
+        .map_err(|e| format!("unknown weather `{name}`: {e}"))
+}
+
+impl DriveUiArgs {
+    /// The server configuration these arguments describe.
+    pub fn config(&self) -> ServerConfig {
+        ServerConfig {
+            session: SessionConfig {
+                dir: self.data.clone(),
+                town: self.town.clone(),
+                npcs: self.npcs,
+                weather: self.weather,
+                seed: self.seed,
+                mode: self.mode,
+                gate: self.gate.clone(),
+                eta: self.eta,
+                window: self.window,
+                model: self.model.clone(),
+                simulated_expert: self.simulated_expert,
+                samples: self.samples,
+                min_hold_s: self.min_hold,
+                release_s: self.release,
+            },
+            bind: self.bind,
+            port: self.port,
+            speed: self.speed,
+            autostart: self.autostart,
+            train_epochs: self.train_epochs,
+        }
+    }
+}
+
+/// Runs `uail drive-ui`.
+pub fn run(args: &DriveUiArgs) -> Result<()> {
+    crate::human::run(args.config())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        args: DriveUiArgs,
+    }
+
+    #[test]
+    fn listens_on_loopback_unless_told_otherwise() {
+        let w = Wrap::try_parse_from(["x", "--data", "d"]).unwrap();
+        assert!(w.args.config().bind.is_loopback());
+        let w = Wrap::try_parse_from(["x", "--data", "d", "--bind", "0.0.0.0"]).unwrap();
+        assert!(!w.args.config().bind.is_loopback());
+        assert!(Wrap::try_parse_from(["x", "--data", "d", "--gate", "nope"]).is_err());
+        assert!(Wrap::try_parse_from(["x", "--data", "d", "--weather", "fog"]).is_err());
+    }
+}

@@ -1,0 +1,523 @@
+//! The web server of `uail drive-ui`: one page, one map, one WebSocket, all
+//! behind a random token; the session runs in its own thread at the
+//! simulation rate.
+
+use std::collections::HashMap;
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
+use axum::extract::{Query, State};
+use axum::http::{header, StatusCode};
+use axum::response::{Html, IntoResponse, Response};
+use axum::routing::get;
+use axum::Router;
+use tokio::sync::broadcast;
+
+use super::gate::GATE_NAMES;
+use super::input::InputCell;
+use super::protocol::{ClientMessage, ServerMessage, MAX_MESSAGE_BYTES};
+use super::session::{Mode, Session, SessionConfig};
+use super::train::{TrainProgress, Training};
+use crate::drive::Town;
+use crate::{Error, Result};
+
+/// The page, embedded in the binary.
+pub const PAGE: &str = include_str!("page/index.html");
+
+/// How the server runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServerConfig {
+    /// The session.
+    pub session: SessionConfig,
+    /// Address to listen on (127.0.0.1 unless told otherwise).
+    pub bind: IpAddr,
+    /// Port (0: any free port).
+    pub port: u16,
+    /// Simulated seconds per wall-clock second (1 is real time).
+    pub speed: f64,
+    /// Start driving without waiting for the page's Start.
+    pub autostart: bool,
+    /// Epochs of "train on what I drove" unless the page asks otherwise.
+    pub train_epochs: usize,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            session: SessionConfig::default(),
+            bind: IpAddr::V4(Ipv4Addr::LOCALHOST),
+            port: 8765,
+            speed: 1.0,
+            autostart: false,
+            train_epochs: 30,
+        }
+    }
+}
+
+/// A fresh random token: 128 bits from the operating system, in hex.
+/// (Security, not simulation: it must not be reproducible from a seed.)
+pub fn random_token() -> Result<String> {
+    let mut bytes = [0u8; 16];
+    getrandom::fill(&mut bytes)
+        .map_err(|e| Error::User(format!("no randomness for the access token: {e}")))?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Compares a presented token with the expected one in time independent of
+/// where they differ.
+pub fn token_matches(given: Option<&str>, expected: &str) -> bool {
+    let Some(given) = given else { return false };
+    let (a, b) = (given.as_bytes(), expected.as_bytes());
+    if a.len() != b.len() {
+        return false;
+    }
+    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// The town's ground raster for the page: `UAILMAP1`, then little-endian
+/// u32 width, u32 height, f32 origin x, f32 origin y, f32 cell size, then
+/// one ground code per cell, row 0 (south) first.
+pub fn map_bytes(town: &Town) -> Vec<u8> {
+    let r = &town.raster;
+    let mut out = Vec::with_capacity(28 + r.cells.len());
+    out.extend_from_slice(b"UAILMAP1");
+    out.extend_from_slice(&(r.width as u32).to_le_bytes());
+    out.extend_from_slice(&(r.height as u32).to_le_bytes());
+    out.extend_from_slice(&(r.origin.x as f32).to_le_bytes());
+    out.extend_from_slice(&(r.origin.y as f32).to_le_bytes());
+    out.extend_from_slice(&(r.resolution as f32).to_le_bytes());
+    out.extend_from_slice(&r.cells);
+    out
+}
+
+enum Command {
+    Start,
+    Pause,
+    EndEpisode,
+    Mode(Mode, Option<String>, Option<f64>),
+    Train(Option<usize>, Option<Mode>),
+}
+
+#[derive(Default)]
+struct Latest {
+    status: String,
+    episode: Option<String>,
+    train: Option<String>,
+}
+
+struct Shared {
+    token: String,
+    input: InputCell,
+    commands: Mutex<mpsc::Sender<Command>>,
+    events: broadcast::Sender<Utf8Bytes>,
+    latest: Mutex<Latest>,
+    map: Vec<u8>,
+}
+
+/// Runs `uail drive-ui` until Ctrl-C: prints the URL, serves the page and
+/// drives the session.
+pub fn run(cfg: ServerConfig) -> Result<()> {
+    if !(cfg.speed > 0.0 && cfg.speed <= 100.0) {
+        return Err(Error::invalid("speed", cfg.speed, "must be in (0, 100]"));
+    }
+    cfg.session.validate()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(|e| Error::User(format!("cannot start the async runtime: {e}")))?;
+    runtime.block_on(serve(cfg))
+}
+
+async fn serve(cfg: ServerConfig) -> Result<()> {
+    let token = random_token()?;
+    let input = InputCell::new();
+    let (tx, rx) = mpsc::channel();
+    let (events, _) = broadcast::channel(64);
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let stop = Arc::new(AtomicBool::new(false));
+
+    // The session lives on its own thread (burn models are not Sync).
+    let thread = {
+        let input = input.clone();
+        let cfg = cfg.clone();
+        let stop = Arc::clone(&stop);
+        let events = events.clone();
+        std::thread::Builder::new()
+            .name("uail-session".into())
+            .spawn(move || session_thread(cfg, input, rx, events, ready_tx, stop))
+            .map_err(|e| Error::User(format!("cannot start the session thread: {e}")))?
+    };
+    let (map, status) = match ready_rx.recv() {
+        Ok(Ok(ready)) => ready,
+        Ok(Err(e)) => {
+            let _ = thread.join();
+            return Err(e);
+        }
+        Err(_) => {
+            let _ = thread.join();
+            return Err(Error::User(
+                "the session thread stopped while starting".into(),
+            ));
+        }
+    };
+    let shared = Arc::new(Shared {
+        token: token.clone(),
+        input,
+        commands: Mutex::new(tx),
+        events,
+        latest: Mutex::new(Latest {
+            status,
+            ..Latest::default()
+        }),
+        map,
+    });
+    // The session thread publishes through the broadcast channel; keep the
+    // latest status / episode / training messages for pages that connect later.
+    {
+        let shared = Arc::clone(&shared);
+        let mut rx = shared.events.subscribe();
+        tokio::spawn(async move {
+            loop {
+                match rx.recv().await {
+                    Ok(text) => {
+                        let s = text.as_str();
+                        if let Ok(mut latest) = shared.latest.lock() {
+                            if s.starts_with(r#"{"type":"status""#) {
+                                latest.status = s.to_string();
+                            } else if s.starts_with(r#"{"type":"episode""#) {
+                                latest.episode = Some(s.to_string());
+                            } else if s.starts_with(r#"{"type":"train""#) {
+                                latest.train = Some(s.to_string());
+                            }
+                        }
+                    }
+                    Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                    Err(broadcast::error::RecvError::Closed) => break,
+                }
+            }
+        });
+    }
+
+    let addr = SocketAddr::new(cfg.bind, cfg.port);
+    let listener = tokio::net::TcpListener::bind(addr)
+        .await
+        .map_err(|source| Error::Io {
+            path: addr.to_string().into(),
+            source,
+        })?;
+    let local = listener.local_addr().map_err(|source| Error::Io {
+        path: addr.to_string().into(),
+        source,
+    })?;
+    if !cfg.bind.is_loopback() {
+        eprintln!(
+            "warning: listening on {local}, reachable from other machines; anyone with the URL can drive and write to {}",
+            cfg.session.dir.display()
+        );
+    }
+    let host = match local.ip() {
+        IpAddr::V6(ip) => format!("[{ip}]"),
+        IpAddr::V4(ip) => ip.to_string(),
+    };
+    println!(
+        "uail drive-ui: open http://{host}:{}/?token={token}  (dataset {}; Ctrl-C stops and keeps the episode in flight)",
+        local.port(),
+        cfg.session.dir.display()
+    );
+    use std::io::Write as _;
+    let _ = std::io::stdout().flush();
+
+    let app = Router::new()
+        .route("/", get(page))
+        .route("/map.bin", get(map_bin))
+        .route("/ws", get(websocket))
+        .with_state(Arc::clone(&shared));
+    let stop_serving = Arc::clone(&stop);
+    let served = axum::serve(listener, app)
+        .with_graceful_shutdown(async move {
+            let _ = tokio::signal::ctrl_c().await;
+            stop_serving.store(true, Ordering::SeqCst);
+        })
+        .await;
+    stop.store(true, Ordering::SeqCst);
+    drop(shared);
+    let _ = tokio::task::spawn_blocking(move || thread.join()).await;
+    served.map_err(|source| Error::Io {
+        path: local.to_string().into(),
+        source,
+    })
+}
+
+type Query_ = Query<HashMap<String, String>>;
+
+fn refused() -> Response {
+    (StatusCode::FORBIDDEN, "missing or wrong token\n").into_response()
+}
+
+async fn page(State(shared): State<Arc<Shared>>, Query(q): Query_) -> Response {
+    if !token_matches(q.get("token").map(String::as_str), &shared.token) {
+        return refused();
+    }
+    ([(header::CACHE_CONTROL, "no-store")], Html(PAGE)).into_response()
+}
+
+async fn map_bin(State(shared): State<Arc<Shared>>, Query(q): Query_) -> Response {
+    if !token_matches(q.get("token").map(String::as_str), &shared.token) {
+        return refused();
+    }
+    (
+        [(header::CONTENT_TYPE, "application/octet-stream")],
+        shared.map.clone(),
+    )
+        .into_response()
+}
+
+async fn websocket(
+    ws: WebSocketUpgrade,
+    State(shared): State<Arc<Shared>>,
+    Query(q): Query_,
+) -> Response {
+    if !token_matches(q.get("token").map(String::as_str), &shared.token) {
+        return refused();
+    }
+    ws.max_message_size(MAX_MESSAGE_BYTES * 4)
+        .on_upgrade(move |socket| client(socket, shared))
+}
+
+enum Event {
+    Incoming(Option<std::result::Result<Message, axum::Error>>),
+    Outgoing(std::result::Result<Utf8Bytes, broadcast::error::RecvError>),
+}
+
+async fn client(mut socket: WebSocket, shared: Arc<Shared>) {
+    let mut rx = shared.events.subscribe();
+    let greeting: Vec<String> = match shared.latest.lock() {
+        Ok(l) => [Some(l.status.clone()), l.episode.clone(), l.train.clone()]
+            .into_iter()
+            .flatten()
+            .collect(),
+        Err(_) => Vec::new(),
+    };
+    for text in greeting {
+        if socket.send(Message::Text(text.into())).await.is_err() {
+            return;
+        }
+    }
+    loop {
+        let event = tokio::select! {
+            m = socket.recv() => Event::Incoming(m),
+            b = rx.recv() => Event::Outgoing(b),
+        };
+        let reply = match event {
+            Event::Incoming(None | Some(Err(_)) | Some(Ok(Message::Close(_)))) => break,
+            Event::Incoming(Some(Ok(Message::Text(text)))) => handle(&shared, text.as_str()),
+            Event::Incoming(Some(Ok(Message::Binary(_)))) => Some(ServerMessage::error(
+                "binary messages are not accepted; send JSON text",
+            )),
+            Event::Incoming(Some(Ok(_))) => None,
+            Event::Outgoing(Ok(text)) => {
+                if socket.send(Message::Text(text)).await.is_err() {
+                    break;
+                }
+                None
+            }
+            Event::Outgoing(Err(broadcast::error::RecvError::Lagged(_))) => None,
+            Event::Outgoing(Err(broadcast::error::RecvError::Closed)) => break,
+        };
+        if let Some(reply) = reply {
+            if socket.send(Message::Text(reply.into())).await.is_err() {
+                break;
+            }
+        }
+    }
+    // Nobody at the controls any more.
+    shared.input.release();
+}
+
+/// Handles one text message; returns the direct reply, if any.
+fn handle(shared: &Shared, text: &str) -> Option<String> {
+    let message = match ClientMessage::parse(text) {
+        Ok(m) => m,
+        Err(e) => return Some(ServerMessage::error(e)),
+    };
+    let command = match message {
+        ClientMessage::Input { .. } => {
+            let input = message.as_input()?;
+            return shared
+                .input
+                .set(input)
+                .err()
+                .map(|e| ServerMessage::error(e.to_string()));
+        }
+        ClientMessage::Ping { t } => return Some(ServerMessage::Pong { t }.to_json()),
+        ClientMessage::Start => Command::Start,
+        ClientMessage::Pause => Command::Pause,
+        ClientMessage::EndEpisode => Command::EndEpisode,
+        ClientMessage::Mode { mode, gate, eta } => Command::Mode(mode, gate, eta),
+        ClientMessage::Train { epochs, then } => Command::Train(epochs, then),
+    };
+    let sent = shared
+        .commands
+        .lock()
+        .ok()
+        .map(|tx| tx.send(command).is_ok())
+        .unwrap_or(false);
+    (!sent).then(|| ServerMessage::error("the session has stopped"))
+}
+
+type Ready = Result<(Vec<u8>, String)>;
+
+fn session_thread(
+    cfg: ServerConfig,
+    input: InputCell,
+    commands: mpsc::Receiver<Command>,
+    events: broadcast::Sender<Utf8Bytes>,
+    ready: mpsc::Sender<Ready>,
+    stop: Arc<AtomicBool>,
+) {
+    let mut session = match Session::new(cfg.session.clone(), input) {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = ready.send(Err(e));
+            return;
+        }
+    };
+    let dt = session.env().dt();
+    let status = |session: &Session, running: bool| {
+        ServerMessage::Status {
+            status: session.status(),
+            running,
+            gates: GATE_NAMES.to_vec(),
+            dt,
+            speed: cfg.speed,
+        }
+        .to_json()
+    };
+    let mut running = cfg.autostart;
+    let _ = ready.send(Ok((
+        map_bytes(session.env().town()),
+        status(&session, running),
+    )));
+    let send = |json: String| {
+        let _ = events.send(json.into());
+    };
+    let period = Duration::from_secs_f64(dt / cfg.speed);
+    let clock = Instant::now();
+    let mut next = Instant::now();
+    let mut training: Option<Training> = None;
+    let mut last_progress = TrainProgress::default();
+    let mut pending_then: Option<Mode> = None;
+    while !stop.load(Ordering::SeqCst) {
+        // Commands, until the next frame is due.
+        let wait = if running {
+            next.saturating_duration_since(Instant::now())
+        } else {
+            Duration::from_millis(50)
+        };
+        match commands.recv_timeout(wait) {
+            Ok(command) => {
+                let outcome = match command {
+                    Command::Start => {
+                        running = true;
+                        next = Instant::now();
+                        Ok(())
+                    }
+                    Command::Pause => {
+                        running = false;
+                        Ok(())
+                    }
+                    Command::EndEpisode => session.end_episode("ended"),
+                    Command::Mode(mode, gate, eta) => session.set_mode(mode, gate, eta),
+                    Command::Train(epochs, then) => {
+                        if training.is_some() {
+                            Err(Error::User("a training run is already in progress".into()))
+                        } else {
+                            let epochs = epochs.unwrap_or(cfg.train_epochs);
+                            // End the episode in flight so it is trained on.
+                            session.end_episode("ended").and_then(|()| {
+                                Training::spawn(
+                                    session.dir().to_path_buf(),
+                                    epochs,
+                                    cfg.session.seed,
+                                )
+                                .map(|t| {
+                                    training = Some(t);
+                                    pending_then = then;
+                                })
+                            })
+                        }
+                    }
+                };
+                if let Err(e) = outcome {
+                    send(ServerMessage::error(e.to_string()));
+                }
+                send(status(&session, running));
+                if !running || Instant::now() < next {
+                    continue;
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        if let Some(t) = training.as_mut() {
+            let progress = t.progress();
+            if progress != last_progress {
+                send(ServerMessage::Train(progress.clone()).to_json());
+                last_progress = progress;
+            }
+            if let Some(outcome) = t.poll() {
+                let progress = t.progress();
+                send(ServerMessage::Train(progress.clone()).to_json());
+                last_progress = progress;
+                training = None;
+                match outcome
+                    .and_then(|(model, stem)| session.set_model(model, &stem, pending_then))
+                {
+                    Ok(()) => {}
+                    Err(e) => send(ServerMessage::error(format!("training: {e}"))),
+                }
+                send(status(&session, running));
+            }
+        }
+        if !running {
+            continue;
+        }
+        match session.ensure_episode() {
+            Ok(Some(info)) => send(ServerMessage::Episode(info).to_json()),
+            Ok(None) => {}
+            Err(e) => {
+                running = false;
+                send(ServerMessage::error(e.to_string()));
+                send(status(&session, running));
+                continue;
+            }
+        }
+        let now_ms = clock.elapsed().as_secs_f64() * 1000.0;
+        match session.tick(now_ms) {
+            Ok(report) => {
+                let done = report.done.is_some();
+                send(ServerMessage::State(report).to_json());
+                if done {
+                    send(status(&session, running));
+                }
+            }
+            Err(e) => {
+                running = false;
+                send(ServerMessage::error(e.to_string()));
+                send(status(&session, running));
+            }
+        }
+        next += period;
+        let now = Instant::now();
+        if next < now {
+            next = now;
+        }
+    }
+    // Dropping the session records the episode in flight.
+    let _ = session.end_episode("shutdown");
+}

@@ -1,0 +1,156 @@
+//! "Train on what I drove": fits the branched network on the session's
+//! dataset directory in a background thread, one epoch at a time so the page
+//! can show progress, and saves the model inside the directory
+//! (`DIR/models/model-NNN.mpk` / `.json`).
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{self, Receiver, TryRecvError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+use serde::Serialize;
+
+use super::record::MODEL_DIR;
+use crate::dataset::Dataset;
+use crate::policy::network::{NetworkLearner, NetworkLearnerConfig, NetworkPolicy};
+use crate::policy::{Learner, TrainingStart};
+use crate::rng::derive_seed;
+use crate::{Error, Result};
+
+/// Most epochs the page may ask for.
+pub const MAX_EPOCHS: usize = 500;
+
+/// Where a training run stands.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct TrainProgress {
+    /// `idle`, `running`, `done` or `failed`.
+    pub state: &'static str,
+    /// Epochs finished.
+    pub epoch: usize,
+    /// Epochs asked for.
+    pub epochs: usize,
+    /// Labelled frames trained on.
+    pub frames: usize,
+    /// The last epoch's training loss.
+    pub loss: Option<f64>,
+    /// The error, when it failed.
+    pub message: Option<String>,
+    /// The saved model's stem (file name), when done.
+    pub model: Option<String>,
+}
+
+/// A training run in a background thread.
+pub struct Training {
+    progress: Arc<Mutex<TrainProgress>>,
+    result: Receiver<Result<(NetworkPolicy, PathBuf)>>,
+    handle: Option<JoinHandle<()>>,
+}
+
+impl Training {
+    /// Starts training `epochs` epochs on the dataset in `dir`.
+    pub fn spawn(dir: PathBuf, epochs: usize, seed: u64) -> Result<Training> {
+        if epochs == 0 || epochs > MAX_EPOCHS {
+            return Err(Error::invalid(
+                "epochs",
+                epochs,
+                "must be between 1 and 500",
+            ));
+        }
+        let progress = Arc::new(Mutex::new(TrainProgress {
+            state: "running",
+            epochs,
+            ..Default::default()
+        }));
+        let (tx, result) = mpsc::channel();
+        let shared = Arc::clone(&progress);
+        let handle = std::thread::Builder::new()
+            .name("uail-train".into())
+            .spawn(move || {
+                let outcome = train(&dir, epochs, seed, &shared);
+                if let Ok(mut p) = shared.lock() {
+                    match &outcome {
+                        Ok((_, stem)) => {
+                            p.state = "done";
+                            p.model = stem.file_name().map(|n| n.to_string_lossy().into_owned());
+                        }
+                        Err(e) => {
+                            p.state = "failed";
+                            p.message = Some(e.to_string());
+                        }
+                    }
+                }
+                let _ = tx.send(outcome);
+            })
+            .map_err(|e| Error::User(format!("cannot start the training thread: {e}")))?;
+        Ok(Training {
+            progress,
+            result,
+            handle: Some(handle),
+        })
+    }
+
+    /// The progress so far.
+    pub fn progress(&self) -> TrainProgress {
+        self.progress.lock().map(|p| p.clone()).unwrap_or_default()
+    }
+
+    /// The model once training has finished (`None` while it runs).
+    pub fn poll(&mut self) -> Option<Result<(NetworkPolicy, PathBuf)>> {
+        match self.result.try_recv() {
+            Ok(outcome) => {
+                if let Some(h) = self.handle.take() {
+                    let _ = h.join();
+                }
+                Some(outcome)
+            }
+            Err(TryRecvError::Empty) => None,
+            Err(TryRecvError::Disconnected) => Some(Err(Error::User(
+                "the training thread stopped without a result".into(),
+            ))),
+        }
+    }
+}
+
+fn train(
+    dir: &Path,
+    epochs: usize,
+    seed: u64,
+    progress: &Mutex<TrainProgress>,
+) -> Result<(NetworkPolicy, PathBuf)> {
+    let dataset = Dataset::load(dir)?;
+    if dataset.is_empty() {
+        return Err(Error::EmptyDataset {
+            what: "training on what you drove",
+        });
+    }
+    if let Ok(mut p) = progress.lock() {
+        p.frames = dataset.len();
+    }
+    // One epoch per fit, warm-started: the same training as `uail train`,
+    // cut into steps that report progress.
+    let mut learner = NetworkLearner::new(NetworkLearnerConfig {
+        epochs: 1,
+        start: TrainingStart::Warm,
+        ..Default::default()
+    })?;
+    let mut model = None;
+    for epoch in 0..epochs {
+        model = Some(learner.fit(&dataset, derive_seed(seed, epoch as u64))?);
+        if let Ok(mut p) = progress.lock() {
+            p.epoch = epoch + 1;
+            p.loss = learner.history().last().map(|e| e.train);
+        }
+    }
+    let model = model.ok_or(Error::EmptyDataset { what: "training" })?;
+    let models = dir.join(MODEL_DIR);
+    std::fs::create_dir_all(&models).map_err(|source| Error::Io {
+        path: models.clone(),
+        source,
+    })?;
+    let stem = (1..)
+        .map(|k| models.join(format!("model-{k:03}")))
+        .find(|s| !s.with_extension("json").exists())
+        .unwrap_or_else(|| models.join("model"));
+    model.save(&stem)?;
+    Ok((model, stem))
+}

@@ -1,0 +1,278 @@
+//! `uail drive-ui` as a process: the token, loopback-only listening, refusal
+//! of malformed messages, no file access outside the dataset, and a kill
+//! mid-episode.
+#![cfg(feature = "ui")]
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use tokio_tungstenite::tungstenite::{self, stream::MaybeTlsStream, Message, WebSocket};
+use uail::dataset::{Dataset, Manifest};
+use uail::human::load_logs;
+
+struct Server {
+    child: Child,
+    port: u16,
+    token: String,
+    host: String,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("uail-ui-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn start(data: &Path, extra: &[&str]) -> Server {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_uail"))
+        .args(["drive-ui", "--port", "0", "--town", "town2", "--npcs", "5"])
+        .arg("--data")
+        .arg(data)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let line = rx
+        .recv_timeout(Duration::from_secs(120))
+        .expect("the server printed no URL");
+    // http://HOST:PORT/?token=TOKEN
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("http://"))
+        .unwrap_or_else(|| panic!("no URL in `{line}`"));
+    let rest = url.trim_start_matches("http://");
+    let (hostport, query) = rest.split_once("/?token=").unwrap();
+    let (host, port) = hostport.rsplit_once(':').unwrap();
+    Server {
+        child,
+        port: port.parse().unwrap(),
+        token: query.to_string(),
+        host: host.to_string(),
+    }
+}
+
+fn get(port: u16, path: &str) -> (u16, Vec<u8>) {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).unwrap();
+    let head_end = buf.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
+    let head = String::from_utf8_lossy(&buf[..head_end]).to_string();
+    let status = head.split_whitespace().nth(1).unwrap().parse().unwrap();
+    (status, buf[head_end + 4..].to_vec())
+}
+
+type Socket = WebSocket<MaybeTlsStream<TcpStream>>;
+
+fn connect(server: &Server, token: &str) -> Result<Socket, tungstenite::Error> {
+    let url = format!("ws://127.0.0.1:{}/ws?token={token}", server.port);
+    let (socket, _) = tungstenite::connect(url)?;
+    if let MaybeTlsStream::Plain(s) = socket.get_ref() {
+        s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    }
+    Ok(socket)
+}
+
+/// Reads messages until one of type `kind` arrives; returns it.
+fn read_until(socket: &mut Socket, kind: &str) -> serde_json::Value {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while Instant::now() < deadline {
+        match socket.read().unwrap() {
+            Message::Text(t) => {
+                let v: serde_json::Value = serde_json::from_str(t.as_str()).unwrap();
+                if v["type"] == kind {
+                    return v;
+                }
+            }
+            _ => continue,
+        }
+    }
+    panic!("no `{kind}` message");
+}
+
+fn listing(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p.clone());
+            }
+            out.push(p);
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn the_token_is_required_and_only_loopback_listens() {
+    let root = temp_dir("token");
+    let server = start(&root.join("data"), &[]);
+    assert_eq!(server.host, "127.0.0.1");
+    assert_eq!(server.token.len(), 32);
+    let t = &server.token;
+    assert_eq!(get(server.port, "/").0, 403);
+    assert_eq!(get(server.port, "/?token=").0, 403);
+    assert_eq!(
+        get(server.port, "/?token=0123456789abcdef0123456789abcdef").0,
+        403
+    );
+    let (status, body) = get(server.port, &format!("/?token={t}"));
+    assert_eq!(status, 200);
+    assert!(String::from_utf8_lossy(&body).contains("<canvas"));
+    assert_eq!(get(server.port, "/map.bin").0, 403);
+    let (status, map) = get(server.port, &format!("/map.bin?token={t}"));
+    assert_eq!((status, &map[..8]), (200, &b"UAILMAP1"[..]));
+    for path in [
+        "/../../etc/passwd",
+        "/manifest.json",
+        "/episodes/000000.npz",
+    ] {
+        assert_eq!(
+            get(server.port, &format!("{path}?token={t}")).0,
+            404,
+            "{path}"
+        );
+    }
+    for bad in ["", "wrong"] {
+        match connect(&server, bad) {
+            Err(tungstenite::Error::Http(r)) => assert_eq!(r.status(), 403),
+            other => panic!("websocket with token `{bad}`: {:?}", other.map(|_| ())),
+        }
+    }
+    assert!(connect(&server, t).is_ok());
+    // Bound to 127.0.0.1 only: another loopback address is not served.
+    assert!(TcpStream::connect(("127.0.0.2", server.port)).is_err());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn malformed_messages_get_errors_and_nothing_outside_the_dataset_is_touched() {
+    let root = temp_dir("hostile");
+    let data = root.join("data");
+    let server = start(&data, &[]);
+    let before = listing(&root);
+    let mut ws = connect(&server, &server.token).unwrap();
+    let status = read_until(&mut ws, "status");
+    assert_eq!(status["status"]["expert"], "person");
+    let bad: Vec<(Message, &str)> = vec![
+        (Message::text("not json"), "malformed"),
+        (Message::binary(vec![0u8, 1, 2]), "binary"),
+        (Message::text(r#"{"type":"explode"}"#), "unknown variant"),
+        (
+            Message::text(r#"{"type":"train","out":"../../outside"}"#),
+            "unknown field",
+        ),
+        (
+            Message::text(r#"{"type":"input","steer":7,"throttle":0,"active":true,"seq":1}"#),
+            "steer",
+        ),
+        (
+            Message::text(r#"{"type":"input","steer":0,"throttle":0,"active":1,"seq":1}"#),
+            "invalid type",
+        ),
+        (
+            Message::text(format!(
+                r#"{{"type":"ping","t":0,"x":"{}"}}"#,
+                "a".repeat(6000)
+            )),
+            "longer than",
+        ),
+        (
+            Message::text(r#"{"type":"mode","mode":"gate","gate":"../../etc/passwd"}"#),
+            "unknown gate",
+        ),
+        (
+            Message::text(r#"{"type":"mode","mode":"uail"}"#),
+            "needs a model",
+        ),
+        (
+            Message::text(r#"{"type":"mode","mode":"demonstrate","eta":-1}"#),
+            "eta",
+        ),
+        (
+            Message::text(r#"{"type":"train","epochs":100000}"#),
+            "epochs",
+        ),
+    ];
+    for (message, says) in bad {
+        ws.send(message).unwrap();
+        let error = read_until(&mut ws, "error");
+        let text = error["message"].as_str().unwrap();
+        assert!(text.contains(says), "expected `{says}` in `{text}`");
+    }
+    // Still serving.
+    ws.send(Message::text(r#"{"type":"ping","t":42}"#)).unwrap();
+    assert_eq!(read_until(&mut ws, "pong")["t"], 42.0);
+    drop(ws);
+    drop(server);
+    let after = listing(&root);
+    let outside: Vec<_> = after
+        .iter()
+        .filter(|p| !p.starts_with(&data) && !before.contains(p))
+        .collect();
+    assert!(outside.is_empty(), "{outside:?}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn killing_the_server_mid_episode_loses_at_most_the_episode_in_flight() {
+    let root = temp_dir("kill");
+    let data = root.join("data");
+    let mut server = start(
+        &data,
+        &["--simulated-expert", "--autostart", "--speed", "25"],
+    );
+    let deadline = Instant::now() + Duration::from_secs(180);
+    let listed = loop {
+        let n = Manifest::load(&data).map(|m| m.episodes.len()).unwrap_or(0);
+        if n >= 2 || Instant::now() > deadline {
+            break n;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(listed >= 2, "only {listed} episodes recorded");
+    server.child.kill().unwrap(); // SIGKILL, mid-episode
+    server.child.wait().unwrap();
+    let dataset = Dataset::load(&data).unwrap();
+    let manifest = Manifest::load(&data).unwrap();
+    assert!(dataset.episodes().len() >= listed);
+    assert_eq!(dataset.episodes().len(), manifest.episodes.len());
+    // Every listed episode has its log, with one record per visited frame.
+    let logs = load_logs(&data).unwrap();
+    assert_eq!(logs.len(), manifest.episodes.len());
+    for (log, entry) in logs.iter().zip(&manifest.episodes) {
+        assert_eq!(log.frames.len(), entry.visited);
+        assert_eq!(
+            log.frames.iter().filter(|f| f.labelled).count(),
+            entry.frames
+        );
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}
