@@ -3,6 +3,7 @@
 //! simulation rate.
 
 use std::collections::HashMap;
+use std::future::IntoFuture;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, RecvTimeoutError};
@@ -237,20 +238,35 @@ async fn serve(cfg: ServerConfig) -> Result<()> {
         .route("/map.bin", get(map_bin))
         .route("/ws", get(websocket))
         .with_state(Arc::clone(&shared));
-    let stop_serving = Arc::clone(&stop);
-    let served = axum::serve(listener, app)
-        .with_graceful_shutdown(async move {
-            let _ = tokio::signal::ctrl_c().await;
-            stop_serving.store(true, Ordering::SeqCst);
-        })
-        .await;
+    let (quit, mut quitting) = tokio::sync::watch::channel(false);
+    let mut serving = tokio::spawn(
+        axum::serve(listener, app)
+            .with_graceful_shutdown(async move {
+                let _ = quitting.changed().await;
+            })
+            .into_future(),
+    );
+    let served = tokio::select! {
+        r = &mut serving => r,
+        _ = tokio::signal::ctrl_c() => {
+            let _ = quit.send(true);
+            // Open pages get two seconds to close.
+            match tokio::time::timeout(Duration::from_secs(2), &mut serving).await {
+                Ok(r) => r,
+                Err(_) => Ok(Ok(())),
+            }
+        }
+    };
     stop.store(true, Ordering::SeqCst);
     drop(shared);
     let _ = tokio::task::spawn_blocking(move || thread.join()).await;
-    served.map_err(|source| Error::Io {
-        path: local.to_string().into(),
-        source,
-    })
+    match served {
+        Ok(r) => r.map_err(|source| Error::Io {
+            path: local.to_string().into(),
+            source,
+        }),
+        Err(e) => Err(Error::User(format!("the web server stopped: {e}"))),
+    }
 }
 
 type Query_ = Query<HashMap<String, String>>;

@@ -454,6 +454,13 @@ impl Session {
     }
 
     fn build_gate(&mut self, mode: Mode, gate: Option<String>, eta: f64) -> Result<Gate> {
+        if mode == Mode::Gate {
+            // An unknown name is the first thing to report.
+            let name = gate
+                .as_deref()
+                .ok_or_else(|| Error::User("mode `gate` needs a gate name".into()))?;
+            gate_by_name(name, eta, self.cfg.window)?;
+        }
         let without_model =
             mode == Mode::Demonstrate || (mode == Mode::Gate && gate.as_deref() == Some("bc"));
         let needs_model = !without_model;
