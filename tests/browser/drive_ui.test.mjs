@@ -184,6 +184,7 @@ test("train on what I drove; in UAIL with a low η the page asks for a takeover 
   await page.click("#start");
   await waitFor(() => document.getElementById("alert").classList.contains("on"), "takeover alert");
   const alertAt = await ui(() => window.uail.takeoverShownAt);
+  await page.screenshot({ path: path.join(OUT, "drive-ui-takeover.png") });
   assert.equal(await page.textContent("#who"), "MODEL DRIVES");
   assert.ok(await page.isVisible("#alert"));
   await sleep(700); // the person's reaction
@@ -219,4 +220,38 @@ test("train on what I drove; in UAIL with a low η the page asks for a takeover 
   assert.equal(l.frames.filter((f) => f.labelled).length, entry.frames);
   assert.ok(entry.frames >= 10, "the person drove " + entry.frames + " frames");
   assert.ok(fs.existsSync(path.join(data, "models", done.model + ".mpk")));
+});
+
+test("a wheel with pedals (Gamepad API) is mapped with dead zones and the mapping is remembered", async () => {
+  // Chromium has no real pad here: stand in for navigator.getGamepads.
+  await page.evaluate(() => {
+    window.fakePad = { index: 0, id: "Fake wheel", connected: true, axes: [0, 1, -1], buttons: [] };
+    navigator.getGamepads = () => [window.fakePad];
+  });
+  await page.selectOption("#mode", "demonstrate");
+  await page.click("#apply");
+  await waitFor(() => window.uail.status.status.mode === "demonstrate", "demonstrate mode");
+  await waitFor(() => document.querySelector('#device option[value="pad:0"]'), "pad listed");
+  await page.selectOption("#device", "pad:0");
+  const set = async (id, v) => { await page.fill(id, v); await page.dispatchEvent(id, "change"); };
+  await set("#steer-src", "axis:0"); await set("#steer-dz", "0.1");
+  await set("#thr-src", "axis:2"); await page.selectOption("#thr-rest", "-1"); await set("#thr-dz", "0");
+  await set("#brk-src", "axis:1"); await page.selectOption("#brk-rest", "1"); await set("#brk-dz", "0.05");
+  await page.click("#start");
+  // Wheel half right, throttle pedal half down (-1 at rest), brake released (+1 at rest).
+  await page.evaluate(() => { window.fakePad.axes = [0.55, 1, 0]; });
+  const s = await waitFor(() => window.uail.last && Math.abs(window.uail.last.executed[1] - 0.5) < 1e-3 && window.uail.last, "pedal input executed");
+  assert.ok(Math.abs(s.executed[0] - 0.5) < 1e-3, JSON.stringify(s.executed)); // (0.55 - 0.1) / 0.9
+  assert.equal(s.controller, "expert");
+  // Inside the dead zone the wheel reads zero; the brake subtracts.
+  await page.evaluate(() => { window.fakePad.axes = [0.08, 0, -1]; });
+  const b = await waitFor(() => window.uail.last && window.uail.last.executed[1] < -0.4 && window.uail.last, "brake executed");
+  assert.equal(b.executed[0], 0);
+  assert.ok(Math.abs(b.executed[1] + (0.5 - 0.05) / 0.95) < 1e-3, JSON.stringify(b.executed));
+  await page.click("#pause");
+  await page.reload();
+  await waitFor(() => window.uail.status, "reloaded");
+  assert.equal(await page.inputValue("#thr-src"), "axis:2");
+  assert.equal(await page.inputValue("#brk-rest"), "1");
+  assert.equal(await page.inputValue("#steer-dz"), "0.1");
 });
