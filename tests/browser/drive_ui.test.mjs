@@ -50,7 +50,10 @@ async function waitFor(fn, what, timeout = 60000) {
   for (;;) {
     const v = await page.evaluate(fn);
     if (v) return v;
-    if (Date.now() - t0 > timeout) throw new Error("timed out waiting for " + what);
+    if (Date.now() - t0 > timeout) {
+      const seen = await page.evaluate(() => JSON.stringify({ errors: window.uail.errors, train: window.uail.train, status: window.uail.status }));
+      throw new Error("timed out waiting for " + what + "; page saw " + seen);
+    }
     await sleep(50);
   }
 }
@@ -172,7 +175,7 @@ test("train on what I drove; in UAIL with a low η the page asks for a takeover 
   const episodesBefore = manifest().episodes.length;
   await page.fill("#epochs", "3");
   await page.click("#train");
-  await waitFor(() => window.uail.train && window.uail.train.state === "running", "training started");
+  await waitFor(() => window.uail.train, "training progress");
   const done = await waitFor(() => window.uail.train && window.uail.train.state !== "running" && window.uail.train, "training finished", 300000);
   assert.equal(done.state, "done", JSON.stringify(done));
   assert.equal(done.epoch, 3);
