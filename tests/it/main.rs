@@ -13,6 +13,8 @@ mod gates_drive;
 mod gates_family;
 mod gates_paper;
 mod gates_params;
+mod human_server;
+mod human_session;
 mod loop_properties;
 mod module_graph;
 mod nn_camera;
