@@ -68,20 +68,43 @@ impl HeadingNoise {
 }
 
 /// DART's Gaussian noise: `a = a* + ε`, `ε ~ N(0, scale · Σ)`, with `Σ` the
-/// covariance of the learner's errors `a* − π(s)` on held-out data,
-/// re-estimated each round; the result is clamped to [-1, 1].
+/// second moment of the learner's errors `d = a* − π(s)` on held-out
+/// supervisor data, re-estimated each round; the result is clamped to [-1, 1].
+///
+/// By default `Σ = E[d dᵀ]`, the *uncentred* moment (divisor `n`), as in
+/// Laskey et al. 2017 and their code (`experiments/tools/noise.py`,
+/// `np.dot(diff.T, diff) / length`): a learner with a constant bias gets
+/// noise of the bias' size. [`ErrorMoment::Centred`] keeps the sample
+/// covariance instead (bias removed).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GaussianNoise {
     /// Multiplies the estimated covariance (DART's optimal choice is the
     /// learner's own error, scale 1).
     pub scale: f64,
+    /// Which second moment of the errors becomes `Σ`.
+    pub moment: ErrorMoment,
 }
 
 impl Default for GaussianNoise {
     fn default() -> Self {
-        GaussianNoise { scale: 1.0 }
+        GaussianNoise {
+            scale: 1.0,
+            moment: ErrorMoment::Uncentred,
+        }
     }
+}
+
+/// The second moment of the learner's errors `d` that [`GaussianNoise`] uses.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorMoment {
+    /// `E[d dᵀ] = (1/n) Σ d dᵀ`: DART's estimate (the default).
+    #[default]
+    Uncentred,
+    /// The sample covariance `(1/(n−1)) Σ (d − d̄)(d − d̄)ᵀ`: ignores a
+    /// constant bias of the learner (this crate's rule before issue 17).
+    Centred,
 }
 
 /// Which noise [`Dart`] injects.
@@ -112,7 +135,10 @@ impl DartNoise {
 /// by the [`DartNoise`] and declared with [`Decision::perturbed`]. With
 /// Gaussian noise the covariance is estimated in
 /// [`prepare_round`](AggregationPolicy::prepare_round) from the round's policy
-/// errors on the [`HeldOut`] data (DART re-estimates it as the learner improves).
+/// errors on the [`HeldOut`] data (DART re-estimates it as the learner
+/// improves) as their uncentred second moment `E[d dᵀ]` (see
+/// [`GaussianNoise`]), pooled over frames (DART's code averages per
+/// trajectory over its last 5 trajectories; equal for equal lengths).
 ///
 /// ```
 /// use uail::aggregation::{Dart, HeadingNoise};
@@ -256,7 +282,14 @@ impl AggregationPolicy for Dart {
                     .collect::<Vec<f64>>(),
             );
         }
-        self.set_covariance(covariance(&residuals, dim))
+        let moment = match &self.noise {
+            DartNoise::Gaussian(g) => g.moment,
+            DartNoise::Heading(_) => ErrorMoment::Uncentred,
+        };
+        self.set_covariance(match moment {
+            ErrorMoment::Uncentred => second_moment(&residuals, dim),
+            ErrorMoment::Centred => covariance(&residuals, dim),
+        })
     }
 
     fn begin_episode(&mut self, _seed: u64) {
@@ -303,6 +336,28 @@ fn finite_non_negative(name: &'static str, v: f64) -> Result<()> {
     } else {
         Err(Error::invalid(name, v, "must be finite"))
     }
+}
+
+/// Uncentred second moment `(1/n) Σ r rᵀ` (zero without residuals).
+fn second_moment(residuals: &[Vec<f64>], dim: usize) -> Vec<Vec<f64>> {
+    let n = residuals.len();
+    let mut m = vec![vec![0.0; dim]; dim];
+    if n == 0 {
+        return m;
+    }
+    for r in residuals {
+        for i in 0..dim {
+            for j in 0..dim {
+                m[i][j] += r[i] * r[j];
+            }
+        }
+    }
+    for row in &mut m {
+        for v in row {
+            *v /= n as f64;
+        }
+    }
+    m
 }
 
 /// Sample covariance (divisor n − 1; zero with fewer than two residuals).
@@ -419,7 +474,7 @@ mod tests {
 
     #[test]
     fn gaussian_noise_matches_its_covariance() {
-        let mut gate = Dart::gaussian(GaussianNoise { scale: 1.0 }, HeldOut::Training).unwrap();
+        let mut gate = Dart::gaussian(GaussianNoise::default(), HeldOut::Training).unwrap();
         let obs = Observation::default();
         let mut rng = rng_from_seed(0);
         let expert = [0.0f32];
@@ -478,7 +533,13 @@ mod tests {
             }
         }
         assert!(matches!(
-            Dart::gaussian(GaussianNoise { scale: f64::NAN }, HeldOut::Training),
+            Dart::gaussian(
+                GaussianNoise {
+                    scale: f64::NAN,
+                    ..GaussianNoise::default()
+                },
+                HeldOut::Training
+            ),
             Err(Error::InvalidParameter { name: "scale", .. })
         ));
     }

@@ -4,7 +4,7 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use super::safe_dagger::{classifier_p, fit_safety_classifier};
+use super::safe_dagger::{classifier_p, fit_safety_classifier, Unsafe};
 use super::{
     discrepancy, AggregationPolicy, Controller, Decision, GateInput, HeldOut, LogisticClassifier,
     RoundContext,
@@ -14,17 +14,24 @@ use crate::rng::UailRng;
 use crate::{Error, Result};
 
 /// Parameters of [`LazyDagger`], with the defaults of the reference code
-/// (ryanhoque/thriftydagger, `lazy()`).
+/// (ryanhoque/thriftydagger, `lazy()`), except `noise` (see there).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LazyDaggerConfig {
-    /// τ_sup: a frame is unsafe when `‖π(s) − π*(s)‖² >= tau_sup · Σ_j range²`.
+    /// τ_sup: a frame is unsafe when `‖π(s) − π*(s)‖² >= tau_sup · Σ_j range²`
+    /// (the reference code's classifier target is "safe ⇔ `<`").
     pub tau_sup: f64,
     /// τ_auto: control returns to the agent when
     /// `‖π(s) − π*(s)‖² < tau_sup · tau_auto · Σ_j range²`.
     pub tau_auto: f64,
-    /// Standard deviation of the noise added to the executed expert action,
-    /// in units of the half range (0: clean, as in the reference runs).
+    /// Noise injected into the executed expert action while the expert
+    /// drives: `a ~ N(a*, noise · range/2 · I)`, clamped to [-1, 1]; `noise`
+    /// scales a *covariance* (standard deviation `sqrt(noise · range/2)`), as
+    /// the reference code's `cov = noise * act_limit * np.eye(act_dim)`.
+    /// Default 0.01 (standard deviation 0.1 for actions in [-1, 1]): the
+    /// LazyDAgger paper injects noise during interventions, but its value was
+    /// not available to us, and the reference code's signature default and
+    /// its runs use 0 (no noise), which remains available.
     pub noise: f64,
     /// `high − low` of each action component (2 for actions in [-1, 1]).
     pub action_range: f64,
@@ -32,6 +39,8 @@ pub struct LazyDaggerConfig {
     pub threshold: f64,
     /// L2 penalty of the safety classifier.
     pub alpha: f64,
+    /// Who drives the frame on which control returns to the agent.
+    pub switch_back: SwitchBackFrame,
 }
 
 impl Default for LazyDaggerConfig {
@@ -39,12 +48,27 @@ impl Default for LazyDaggerConfig {
         LazyDaggerConfig {
             tau_sup: 0.008,
             tau_auto: 0.25,
-            noise: 0.0,
+            noise: 0.01,
             action_range: 2.0,
             threshold: 0.5,
             alpha: 1e-3,
+            switch_back: SwitchBackFrame::Expert,
         }
     }
+}
+
+/// Who drives the frame on which a hysteretic gate (LazyDAgger,
+/// ThriftyDAgger) decides to return control to the agent.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SwitchBackFrame {
+    /// The expert executes (clean, without noise) and labels that frame; the
+    /// agent drives from the next one, as in the reference code (the default).
+    #[default]
+    Expert,
+    /// The agent drives that frame already, unlabelled (this crate's rule
+    /// before issue 17: the decision reads the agent's action of that frame).
+    Agent,
 }
 
 impl LazyDaggerConfig {
@@ -71,6 +95,11 @@ impl LazyDaggerConfig {
         check_non_negative("alpha", self.alpha)
     }
 
+    /// The noise's standard deviation per action component.
+    fn noise_sd(&self) -> f64 {
+        (self.noise * self.action_range / 2.0).sqrt()
+    }
+
     fn scale(&self, dim: usize) -> f64 {
         dim as f64 * self.action_range * self.action_range
     }
@@ -85,9 +114,11 @@ impl LazyDaggerConfig {
 /// `P(unsafe) > threshold`. Under expert control, control returns to the agent
 /// only when the *actual* discrepancy falls below the stricter
 /// `τ_sup · τ_auto · Σ range²` (hysteresis: fewer context switches than
-/// SafeDAgger). Only expert frames are labelled, with the clean expert action;
-/// with `noise > 0` the executed expert action is
-/// `clamp(a* + noise · range/2 · N(0, I))`, declared as a perturbation.
+/// SafeDAgger); that last frame is still the expert's, clean and labelled,
+/// and the agent drives from the next one (see [`SwitchBackFrame`]). Only
+/// expert frames are labelled, with the clean expert action; with
+/// `noise > 0` (the default) the executed expert action is
+/// `clamp(a* + sqrt(noise · range/2) · N(0, I))`, declared as a perturbation.
 ///
 /// The switch back reads the frame's actual discrepancy, so when the agent's
 /// action hovers near the bound (noisy sensors) control can alternate
@@ -127,7 +158,10 @@ impl LazyDagger {
         })
     }
 
-    /// Fits the classifier on `held_out` (the reference code uses a 30% split).
+    /// Fits the classifier on `held_out` instead of the round's aggregated
+    /// dataset. The reference code fits it on *all* offline demonstrations
+    /// (the policy's 70% training split and the 30% held out alike) and never
+    /// on the online labels: pass those demonstrations here to match it.
     pub fn with_held_out(mut self, held_out: HeldOut) -> Self {
         self.held_out = held_out;
         self
@@ -145,7 +179,7 @@ impl AggregationPolicy for LazyDagger {
         self.classifier = Some(fit_safety_classifier(
             data,
             context.policy,
-            self.config.tau_sup * self.config.scale(dim),
+            Unsafe::AtLeast(self.config.tau_sup * self.config.scale(dim)),
             self.config.alpha,
             "LazyDagger safety classifier (dataset)",
         )?);
@@ -162,6 +196,10 @@ impl AggregationPolicy for LazyDagger {
             let back = c.tau_sup * c.tau_auto * c.scale(input.agent_action.len());
             if discrepancy(input.agent_action, input.expert_action) < back {
                 self.expert_in_control = false;
+                if c.switch_back == SwitchBackFrame::Expert {
+                    // The reference code steps this frame with the clean expert action.
+                    return Ok(Decision::new(Controller::Expert));
+                }
             }
         } else if classifier_p(self.classifier.as_ref(), input.observation, "LazyDagger")?
             > c.threshold
@@ -175,7 +213,7 @@ impl AggregationPolicy for LazyDagger {
         if c.noise == 0.0 {
             return Ok(decision);
         }
-        let sd = c.noise * c.action_range / 2.0;
+        let sd = c.noise_sd();
         let noisy = input
             .expert_action
             .iter()
@@ -211,7 +249,12 @@ mod tests {
             ));
         }
         let data = Dataset::from_episodes([e]).unwrap();
-        let mut gate = LazyDagger::new(LazyDaggerConfig::default()).unwrap();
+        let mut gate = LazyDagger::new(LazyDaggerConfig {
+            noise: 0.0,
+            switch_back: SwitchBackFrame::Agent,
+            ..LazyDaggerConfig::default()
+        })
+        .unwrap();
         let mut zero = ZeroPolicy(1);
         gate.prepare_round(RoundContext {
             round: 0,
@@ -240,7 +283,8 @@ mod tests {
         };
         use Controller::{Agent, Expert};
         // 0.5: unsafe, take over; 0.12: safe by the classifier but above the
-        // switch-back bound, so the expert stays; 0.05: hand back.
+        // switch-back bound, so the expert stays; 0.05: hand back (the
+        // agent drives that frame already with `SwitchBackFrame::Agent`).
         let seq: Vec<_> = [0.05, 0.5, 0.12, 0.05, 0.12]
             .into_iter()
             .map(&mut at)

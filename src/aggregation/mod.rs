@@ -53,10 +53,10 @@ pub use calibration::{discrepancy, quantile_threshold, windowed_scores, HeldOut}
 pub use classifier::LogisticClassifier;
 pub use collector::{Budget, Collector, OnBadValue};
 pub use dagger::{BetaSchedule, Dagger};
-pub use dart::{Dart, DartNoise, GaussianNoise, HeadingNoise};
+pub use dart::{Dart, DartNoise, ErrorMoment, GaussianNoise, HeadingNoise};
 pub use ensemble_dagger::{EnsembleDagger, EnsembleDaggerConfig};
-pub use hg_dagger::{HgDagger, HgDaggerConfig};
-pub use lazy_dagger::{LazyDagger, LazyDaggerConfig};
+pub use hg_dagger::{hg_doubt, HgDagger, HgDaggerConfig};
+pub use lazy_dagger::{LazyDagger, LazyDaggerConfig, SwitchBackFrame};
 pub use runner::{AggregationConfig, Aggregator, Outcome};
 pub use safe_dagger::{SafeDagger, SafeDaggerConfig};
 pub use stats::RoundStats;

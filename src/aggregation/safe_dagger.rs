@@ -122,7 +122,7 @@ impl SafeDagger {
         self.classifier = Some(fit_safety_classifier(
             dataset,
             policy,
-            threshold,
+            Unsafe::Above(threshold),
             self.config.alpha,
             "SafeDagger safety classifier (dataset)",
         )?);
@@ -153,11 +153,29 @@ impl AggregationPolicy for SafeDagger {
     }
 }
 
-/// Fits "is `‖π(s) − label‖² > threshold_sq`" on `dataset`'s features.
+/// When a squared discrepancy makes a frame unsafe.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Unsafe {
+    /// `‖π(s) − label‖² > bound` (SafeDAgger's `‖·‖ > τ`).
+    Above(f64),
+    /// `‖π(s) − label‖² >= bound` (LazyDAgger's reference code: safe ⇔ `<`).
+    AtLeast(f64),
+}
+
+impl Unsafe {
+    fn holds(self, discrepancy: f64) -> bool {
+        match self {
+            Unsafe::Above(bound) => discrepancy > bound,
+            Unsafe::AtLeast(bound) => discrepancy >= bound,
+        }
+    }
+}
+
+/// Fits "is the frame `unsafe`" on `dataset`'s features.
 pub(crate) fn fit_safety_classifier(
     dataset: &Dataset,
     policy: &mut dyn Policy,
-    threshold_sq: f64,
+    unsafe_: Unsafe,
     alpha: f64,
     what: &'static str,
 ) -> Result<LogisticClassifier> {
@@ -173,7 +191,7 @@ pub(crate) fn fit_safety_classifier(
             frame.label.len(),
             action.len(),
         )?;
-        targets.push(discrepancy(&action, &frame.label) > threshold_sq);
+        targets.push(unsafe_.holds(discrepancy(&action, &frame.label)));
         rows.push(features(&frame.observation));
     }
     LogisticClassifier::fit(&rows, &targets, alpha, what)

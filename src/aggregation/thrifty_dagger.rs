@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use super::safe_dagger::features;
 use super::{
     discrepancy, quantile_threshold, AggregationPolicy, Controller, Decision, GateInput, HeldOut,
-    LogisticClassifier, RoundContext, StepFeedback,
+    LogisticClassifier, RoundContext, StepFeedback, SwitchBackFrame,
 };
 use crate::env::{Event, Observation};
 use crate::error::{check_non_negative, check_positive, check_probability};
@@ -36,6 +36,9 @@ pub struct ThriftyDaggerConfig {
     pub replay: usize,
     /// L2 penalty of the critic's logistic regression.
     pub alpha: f64,
+    /// Who drives the frame on which control returns to the agent (the
+    /// reference code: the expert, labelled).
+    pub switch_back: SwitchBackFrame,
 }
 
 impl Default for ThriftyDaggerConfig {
@@ -48,6 +51,7 @@ impl Default for ThriftyDaggerConfig {
             min_estimates: 25,
             replay: 30_000,
             alpha: 1e-3,
+            switch_back: SwitchBackFrame::Expert,
         }
     }
 }
@@ -92,9 +96,11 @@ pub struct ThriftyCounters {
 /// conditions are skipped.
 ///
 /// **Gating rule**: under agent control, hand over when novelty ≥ δ_h
-/// ("novel") or `Q(s, π(s)) < β_h` ("risk"); under expert control, hand
-/// back when `‖π(s) − π*(s)‖² < δ_r` and `Q(s, π(s)) > β_r`. Only expert
-/// frames are labelled.
+/// ("novel"; the reference code uses `>`, which with its quantile index hands
+/// over slightly less than α) or `Q(s, π(s)) < β_h` ("risk"); under expert
+/// control, hand back when `‖π(s) − π*(s)‖² < δ_r` and `Q(s, π(s)) > β_r`:
+/// that frame is still driven and labelled by the expert, the agent drives
+/// from the next one (see [`SwitchBackFrame`]). Only expert frames are labelled.
 ///
 /// **Thresholds**: each round δ_h is set so that `target_rate` of the
 /// [`HeldOut`] frames are novel, δ_r to the mean squared discrepancy of the
@@ -311,6 +317,10 @@ impl AggregationPolicy for ThriftyDagger {
             if close && q.is_none_or(|q| q > self.beta_r) {
                 self.expert_in_control = false;
                 self.counters.back += 1;
+                if self.config.switch_back == SwitchBackFrame::Expert {
+                    // The reference code steps this frame with the expert's action and stores it.
+                    return Ok(Decision::new(Controller::Expert));
+                }
             }
         } else {
             self.novelty_estimates.push(novelty);

@@ -25,7 +25,8 @@ use crate::policy::Learner;
 use crate::report::MeanStd;
 use crate::rng::{derive_seed, rng_from_seed};
 use crate::uncertainty::{
-    McDropout, PaperScore, SampleVariance, Samples, UncertaintyEstimator, UncertaintyScore,
+    DeepEnsemble, DeepEnsembleMembers, McDropout, PaperScore, SampleVariance, Samples,
+    UncertaintyEstimator, UncertaintyScore,
 };
 use crate::{Error, Result};
 
@@ -36,6 +37,9 @@ pub type Progress<'a> = &'a (dyn Fn(&str) + Sync);
 const NPCS_TOWN1: usize = 20;
 /// Frame cap of a collection, as a multiple of its label budget.
 const FRAME_CAP: usize = 6;
+/// Members of the deep ensemble that EnsembleDAgger, ThriftyDAgger and
+/// HG-DAgger read (ThriftyDAgger's reference code: `num_nets=5`).
+pub(crate) const ENSEMBLE_MEMBERS: usize = 5;
 
 /// The drivers behind the passive dataset (the paper's came from several people).
 const STYLES: [Style; 3] = [Style::Cautious, Style::Normal, Style::Sporty];
@@ -160,6 +164,14 @@ impl Context<'_> {
             &format!("training the starter model on {} frames", starter.len()),
         );
         let initial = self.train(&starter, seed)?;
+        self.say(
+            seed,
+            &format!("training a {ENSEMBLE_MEMBERS}-member deep ensemble on the starter set"),
+        );
+        let ensemble = train_ensemble(config, &starter, seed)?;
+        // LazyDAgger's classifier reads all offline data, as its reference code.
+        let mut offline = starter.clone();
+        append_renumbered(&mut offline, held_out.episodes().iter().cloned())?;
 
         let mut named: Vec<(String, Dataset, Option<CollectionEffort>)> = Vec::new();
         let mut shuffled = pool.episodes().to_vec();
@@ -185,6 +197,7 @@ impl Context<'_> {
                 let result = self.collect(
                     &mut uail,
                     &initial,
+                    None,
                     &starter,
                     config.extra_frames,
                     0,
@@ -193,10 +206,11 @@ impl Context<'_> {
                 uail_eta = uail.eta();
                 result
             } else {
-                let mut gate = make_gate(name, config, &held_out)?;
+                let mut gate = make_gate(name, config, &held_out, &offline)?;
                 self.collect(
                     &mut *gate,
                     &initial,
+                    Some(&ensemble),
                     &starter,
                     config.extra_frames,
                     0,
@@ -287,11 +301,13 @@ impl Context<'_> {
     }
 
     /// One round of collection in town1 with `gate`, starting from `policy`
-    /// trained on `dataset`.
+    /// trained on `dataset`; the ensemble-based gates read `ensemble`.
+    #[allow(clippy::too_many_arguments)]
     fn collect(
         &self,
         gate: &mut dyn AggregationPolicy,
         policy: &NetworkPolicy,
+        ensemble: Option<&DeepEnsembleMembers>,
         dataset: &Dataset,
         labels: usize,
         round: usize,
@@ -300,7 +316,7 @@ impl Context<'_> {
         let mut env = self.town1_world(NPCS_TOWN1)?;
         let mut expert = CycleExpert::new(ExpertConfig::default())?;
         let mut model = policy.clone();
-        let mut estimator = McDropout::new(policy.clone(), SAMPLES)?;
+        let mut estimator = gate_estimator(gate.name(), policy, ensemble)?;
         // UAIL reads the paper's score; the ensemble-style gates a variance.
         let paper = PaperScore::default();
         let score: &dyn UncertaintyScore = if gate.name() == "uail" {
@@ -312,7 +328,7 @@ impl Context<'_> {
             round,
             dataset,
             policy: &mut model,
-            estimator: Some(&mut estimator),
+            estimator: Some(&mut *estimator),
             score: Some(score),
             seed: derive_seed(seed, 9),
         })?;
@@ -320,7 +336,7 @@ impl Context<'_> {
         let budget = Budget::labels(labels, labels * FRAME_CAP);
         let uncertainty = gate
             .uses_uncertainty()
-            .then_some((&mut estimator as &mut dyn UncertaintyEstimator, score));
+            .then_some((&mut *estimator as &mut dyn UncertaintyEstimator, score));
         let stats = Collector::new(&mut env, &mut expert).collect(
             &mut model,
             uncertainty,
@@ -397,11 +413,12 @@ impl Context<'_> {
             }];
             for round in 1..=config.curve_rounds {
                 (self.progress)(&format!("learning curve: {name}, round {round}"));
-                let mut gate = make_gate(name, config, &first.held_out)?;
+                let mut gate = make_gate(name, config, &first.held_out, &dataset)?;
                 let seed = derive_seed(first.seed, 0xC1 + round as u64);
                 let (collected, stats) = self.collect(
                     &mut *gate,
                     &model,
+                    None,
                     &dataset,
                     config.curve_labels,
                     round,
@@ -429,10 +446,44 @@ impl Context<'_> {
     }
 }
 
+/// The deep ensemble of the ensemble-based gates: [`ENSEMBLE_MEMBERS`]
+/// networks trained like every model of the protocol, each from its own seed
+/// and on its own bootstrap resample of `dataset` ([`DeepEnsemble`]).
+fn train_ensemble(
+    config: &ReproduceConfig,
+    dataset: &Dataset,
+    seed: u64,
+) -> Result<DeepEnsembleMembers> {
+    DeepEnsemble::new(config.training.clone(), ENSEMBLE_MEMBERS)?
+        .fit(dataset, derive_seed(seed, 0xE45E))
+}
+
+/// The estimator a gate reads during collection: MC-Dropout samples of the
+/// acting network for UAIL (the paper's), the deep ensemble's members for
+/// the ensemble-based gates (EnsembleDAgger, ThriftyDAgger, HG-DAgger).
+fn gate_estimator(
+    gate: &str,
+    policy: &NetworkPolicy,
+    ensemble: Option<&DeepEnsembleMembers>,
+) -> Result<Box<dyn UncertaintyEstimator>> {
+    match gate {
+        "ensemble-dagger" | "thrifty-dagger" | "hg-dagger" => {
+            let members = ensemble.ok_or(Error::MissingUncertainty {
+                gate: format!("{gate} (reproduce: no deep ensemble trained)"),
+            })?;
+            Ok(Box::new(members.clone()))
+        }
+        _ => Ok(Box::new(McDropout::new(policy.clone(), SAMPLES)?)),
+    }
+}
+
+/// `offline`: all offline (passive) data of the collection, which
+/// LazyDAgger's classifier is fitted on.
 fn make_gate(
     name: &str,
     config: &ReproduceConfig,
     held_out: &Dataset,
+    offline: &Dataset,
 ) -> Result<Box<dyn AggregationPolicy>> {
     let held = || HeldOut::Given(held_out.clone());
     Ok(match name {
@@ -444,9 +495,10 @@ fn make_gate(
         }
         "HG-DAgger" => Box::new(HgDagger::new(HgDaggerConfig::default())?),
         "EnsembleDAgger" => Box::new(EnsembleDagger::new(EnsembleDaggerConfig::default())?),
-        "LazyDAgger" => {
-            Box::new(LazyDagger::new(LazyDaggerConfig::default())?.with_held_out(held()))
-        }
+        "LazyDAgger" => Box::new(
+            LazyDagger::new(LazyDaggerConfig::default())?
+                .with_held_out(HeldOut::Given(offline.clone())),
+        ),
         "ThriftyDAgger" => {
             Box::new(ThriftyDagger::new(ThriftyDaggerConfig::default())?.with_held_out(held()))
         }
@@ -606,4 +658,58 @@ fn summarise(seeds: &[SeedResults]) -> (Vec<Table2Row>, Vec<Table2Row>) {
         .collect();
     let extra = EXTRA_GATES.iter().filter_map(|n| row(n)).collect();
     (paper, extra)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::Frame;
+    use crate::env::Observation;
+    use crate::policy::network::NetworkLearnerConfig;
+
+    /// Issue 17, item 2: EnsembleDAgger, ThriftyDAgger and HG-DAgger read
+    /// `K >= 5` distinct deterministic ensemble members, not MC-Dropout
+    /// draws of one network; UAIL keeps its MC-Dropout samples.
+    #[test]
+    fn ensemble_gates_get_k_distinct_members() {
+        let mut episode = Episode::new(0);
+        for step in 0..60 {
+            let x = step as f32 / 30.0 - 1.0;
+            episode.push(Frame::expert(
+                Observation::from_features(vec![x, x * x]),
+                vec![-x, 0.5 * x],
+                step,
+            ));
+        }
+        let data = Dataset::from_episodes([episode]).unwrap();
+        let mut config = ReproduceConfig::quick();
+        config.training = NetworkLearnerConfig {
+            epochs: 2,
+            ..NetworkLearnerConfig::default()
+        };
+        config.training.network.hidden = vec![8];
+        let policy = NetworkLearner::new(config.training.clone())
+            .unwrap()
+            .fit(&data, 0)
+            .unwrap();
+        let ensemble = train_ensemble(&config, &data, 0).unwrap();
+        let obs = Observation::from_features(vec![0.3, 0.09]);
+        for gate in ["ensemble-dagger", "thrifty-dagger", "hg-dagger"] {
+            let mut estimator = gate_estimator(gate, &policy, Some(&ensemble)).unwrap();
+            const { assert!(ENSEMBLE_MEMBERS >= 5) };
+            assert_eq!(estimator.num_samples(), ENSEMBLE_MEMBERS, "{gate}");
+            let a = estimator.sample(&obs, &mut rng_from_seed(1)).unwrap();
+            let b = estimator.sample(&obs, &mut rng_from_seed(2)).unwrap();
+            assert_eq!(a, b, "{gate}: members are deterministic networks");
+            assert_eq!(a.len(), ENSEMBLE_MEMBERS);
+            for i in 0..a.len() {
+                for j in 0..i {
+                    assert_ne!(a.row(i), a.row(j), "{gate}: members {i} and {j} agree");
+                }
+            }
+        }
+        let mc = gate_estimator("uail", &policy, Some(&ensemble)).unwrap();
+        assert_eq!(mc.num_samples(), SAMPLES);
+        assert!(gate_estimator("thrifty-dagger", &policy, None).is_err());
+    }
 }

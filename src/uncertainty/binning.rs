@@ -14,8 +14,24 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
 
-/// Fixed-width bins over `[low, high)`; values outside are clamped into the
-/// end bins.
+/// Fixed-width bins over `[low, high]`.
+///
+/// The rules, which both implementations (general and dense) follow to the bit:
+///
+/// - **Clamping.** Every sample is first clamped into `[low, high]` (rounded
+///   to `f32`, the precision samples are stored in): a normalised control's
+///   out-of-range sample counts as the end value it would be executed as.
+///   All terms (counts, `c*`, `SD`, `TD`) see the clamped samples, so the mode's
+///   value — the mean of the samples in the mode bin — lies inside that bin
+///   and inside `[low, high]`.
+/// - **Edges.** Bin `k` is `[E_k, E_{k+1})`, with `E_k` the `f32` nearest to
+///   `low + k·width` (evaluated in `f64`); the first bin is open below and the
+///   last one closed above (it holds `high`). A sample equal to an edge belongs
+///   to the bin *above* it: the sample `0.15_f32` opens bin 23 of the default
+///   bins, although `0.15_f32 < 0.15` as a real number. The bin index is
+///   computed as `floor((v − low) / width)` in `f64` and then corrected by one
+///   comparison against each neighbouring `f32` edge, which is exact as long as
+///   the width spans many `f32` steps ([`validate`](Self::validate) checks it).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Binning {
@@ -67,7 +83,38 @@ impl Binning {
                 "gives more than 10^6 bins",
             ));
         }
+        for (name, v) in [("low", self.low), ("high", self.high)] {
+            if v.abs() > F32_RANGE {
+                return Err(Error::invalid(
+                    name,
+                    v,
+                    "must lie within ±1e30 (samples are f32)",
+                ));
+            }
+        }
+        // 2^-19 of the magnitude is at least 16 f32 steps: neighbouring f32
+        // edges stay distinct and the one-step edge correction exact.
+        let magnitude = self.low.abs().max(self.high.abs());
+        if self.width < magnitude * 2f64.powi(-19) {
+            return Err(Error::invalid(
+                "width",
+                self.width,
+                "is too fine for f32 samples at this range (needs >= 2^-19 of max(|low|, |high|))",
+            ));
+        }
         Ok(())
+    }
+
+    /// `value` clamped into `[low, high]` (as `f32`); never panics, even on an
+    /// unvalidated binning.
+    #[inline(always)]
+    pub fn clamp(&self, value: f32) -> f32 {
+        value.max(self.low as f32).min(self.high as f32)
+    }
+
+    /// The lower edge `E_k` of bin `k`: the `f32` nearest to `low + k·width`.
+    pub fn edge(&self, k: usize) -> f32 {
+        (self.low + k as f64 * self.width) as f32
     }
 
     /// Number of bins `B`.
@@ -78,17 +125,33 @@ impl Binning {
             .max(1.0) as usize
     }
 
-    /// The bin of `value`.
+    /// The bin of `value`, rounded to the nearest `f32` first (the precision
+    /// samples are stored in); see the type docs for the edge rule.
     pub fn bin(&self, value: f64) -> usize {
+        self.bin_below(value as f32, (self.num_bins() - 1) as f64)
+    }
+
+    /// The bin of an `f32` sample.
+    pub fn bin_f32(&self, value: f32) -> usize {
         self.bin_below(value, (self.num_bins() - 1) as f64)
     }
 
-    /// The bin of `value` given the last bin's index: `floor((v - low) / width)`
-    /// clamped to `[0, last]`, branch-free (for `raw >= 0` truncation is floor,
-    /// and `as usize` saturates).
+    /// The bin of `value` given the last bin's index, branch-free: the guess
+    /// `floor((v - low) / width)` clamped to `[0, last]` (for `raw >= 0`
+    /// truncation is floor, and `as usize` saturates), then moved one bin down
+    /// when `value` lies below its lower `f32` edge, or one up when it reaches
+    /// the next edge. The guess is at most one bin off (see the type docs).
     #[inline(always)]
-    fn bin_below(&self, value: f64, last: f64) -> usize {
-        ((value - self.low) / self.width).max(0.0).min(last) as usize
+    fn bin_below(&self, value: f32, last: f64) -> usize {
+        let guess = ((f64::from(value) - self.low) / self.width)
+            .max(0.0)
+            .min(last) as usize;
+        let g = guess as f64;
+        let lower = (self.low + g * self.width) as f32;
+        let upper = (self.low + (g + 1.0) * self.width) as f32;
+        let down = usize::from((guess > 0) & (value < lower));
+        let up = usize::from((g < last) & (value >= upper));
+        guess - down + up
     }
 
     /// The occupied bins of `values`, ascending, with their counts and the
@@ -96,16 +159,17 @@ impl Binning {
     pub fn histogram(&self, values: impl IntoIterator<Item = f32>) -> Histogram {
         // Sorting makes every sum below independent of the sample order. f32
         // keys sort as integers after flipping (IEEE total order).
-        let mut keys: Vec<u32> = values.into_iter().map(order_key).collect();
-        keys.sort_unstable();
-        let sorted: Vec<f64> = keys
+        let mut keys: Vec<u32> = values
             .into_iter()
-            .map(|k| f64::from(from_order_key(k)))
+            .map(|v| order_key(self.clamp(v)))
             .collect();
+        keys.sort_unstable();
+        let sorted: Vec<f32> = keys.into_iter().map(from_order_key).collect();
         let last = (self.num_bins() - 1) as f64;
         let mut bins: Vec<BinCount> = Vec::new();
-        for &v in &sorted {
-            let b = self.bin_below(v, last);
+        for &v32 in &sorted {
+            let b = self.bin_below(v32, last);
+            let v = f64::from(v32);
             match bins.last_mut() {
                 Some(last) if last.bin == b => {
                     last.count += 1;
@@ -120,7 +184,7 @@ impl Binning {
         }
         Histogram {
             total: sorted.len(),
-            values: sorted,
+            values: sorted.into_iter().map(f64::from).collect(),
             bins,
         }
     }
@@ -155,7 +219,7 @@ pub struct BinCount {
 pub struct Histogram {
     /// `N`.
     pub total: usize,
-    /// The samples, sorted.
+    /// The samples, clamped into the bins' range and sorted.
     pub values: Vec<f64>,
     /// Occupied bins, ascending.
     pub bins: Vec<BinCount>,
@@ -174,14 +238,26 @@ impl Histogram {
         best
     }
 
-    /// `c*` as a value: the mean of the samples in the mode bin (0 without samples).
+    /// `c*` as a value: the mean of the (clamped) samples in the mode bin,
+    /// kept between the bin's smallest and largest sample so that rounding
+    /// cannot move it out of the bin (0 without samples).
     pub fn mode_value(&self) -> f64 {
         let m = self.mode();
         if m.count == 0 {
-            0.0
-        } else {
-            m.sum / m.count as f64
+            return 0.0;
         }
+        let start: usize = self
+            .bins
+            .iter()
+            .take_while(|b| b.bin < m.bin)
+            .map(|b| b.count)
+            .sum();
+        mean_within(
+            m.sum,
+            m.count,
+            self.values[start],
+            self.values[start + m.count - 1],
+        )
     }
 
     /// Entropy of the bin frequencies (natural log).
@@ -242,6 +318,15 @@ impl Histogram {
         }
         kl.max(0.0)
     }
+}
+
+/// Largest `|low|`, `|high|` a [`Binning`] accepts: well inside `f32`'s range.
+const F32_RANGE: f64 = 1e30;
+
+/// `sum / count`, kept within `[min, max]`, the extreme values summed.
+#[inline]
+fn mean_within(sum: f64, count: usize, min: f64, max: f64) -> f64 {
+    (sum / count as f64).max(min).min(max)
 }
 
 /// `-f ln f` with `f = count / total`.
@@ -355,7 +440,7 @@ impl DenseCounts {
         let mut partial = [[0u32; DENSE]; 2];
         let mut occupied = 0u64;
         for (i, &v) in values[..total].iter().enumerate() {
-            let b = binning.bin_below(f64::from(v), last);
+            let b = binning.bin_below(v, last);
             partial[i & 1][b] += 1;
             occupied |= 1 << b;
         }
@@ -408,7 +493,7 @@ impl DenseHistogram {
         let (values, total) = gather(bins, column)?;
         let mut keys = [0u32; DENSE];
         for (k, &v) in keys.iter_mut().zip(&values[..total]) {
-            *k = order_key(v);
+            *k = order_key(binning.clamp(v));
         }
         let keys = rank_sort(&keys[..total]);
         let last = (bins - 1) as f64;
@@ -422,9 +507,10 @@ impl DenseHistogram {
         // addition (0.0 + -0.0 would lose a sign).
         let (mut run_bin, mut run_count, mut run_sum) = (usize::MAX, 0u32, -0.0f64);
         for (slot, &k) in sorted.iter_mut().zip(&keys[..total]) {
-            let v = f64::from(from_order_key(k));
+            let v32 = from_order_key(k);
+            let v = f64::from(v32);
             *slot = v;
-            let b = binning.bin_below(v, last);
+            let b = binning.bin_below(v32, last);
             let same = b == run_bin;
             let keep = u64::from(same).wrapping_neg();
             run_count = u32::from(same) * run_count + 1;
@@ -463,7 +549,17 @@ impl DenseHistogram {
     pub(super) fn mode_value(&self) -> f64 {
         match self.mode() {
             (_, 0) => 0.0,
-            (b, c) => self.sums[b] / f64::from(c),
+            (b, c) => {
+                let below = self.counts.occupied & ((1u64 << b) - 1);
+                let start: usize = bits(below).map(|k| self.counts.counts[k] as usize).sum();
+                let count = c as usize;
+                mean_within(
+                    self.sums[b],
+                    count,
+                    self.sorted[start],
+                    self.sorted[start + count - 1],
+                )
+            }
         }
     }
 
@@ -573,6 +669,113 @@ mod tests {
         assert_eq!(b.bin(0.999), 39);
         assert_eq!(b.bin(7.0), 39);
         assert_eq!(b.bin(1e300), 39);
+    }
+
+    /// Issue 17, item 8: a decimal edge written as an `f32` opens its bin
+    /// (the rule in [`Binning`]'s docs), on every path; one `f32` step below
+    /// it stays in the bin below.
+    #[test]
+    fn decimal_edges_stored_as_f32_open_their_bin() {
+        let b = Binning::default();
+        let bins = b.num_bins();
+        for k in 0..=bins {
+            let text = format!("{:.2}", -1.0 + 0.05 * k as f64);
+            let v: f32 = text.parse().unwrap();
+            let want = k.min(bins - 1);
+            assert_eq!(b.bin(f64::from(v)), want, "edge {text}");
+            assert_eq!(b.bin_f32(v), want, "edge {text}");
+            assert_eq!(b.edge(k), v, "edge {k} is the f32 of {text}");
+            assert_eq!(b.histogram([v]).bins[0].bin, want, "histogram, edge {text}");
+            let dense = DenseCounts::new(&b, bins, std::iter::once(v)).unwrap();
+            assert_eq!(dense.occupied, 1 << want, "dense counts, edge {text}");
+            let dense = DenseHistogram::new(&b, bins, std::iter::once(v)).unwrap();
+            assert_eq!(
+                dense.counts.occupied,
+                1 << want,
+                "dense histogram, edge {text}"
+            );
+            if (1..bins).contains(&k) {
+                let below = f32::next_down(v);
+                assert_eq!(b.bin_f32(below), k - 1, "just below edge {text}");
+                assert_eq!(b.histogram([below]).bins[0].bin, k - 1);
+            }
+        }
+        // An uneven width: edges of 0.3 from -0.5.
+        let b = Binning {
+            low: -0.5,
+            high: 0.5,
+            width: 0.3,
+        };
+        for (text, want) in [("-0.5", 0), ("-0.2", 1), ("0.1", 2), ("0.4", 3), ("0.5", 3)] {
+            let v: f32 = text.parse().unwrap();
+            assert_eq!(b.bin_f32(v), want, "{text}");
+        }
+    }
+
+    /// Issue 17, item 3: samples outside the range are clamped before
+    /// binning, so the mode's value stays inside the mode bin and inside
+    /// `[low, high]`, and every term equals that of the clamped samples.
+    #[test]
+    fn out_of_range_samples_keep_the_mode_inside_its_bin() {
+        let b = Binning::default();
+        let bins = b.num_bins();
+        for (raw, clamped) in [
+            (
+                vec![7.0f32, 0.96, 0.97, -3.0],
+                vec![1.0f32, 0.96, 0.97, -1.0],
+            ),
+            (vec![-40.0, -40.0, -0.99, 0.5], vec![-1.0, -1.0, -0.99, 0.5]),
+            (vec![1.0, 1.5, 2.0, 0.0], vec![1.0, 1.0, 1.0, 0.0]),
+        ] {
+            let h = b.histogram(raw.iter().copied());
+            let mode = h.mode();
+            let c = h.mode_value();
+            let (lower, upper) = (f64::from(b.edge(mode.bin)), f64::from(b.edge(mode.bin + 1)));
+            assert!(
+                c >= lower && c <= upper,
+                "c* {c} outside bin [{lower}, {upper}] of {raw:?}"
+            );
+            assert!((-1.0..=1.0).contains(&c), "c* {c} of {raw:?}");
+            assert_eq!(b.bin(c), mode.bin);
+            let reference = b.histogram(clamped.iter().copied());
+            assert_eq!(h, reference, "{raw:?}");
+            let d = DenseHistogram::new(&b, bins, raw.iter().copied()).unwrap();
+            assert_eq!(d.mode_value().to_bits(), c.to_bits());
+            assert_eq!(
+                d.deviation_from_mode().to_bits(),
+                h.deviation_from_mode().to_bits()
+            );
+        }
+    }
+
+    #[test]
+    fn f32_resolution_and_range_are_checked() {
+        let fine = Binning {
+            low: 1000.0,
+            high: 1000.5,
+            width: 1e-4,
+        };
+        assert!(matches!(
+            fine.validate(),
+            Err(Error::InvalidParameter { name: "width", .. })
+        ));
+        let huge = Binning {
+            low: -1e300,
+            high: 1.0,
+            width: 1e295,
+        };
+        assert!(matches!(
+            huge.validate(),
+            Err(Error::InvalidParameter { name: "low", .. })
+        ));
+        // An unvalidated, inverted binning does not panic.
+        let inverted = Binning {
+            low: 1.0,
+            high: -1.0,
+            width: 0.1,
+        };
+        let _ = inverted.histogram([0.0f32, 2.0]);
+        let _ = inverted.bin(0.5);
     }
 
     #[test]

@@ -30,14 +30,20 @@ use crate::{Error, Result};
 ///
 /// Choices the paper leaves open, fixed here and documented:
 ///
-/// - **Bins.** `[low, high)` cut into `ceil((high - low) / width)` bins; values
-///   outside are clamped into the first or last bin. Default `[-1, 1]` with
-///   width `0.05`, i.e. 40 bins: with `N = 20` samples of a normalised control
-///   a confident network puts all samples in one or two bins, an unsure one
-///   spreads them over several, so `H` and `VR` can tell the two apart.
+/// - **Bins.** `[low, high]` cut into `ceil((high - low) / width)` bins.
+///   Samples are first clamped into `[low, high]`, and every term is computed
+///   from the clamped samples: an out-of-range sample of a normalised control
+///   counts as the end value it would be executed as. Bin edges are the `f32`
+///   values nearest to `low + k·width`, and a sample equal to an edge opens
+///   the bin above it (`0.15_f32` lies in bin 23); see [`Binning`]. Default
+///   `[-1, 1]` with width `0.05`, i.e. 40 bins: with `N = 20` samples of a
+///   normalised control a confident network puts all samples in one or two
+///   bins, an unsure one spreads them over several, so `H` and `VR` can tell
+///   the two apart.
 /// - **Mode.** `c*` is the bin with the most samples (ties: the lowest bin);
 ///   as a *value* (for `SD` and for the mode action) it is the mean of the
-///   samples inside that bin, so `SD = 0` whenever all samples agree.
+///   (clamped) samples inside that bin, so `SD = 0` whenever all samples
+///   agree, and `c*` lies inside its bin and inside `[low, high]`.
 /// - **Smoothing of `TD`.** KL divergence is infinite when the previous step
 ///   has an empty bin that the current step occupies, which with 20 samples is
 ///   the rule, not the exception. Both distributions are therefore smoothed

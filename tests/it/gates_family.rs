@@ -32,6 +32,7 @@ fn hg_dagger_takes_over_on_the_margin_and_labels_only_its_frames() {
         takeover_margin: 0.05,
         handback_margin: 0.02,
         handback_frames: 3,
+        ..HgDaggerConfig::default()
     };
     let rec = record(
         &PointLaneBed::default(),
@@ -110,14 +111,19 @@ fn lazy_dagger_switches_back_only_below_the_strict_bound() {
             if w[0].decision.controller == Controller::Expert
                 && w[1].decision.controller == Controller::Agent
             {
-                assert!(discrepancy(&w[1].agent_action, &w[1].expert_action) < back);
+                // The switch back is decided on the expert's last frame.
+                assert!(discrepancy(&w[0].agent_action, &w[0].expert_action) < back);
             }
         }
         for f in &e.frames {
             let expert = f.decision.controller == Controller::Expert;
             assert_eq!(f.decision.label, expert);
-            // Noise only on the expert's frames, within [-1, 1].
-            assert_eq!(f.decision.perturbation.is_some(), expert);
+            // Noise only on the expert's frames, within [-1, 1]; the
+            // switch-back frame is executed clean.
+            if f.decision.perturbation.is_none() && expert {
+                assert!(discrepancy(&f.agent_action, &f.expert_action) < back);
+            }
+            assert!(f.decision.perturbation.is_none() || expert);
             if let Some(p) = &f.decision.perturbation {
                 assert!(p.iter().all(|v| v.abs() <= 1.0));
             }
@@ -165,13 +171,14 @@ fn thrifty_dagger_learns_a_critic_once_it_has_seen_failures() {
     assert!(gate.has_critic(), "failures seen but no critic");
     let c = gate.counters();
     assert!(c.to_novel > 0, "{c:?}");
-    // Every hand-over and hand-back is a switch, except a hand-over at an
-    // episode's first frame (no previous controller).
+    // Every switch is a counted hand-over or hand-back. Not every count is a
+    // switch: a hand-over at an episode's first frame has no previous
+    // controller, and the hand-back frame is still the expert's, so a
+    // hand-back followed at once by a hand-over (or the episode's end)
+    // changes no controller.
     let counted = c.to_novel + c.to_risk + c.back;
-    assert!(
-        counted >= total.switches && counted <= total.switches + total.episodes,
-        "{c:?} vs {total:?}"
-    );
+    assert!(counted >= total.switches, "{c:?} vs {total:?}");
+    assert!(c.back <= c.to_novel + c.to_risk, "{c:?}");
     assert_eq!(total.labels, total.expert_frames);
     let (delta_h, delta_r, beta_h, beta_r) = gate.thresholds();
     assert!(delta_h.is_finite() && delta_r > 0.0);

@@ -78,7 +78,7 @@ fn dart_gaussian_estimates_the_learner_error() {
         all.split_episodes(0.3, 1).unwrap()
     };
     assert!(!held.is_empty() && !train.is_empty());
-    let gate = Dart::gaussian(GaussianNoise { scale: 1.0 }, HeldOut::Given(held)).unwrap();
+    let gate = Dart::gaussian(GaussianNoise::default(), HeldOut::Given(held)).unwrap();
     let mut a = Aggregator::new(
         env(),
         PointLaneExpert::default(),

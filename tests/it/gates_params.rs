@@ -46,7 +46,7 @@ proptest! {
         prop_assert_eq!(field(EnsembleDagger::new(EnsembleDaggerConfig { chi: t, ..Default::default() })), "chi");
         prop_assert_eq!(field(HgDagger::new(HgDaggerConfig { takeover_margin: t, ..Default::default() })), "takeover_margin");
         prop_assert_eq!(field(LazyDagger::new(LazyDaggerConfig { tau_sup: t, ..Default::default() })), "tau_sup");
-        prop_assert_eq!(field(Dart::gaussian(GaussianNoise { scale: t }, HeldOut::Training)), "scale");
+        prop_assert_eq!(field(Dart::gaussian(GaussianNoise { scale: t, ..Default::default() }, HeldOut::Training)), "scale");
     }
 }
 

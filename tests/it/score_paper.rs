@@ -186,7 +186,8 @@ proptest! {
         for previous in [None, Some(one_d(&prev))] {
             let t = s.terms(&samples, previous.as_ref()).unwrap()[0];
             prop_assert_eq!((t.h, t.vr, t.sd, t.u), (0.0, 0.0, 0.0, 0.0));
-            prop_assert!((t.mode - f64::from(value)).abs() < 1e-6);
+            // Samples are clamped into the bins' range [-1, 1] first.
+            prop_assert!((t.mode - f64::from(value.clamp(-1.0, 1.0))).abs() < 1e-6);
         }
     }
 
