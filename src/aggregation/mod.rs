@@ -56,10 +56,10 @@ pub use classifier::LogisticClassifier;
 pub use collector::{Budget, Collector, OnBadValue};
 pub use combinators::{Both, Either, FirstThen, Windowed};
 pub use dagger::{BetaSchedule, Dagger};
-pub use dart::{Dart, DartNoise, GaussianNoise, HeadingNoise};
+pub use dart::{Dart, DartNoise, ErrorMoment, GaussianNoise, HeadingNoise};
 pub use ensemble_dagger::{EnsembleDagger, EnsembleDaggerConfig};
-pub use hg_dagger::{HgDagger, HgDaggerConfig};
-pub use lazy_dagger::{LazyDagger, LazyDaggerConfig};
+pub use hg_dagger::{hg_doubt, HgDagger, HgDaggerConfig};
+pub use lazy_dagger::{LazyDagger, LazyDaggerConfig, SwitchBackFrame};
 pub use registry::{
     find_gate, gate_names, BoxedGate, GateOptions, GateSpec, ScoreKind, BUILTIN_GATES,
 };

@@ -52,7 +52,7 @@ fn both_parts_of_a_composite_are_calibrated() {
 #[test]
 fn first_then_calibrates_the_second_gate_when_it_takes_over() {
     let gate = FirstThen::new(
-        Dagger::stochastic_mixing(1.0).unwrap(),
+        Dagger::stochastic_mixing(0.0).unwrap(),
         1,
         target_rate_uail(),
     );

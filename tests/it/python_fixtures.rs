@@ -85,7 +85,13 @@ fn gates() -> Vec<(&'static str, Value, bool, Box<dyn AggregationPolicy>)> {
             "dart",
             json!({"gaussian": {"scale": 1.0}}),
             true,
-            Box::new(Dart::new(DartNoise::Gaussian(GaussianNoise { scale: 1.0 })).unwrap()),
+            Box::new(
+                Dart::new(DartNoise::Gaussian(GaussianNoise {
+                    scale: 1.0,
+                    ..Default::default()
+                }))
+                .unwrap(),
+            ),
         ),
         (
             "safe_dagger",
