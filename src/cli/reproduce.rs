@@ -7,7 +7,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::drive::ObservationMode;
-use crate::reproduce::{run, write_outputs, ReproduceConfig};
+use crate::reproduce::{efficiency, run_with_gates, write_outputs, ReproduceConfig};
 use crate::{Error, Result};
 
 /// Arguments of `uail reproduce`.
@@ -75,13 +75,42 @@ pub fn run_command(args: &ReproduceArgs) -> Result<()> {
             .unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
     bar.enable_steady_tick(Duration::from_millis(200));
-    let progress = |message: &str| bar.set_message(message.to_string());
-    let result = run(&config, &progress);
+    // Without a terminal (logs, CI) the bar is hidden: print each stage as
+    // a line with the elapsed time instead.
+    let started = std::time::Instant::now();
+    let progress = |message: &str| {
+        if bar.is_hidden() {
+            eprintln!("[{:7.1} s] {message}", started.elapsed().as_secs_f64());
+        }
+        bar.set_message(message.to_string());
+    };
+    // The label-efficiency comparison counts its steps: from its first one
+    // on, the spinner becomes a bar with an ETA.
+    let step = |done: usize, total: usize| {
+        if bar.length() != Some(total as u64) {
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} ETA {eta} {msg}",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            bar.set_length(total as u64);
+            bar.reset_eta();
+        }
+        bar.set_position(done as u64);
+    };
+    let result = run_with_gates(&config, &[], &progress, &step);
     bar.finish_and_clear();
     let outcome = result?;
     write_outputs(&outcome, &args.out)?;
     if args.json {
         super::print_json(&outcome.results)?;
+    }
+    if let Some(results) = &outcome.results.efficiency {
+        eprintln!("Verdicts (rule in REPORT.md):");
+        for line in efficiency::verdict_lines(results) {
+            eprintln!("  {line}");
+        }
     }
     eprintln!("wrote {}", args.out.join("REPORT.md").display());
     Ok(())

@@ -7,13 +7,17 @@
 //! time-dependent enters the results, so two runs with the same
 //! configuration write byte-identical `results.json`.
 
+pub mod efficiency;
 mod figures;
+mod pipeline;
 mod protocol;
 mod report;
 mod study;
 mod world;
 
-pub use protocol::{run, Progress, Run};
+pub use efficiency::{CustomGate, EfficiencyConfig, EfficiencyResults, GateKind, GateSpec};
+pub use pipeline::{run, run_with_gates};
+pub use protocol::{Progress, Run};
 pub use report::write_outputs;
 pub use study::{drive_with_signals, roc_results, table1, FrameSignals, Table1, Table1Row};
 pub use world::{CycleExpert, WeatherCycle};
@@ -59,6 +63,9 @@ pub struct ReproduceConfig {
     pub curve_labels: usize,
     /// How every model is trained (the same budget for all datasets).
     pub training: NetworkLearnerConfig,
+    /// The label-efficiency comparison (`None`: skipped).
+    #[serde(default)]
+    pub efficiency: Option<EfficiencyConfig>,
 }
 
 impl ReproduceConfig {
@@ -83,6 +90,7 @@ impl ReproduceConfig {
             curve_rounds: 2,
             curve_labels: 1_000,
             training,
+            efficiency: Some(EfficiencyConfig::quick()),
         }
     }
 
@@ -107,6 +115,7 @@ impl ReproduceConfig {
             curve_rounds: 4,
             curve_labels: 3_000,
             training,
+            efficiency: Some(EfficiencyConfig::full()),
         }
     }
 
@@ -132,6 +141,9 @@ impl ReproduceConfig {
         check_positive("uail_window", self.uail_window)?;
         check_positive("curve_rounds", self.curve_rounds)?;
         check_positive("curve_labels", self.curve_labels)?;
+        if let Some(efficiency) = &self.efficiency {
+            efficiency.validate()?;
+        }
         self.training.validate()
     }
 }
@@ -273,4 +285,7 @@ pub struct Results {
     pub roc: Vec<RocResult>,
     /// Success against expert labels over several aggregation rounds (first seed).
     pub curves: Vec<Curve>,
+    /// The label-efficiency comparison, when configured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub efficiency: Option<EfficiencyResults>,
 }

@@ -102,6 +102,7 @@ pub fn run(config: &ReproduceConfig, progress: Progress<'_>) -> Result<Run> {
             table1,
             roc,
             curves,
+            efficiency: None,
         },
         town2_episodes: roc_episodes,
         map_eta,
@@ -116,11 +117,11 @@ struct FirstSeed {
     initial: NetworkPolicy,
 }
 
-struct Context<'a> {
-    config: &'a ReproduceConfig,
-    towns: &'a (Arc<Town>, Arc<Town>),
-    base: &'a DriveConfig,
-    progress: Progress<'a>,
+pub(super) struct Context<'a> {
+    pub(super) config: &'a ReproduceConfig,
+    pub(super) towns: &'a (Arc<Town>, Arc<Town>),
+    pub(super) base: &'a DriveConfig,
+    pub(super) progress: Progress<'a>,
 }
 
 /// The gates of Table II's bottom half, then the extra table's.
@@ -143,7 +144,7 @@ impl Context<'_> {
         WeatherCycle::new(&self.towns.0, self.base, npcs, &Weather::TRAIN)
     }
 
-    fn train(&self, dataset: &Dataset, seed: u64) -> Result<NetworkPolicy> {
+    pub(super) fn train(&self, dataset: &Dataset, seed: u64) -> Result<NetworkPolicy> {
         NetworkLearner::new(self.config.training.clone())?.fit(dataset, derive_seed(seed, 0x7EA1))
     }
 
@@ -249,7 +250,7 @@ impl Context<'_> {
 
     /// Expert demonstrations in town1 under the seen weathers with traffic,
     /// a third from each driving style; episodes with an infraction dropped.
-    fn passive(&self, seed: u64) -> Result<(Dataset, usize)> {
+    pub(super) fn passive(&self, seed: u64) -> Result<(Dataset, usize)> {
         let per_style = self.config.passive_frames.div_ceil(STYLES.len());
         let mut passive = Dataset::new();
         let mut dropped = 0;
@@ -288,7 +289,7 @@ impl Context<'_> {
 
     /// One round of collection in town1 with `gate`, starting from `policy`
     /// trained on `dataset`.
-    fn collect(
+    pub(super) fn collect(
         &self,
         gate: &mut dyn AggregationPolicy,
         policy: &NetworkPolicy,
@@ -429,7 +430,7 @@ impl Context<'_> {
     }
 }
 
-fn make_gate(
+pub(super) fn make_gate(
     name: &str,
     config: &ReproduceConfig,
     held_out: &Dataset,
@@ -477,7 +478,7 @@ fn effort(stats: &RoundStats) -> CollectionEffort {
 }
 
 /// Appends episodes with fresh ids (datasets collected apart reuse ids).
-fn append_renumbered(
+pub(super) fn append_renumbered(
     dataset: &mut Dataset,
     episodes: impl IntoIterator<Item = Episode>,
 ) -> Result<()> {
@@ -494,7 +495,11 @@ fn append_renumbered(
 
 /// Whole episodes, shuffled by `seed`, until `fraction` of the frames: the
 /// starter set; the rest is the pool the selections draw from.
-fn split_starter(passive: &Dataset, fraction: f64, seed: u64) -> Result<(Dataset, Dataset)> {
+pub(super) fn split_starter(
+    passive: &Dataset,
+    fraction: f64,
+    seed: u64,
+) -> Result<(Dataset, Dataset)> {
     let mut episodes = passive.episodes().to_vec();
     episodes.shuffle(&mut rng_from_seed(seed));
     let target = (passive.len() as f64 * fraction).ceil() as usize;
@@ -517,7 +522,7 @@ fn split_starter(passive: &Dataset, fraction: f64, seed: u64) -> Result<(Dataset
 }
 
 /// The first `frames` frames of `dataset`, episode by episode.
-fn truncate_frames(dataset: &Dataset, frames: usize) -> Dataset {
+pub(super) fn truncate_frames(dataset: &Dataset, frames: usize) -> Dataset {
     let mut out = Dataset::new();
     let mut left = frames;
     for episode in dataset.episodes() {
@@ -535,7 +540,11 @@ fn truncate_frames(dataset: &Dataset, frames: usize) -> Dataset {
 
 /// `starter` plus whole `episodes` in order until exactly `extra` more frames
 /// (the last episode is cut).
-fn with_frames(starter: &Dataset, episodes: &[Episode], extra: usize) -> Result<Dataset> {
+pub(super) fn with_frames(
+    starter: &Dataset,
+    episodes: &[Episode],
+    extra: usize,
+) -> Result<Dataset> {
     let mut out = starter.clone();
     let pool = Dataset::from_episodes(episodes.iter().cloned())?;
     append_renumbered(

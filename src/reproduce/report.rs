@@ -37,12 +37,13 @@ const PAPER_TABLE1_AVG: [(&str, f64); 4] = [
 ];
 
 /// The files a run writes.
-pub const OUTPUTS: [&str; 5] = [
+pub const OUTPUTS: [&str; 6] = [
     "results.json",
     "REPORT.md",
     "fig3_roc.png",
     "learning_curves.png",
     "fig4_town2_map.png",
+    "label_efficiency.png",
 ];
 
 /// Writes `results.json`, `REPORT.md` and the PNG figures into `dir`
@@ -63,6 +64,14 @@ pub fn write_outputs(run: &Run, dir: &Path) -> Result<()> {
     write(OUTPUTS[1], markdown(&run.results).as_bytes())?;
     figures::roc_figure(&dir.join(OUTPUTS[2]), &run.results.roc)?;
     figures::curve_figure(&dir.join(OUTPUTS[3]), &run.results.curves)?;
+    if let (Some(config), Some(results)) = (&run.results.config.efficiency, &run.results.efficiency)
+    {
+        super::efficiency::efficiency_figure(
+            &dir.join(OUTPUTS[5]),
+            &results.summary.curves,
+            &config.budgets,
+        )?;
+    }
     let town2 = Town::named_or_file("town2")?;
     figures::map_view(
         &dir.join(OUTPUTS[4]),
@@ -223,5 +232,8 @@ pub(crate) fn markdown(results: &Results) -> String {
         }
     }
     out.push_str("\n![Learning curves](learning_curves.png)\n\n![Map view](fig4_town2_map.png)\n");
+    if let (Some(config), Some(efficiency)) = (&c.efficiency, &results.efficiency) {
+        super::efficiency::markdown(&mut out, config, efficiency, &results.table1);
+    }
     out
 }

@@ -12,7 +12,7 @@ use crate::drive::{DriveConfig, DriveEnv, ExpertConfig, Town, Weather};
 use crate::env::{Environment, Event, Observation};
 use crate::expert::Expert;
 use crate::policy::network::NetworkPolicy;
-use crate::report::{label_with_buffer, Roc};
+use crate::report::{label_with_buffer, Bootstrap, Draw, Interval, Roc};
 use crate::rng::{derive_seed, rng_from_seed};
 use crate::uncertainty::{PaperScore, Samples};
 use crate::Result;
@@ -38,6 +38,13 @@ pub struct Table1Row {
     pub medians: [Option<f64>; 4],
     /// Frames per command.
     pub frames: [usize; 4],
+    /// 95 % intervals of the medians: bootstrap over the scenario's
+    /// episodes (`None` where the command had no frame, or too few episodes).
+    #[serde(default)]
+    pub median_intervals: [Option<Interval>; 4],
+    /// Episodes the expert drove in this scenario.
+    #[serde(default)]
+    pub episodes: usize,
 }
 
 /// Table I with the paper's averages.
@@ -53,6 +60,31 @@ pub struct Table1 {
     pub seen_avg: f64,
     /// Mean of the unseen-weather rows' medians.
     pub unseen_avg: f64,
+    /// `town2_avg − town1_avg` with a 95 % interval (episodes resampled
+    /// within each scenario).
+    #[serde(default)]
+    pub town2_minus_town1: Option<Interval>,
+    /// `unseen_avg − seen_avg` with a 95 % interval.
+    #[serde(default)]
+    pub unseen_minus_seen: Option<Interval>,
+}
+
+/// Resamples behind Table I's intervals (each replicate takes medians of
+/// thousands of frames, so fewer than the comparison's 2,000).
+const TABLE1_RESAMPLES: usize = 1_000;
+
+/// The median of command `command`'s values in the drawn episodes.
+fn drawn_median(
+    values: &[Vec<[Vec<f64>; 4]>],
+    draw: &Draw,
+    command: usize,
+    scratch: &mut Vec<f64>,
+) -> f64 {
+    scratch.clear();
+    for &(g, m) in draw {
+        scratch.extend_from_slice(&values[g][m][command]);
+    }
+    median(scratch).unwrap_or(f64::NAN)
 }
 
 /// What the starter model's uncertainty looked like at one frame.
@@ -124,6 +156,7 @@ pub fn table1(
     ];
     let score = PaperScore::default();
     let mut rows = Vec::new();
+    let mut scenario_episodes: Vec<Vec<[Vec<f64>; 4]>> = Vec::new();
     for (index, &(town, seen, npcs)) in scenarios.iter().enumerate() {
         let weathers: &[Weather] = if seen {
             &Weather::TRAIN
@@ -136,11 +169,13 @@ pub fn table1(
         let scenario_seed = derive_seed(seed, 0x7AB1E + index as u64);
         let mut rng = rng_from_seed(scenario_seed);
         let mut by_command: [Vec<f64>; 4] = Default::default();
+        let mut per_episode: Vec<[Vec<f64>; 4]> = Vec::new();
         let mut collected = 0;
         for episode in 0.. {
             if collected >= frames {
                 break;
             }
+            per_episode.push(Default::default());
             let episode_seed = derive_seed(scenario_seed, episode);
             let mut observation = env.reset(episode_seed)?;
             expert.reset(episode_seed);
@@ -148,7 +183,11 @@ pub fn table1(
             for _ in 0..MAX_STEPS {
                 let samples = model.sample(&observation, SAMPLES, &mut rng)?;
                 let (_, _, u) = score_frame(&score, &samples, previous.as_ref())?;
-                by_command[usize::from(observation.command).min(3)].push(u);
+                let command = usize::from(observation.command).min(3);
+                by_command[command].push(u);
+                if let Some(last) = per_episode.last_mut() {
+                    last[command].push(u);
+                }
                 collected += 1;
                 previous = Some(samples);
                 let step = env.step(&expert.act(&env)?)?;
@@ -160,13 +199,31 @@ pub fn table1(
         }
         let frames_per_command = [0, 1, 2, 3].map(|c| by_command[c].len());
         let medians = by_command.map(|mut v| median(&mut v));
+        let boot = Bootstrap {
+            resamples: TABLE1_RESAMPLES,
+            level: 0.95,
+            seed: derive_seed(scenario_seed, 0xB007),
+        };
+        let grouped = vec![per_episode];
+        let mut scratch = Vec::new();
+        let median_intervals = [0, 1, 2, 3].map(|c| {
+            medians[c]?;
+            boot.stream(c as u64)
+                .clustered(&[grouped[0].len()], |d| {
+                    drawn_median(&grouped, d, c, &mut scratch)
+                })
+                .ok()
+        });
         rows.push(Table1Row {
             town: town.name.clone(),
             seen_weather: seen,
             agents: npcs > 0,
             medians,
             frames: frames_per_command,
+            median_intervals,
+            episodes: grouped[0].len(),
         });
+        scenario_episodes.extend(grouped);
     }
     let avg = |keep: &dyn Fn(&Table1Row) -> bool| {
         mean(
@@ -175,12 +232,54 @@ pub fn table1(
                 .flat_map(|r| r.medians.iter().flatten().copied()),
         )
     };
+    // The two differences, episodes resampled within each scenario.
+    let sizes: Vec<usize> = scenario_episodes.iter().map(Vec::len).collect();
+    let boot = Bootstrap {
+        resamples: TABLE1_RESAMPLES,
+        level: 0.95,
+        seed: derive_seed(seed, 0xB008),
+    };
+    let difference =
+        |stream: u64, a: &dyn Fn(&Table1Row) -> bool, b: &dyn Fn(&Table1Row) -> bool| {
+            let mut scratch = Vec::new();
+            boot.stream(stream)
+                .stratified(&sizes, |draw| {
+                    let (mut sum, mut n) = ([0.0; 2], [0usize; 2]);
+                    for (k, row) in rows.iter().enumerate() {
+                        let picked: Vec<(usize, usize)> =
+                            draw.iter().copied().filter(|&(g, _)| g == k).collect();
+                        for c in 0..4 {
+                            if row.medians[c].is_none() {
+                                continue;
+                            }
+                            let m = drawn_median(&scenario_episodes, &picked, c, &mut scratch);
+                            for (side, keep) in [a, b].iter().enumerate() {
+                                if keep(row) && !m.is_nan() {
+                                    sum[side] += m;
+                                    n[side] += 1;
+                                }
+                            }
+                        }
+                    }
+                    if n[0] == 0 || n[1] == 0 {
+                        f64::NAN
+                    } else {
+                        sum[0] / n[0] as f64 - sum[1] / n[1] as f64
+                    }
+                })
+                .ok()
+        };
+    let (t1, t2) = (towns.0.name.clone(), towns.1.name.clone());
+    let town2_minus_town1 = difference(1, &|r| r.town == t2, &|r| r.town == t1);
+    let unseen_minus_seen = difference(2, &|r| !r.seen_weather, &|r| r.seen_weather);
     Ok(Table1 {
         town1_avg: avg(&|r| r.town == towns.0.name),
         town2_avg: avg(&|r| r.town == towns.1.name),
         seen_avg: avg(&|r| r.seen_weather),
         unseen_avg: avg(&|r| !r.seen_weather),
         rows,
+        town2_minus_town1,
+        unseen_minus_seen,
     })
 }
 

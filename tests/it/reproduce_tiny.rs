@@ -12,6 +12,8 @@ fn tiny() -> ReproduceConfig {
     config.curve_rounds = 1;
     config.curve_labels = 200;
     config.training.epochs = 2;
+    // The label-efficiency comparison has its own test (reproduce_efficiency).
+    config.efficiency = None;
     config
 }
 

@@ -1,0 +1,53 @@
+//! The whole run: the paper's protocol, then the label-efficiency
+//! comparison and the verdicts.
+
+use super::efficiency::{self, CustomGate};
+use super::protocol::{self, Progress, Run};
+use super::ReproduceConfig;
+use crate::{Error, Result};
+
+/// Runs the protocol of `docs/REPRODUCTION.md`: Tables I–II, Fig. 3, the
+/// map views, the learning curves and, when configured, the label-efficiency
+/// comparison with a verdict per claim.
+pub fn run(config: &ReproduceConfig, progress: Progress<'_>) -> Result<Run> {
+    run_with_gates(config, &[], progress, &|_, _| {})
+}
+
+/// [`run`], with gates written in code joining the label-efficiency
+/// comparison beside the built-in ones, and `step(done, total)` called as the
+/// comparison advances (for a progress bar with an ETA).
+///
+/// ```no_run
+/// use uail::aggregation::{Dagger, AggregationPolicy};
+/// use uail::reproduce::{run_with_gates, write_outputs, CustomGate, ReproduceConfig};
+///
+/// let mine = CustomGate {
+///     name: "My gate".into(),
+///     make: Box::new(|_setup| {
+///         Ok(Box::new(Dagger::stochastic_mixing(0.2)?) as Box<dyn AggregationPolicy>)
+///     }),
+/// };
+/// let run = run_with_gates(&ReproduceConfig::quick(), &[mine], &|_| {}, &|_, _| {})?;
+/// write_outputs(&run, std::path::Path::new("out"))?;
+/// # Ok::<(), uail::Error>(())
+/// ```
+pub fn run_with_gates(
+    config: &ReproduceConfig,
+    custom: &[CustomGate],
+    progress: Progress<'_>,
+    step: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Run> {
+    config.validate()?;
+    if config.efficiency.is_none() && !custom.is_empty() {
+        return Err(Error::User(
+            "gates from code join the label-efficiency comparison, which this configuration skips (efficiency: null)".into(),
+        ));
+    }
+    let mut run = protocol::run(config, progress)?;
+    if let Some(eff) = &config.efficiency {
+        let mut results = efficiency::run(config, eff, custom, progress, step)?;
+        results.claims = efficiency::claims(&results, &run.results.table1, &eff.bootstrap);
+        run.results.efficiency = Some(results);
+    }
+    Ok(run)
+}
