@@ -184,7 +184,7 @@ pub(crate) fn markdown(
     let _ = writeln!(
         out,
         "\n## Fig. 3 pooled over {} seeds (starter models of the label-efficiency comparison in town2, {} episodes each; 95 % bootstrap over seeds and episodes)\n",
-        results.fig3_episodes.len(),
+        config.fig3_seeds,
         config.fig3_episodes
     );
     out.push_str("| Signal | Buffer | AUC | total U − this | positives | negatives |\n|---|---|---|---|---|---|\n");

@@ -292,7 +292,10 @@ pub struct SignalEpisode {
 pub struct EfficiencyResults {
     /// Per seed, everything measured.
     pub seeds: Vec<EfficiencySeed>,
-    /// Fig. 3 episodes of the first `fig3_seeds` starter models, per seed.
+    /// Fig. 3 episodes of the first `fig3_seeds` starter models, per seed,
+    /// frame by frame (kept out of `results.json`: megabytes of signals;
+    /// their AUCs are in the summary).
+    #[serde(skip, default)]
     pub fig3_episodes: Vec<Vec<SignalEpisode>>,
     /// Intervals, areas, paired differences.
     pub summary: EfficiencySummary,
