@@ -368,3 +368,127 @@ fn fig3_pooled(fig3: &[Vec<SignalEpisode>], boot: &Bootstrap) -> Vec<PooledAuc> 
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::{claims, BudgetResult, EfficiencyResults, Effort, SeedCurve};
+    use super::*;
+
+    fn town(success: bool, n: usize) -> TownEpisodes {
+        TownEpisodes {
+            success: vec![success; n],
+            km: vec![0.5; n],
+            infractions: vec![usize::from(!success); n],
+        }
+    }
+
+    fn seed(seed: u64, uail_wins: bool) -> EfficiencySeed {
+        let curve = |name: &str, good: bool| SeedCurve {
+            algorithm: name.into(),
+            points: [10, 20]
+                .iter()
+                .map(|&budget| BudgetResult {
+                    budget,
+                    frames: 100 + budget,
+                    effort: Effort {
+                        labels: budget,
+                        episodes: 4,
+                        episodes_with_infraction: usize::from(!good),
+                        ..Effort::default()
+                    },
+                    town1: town(good, 10),
+                    town2: town(good, 10),
+                })
+                .collect(),
+        };
+        EfficiencySeed {
+            seed,
+            starter_frames: 100,
+            starter_town1: town(false, 10),
+            starter_town2: town(false, 10),
+            curves: vec![
+                curve("Stochastic mix", !uail_wins),
+                curve("UAIL", uail_wins),
+            ],
+        }
+    }
+
+    #[test]
+    fn a_clear_difference_gets_its_verdict_and_summaries_are_exact() {
+        let boot = Bootstrap {
+            resamples: 200,
+            level: 0.95,
+            seed: 1,
+        };
+        let seeds = [seed(0, true), seed(1, true)];
+        let s = summarise(&seeds, &[], &[10, 20], &boot).unwrap();
+        let mix = &s.curves[0];
+        assert_eq!(mix.algorithm, "Stochastic mix");
+        let d = mix.auc_vs_reference_town2.unwrap();
+        assert_eq!((d.estimate, d.lo, d.hi), (-1.0, -1.0, -1.0));
+        assert!(s.curves[1].auc_vs_reference_town2.is_none());
+        assert_eq!(s.curves[1].auc_town1.estimate, 1.0);
+        // Km per infraction: 10 episodes × 0.5 km over 10 infractions.
+        assert!((mix.points[0].km_per_infraction_town1.estimate - 0.5).abs() < 1e-12);
+        // Without infractions it is the km driven (a lower bound).
+        assert!((s.curves[1].points[0].km_per_infraction_town1.estimate - 10.0).abs() < 1e-12);
+        assert_eq!(mix.points[1].collection_infraction_rate, Some(0.25));
+        let sat = s.saturation.as_ref().unwrap();
+        assert_eq!((sat.budget, sat.saturated), (10, true));
+
+        let results = EfficiencyResults {
+            seeds: seeds.to_vec(),
+            fig3_episodes: Vec::new(),
+            summary: s,
+            claims: Vec::new(),
+        };
+        let table1 = crate::reproduce::Table1 {
+            rows: Vec::new(),
+            town1_avg: 0.0,
+            town2_avg: 0.0,
+            seen_avg: 0.0,
+            unseen_avg: 0.0,
+            town2_minus_town1: None,
+            unseen_minus_seen: None,
+        };
+        let found = claims(&results, &table1, &boot);
+        let verdict = |needle: &str| {
+            found
+                .iter()
+                .find(|c| c.claim.contains(needle))
+                .map(|c| c.verdict)
+                .unwrap()
+        };
+        use crate::report::Verdict;
+        assert_eq!(verdict("than Stochastic mix's (town2"), Verdict::Reproduced);
+        assert_eq!(
+            verdict("fewer infractions than Stochastic mix"),
+            Verdict::Reproduced
+        );
+        // Absent algorithms and missing studies are inconclusive, with a note.
+        let noise = found
+            .iter()
+            .find(|c| c.claim.contains("Random noise's (town1"))
+            .unwrap();
+        assert_eq!(
+            (noise.verdict, noise.note.is_some()),
+            (Verdict::Inconclusive, true)
+        );
+
+        // The other way round, the same rule says "not reproduced".
+        let seeds = [seed(0, false), seed(1, false)];
+        let s = summarise(&seeds, &[], &[10, 20], &boot).unwrap();
+        let results = EfficiencyResults {
+            seeds: seeds.to_vec(),
+            fig3_episodes: Vec::new(),
+            summary: s,
+            claims: Vec::new(),
+        };
+        let found = claims(&results, &table1, &boot);
+        let c = found
+            .iter()
+            .find(|c| c.claim.contains("than Stochastic mix's (town1"))
+            .unwrap();
+        assert_eq!(c.verdict, Verdict::NotReproduced);
+    }
+}
