@@ -26,5 +26,6 @@ mod nn_mc_dropout;
 mod nn_save_load;
 mod published_rules;
 mod python_fixtures;
+mod reproduce_efficiency;
 mod reproduce_tiny;
 mod score_paper;
