@@ -82,6 +82,15 @@ pub enum Error {
     #[error("{0}")]
     User(String),
 
+    /// A dataset directory is locked by another writer.
+    #[error("{} is in use by {}; wait for it to finish or stop it", .path.display(), holder(*.pid))]
+    InUse {
+        /// The directory.
+        path: PathBuf,
+        /// The process holding the lock, when it could be read.
+        pid: Option<u32>,
+    },
+
     /// An I/O error, with the path it concerned.
     #[error("{path}: {source}")]
     Io {
@@ -106,6 +115,10 @@ impl Error {
             reason,
         }
     }
+}
+
+fn holder(pid: Option<u32>) -> String {
+    pid.map_or_else(|| "another process".into(), |p| format!("process {p}"))
 }
 
 /// Fails with [`Error::DimensionMismatch`] unless `got == expected`.

@@ -45,6 +45,7 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod expert;
+pub mod files;
 pub mod policy;
 pub mod report;
 pub mod reproduce;

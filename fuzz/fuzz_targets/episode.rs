@@ -10,7 +10,7 @@ fuzz_target!(|data: &[u8]| {
         return;
     };
     let manifest = Manifest::parse(
-        r#"{"schema_version":1,"feature_dim":3,"action_dim":1,"image_shape":null,"episodes":[]}"#,
+        r#"{"schema_version":2,"feature_dim":3,"action_dim":1,"image_shape":null,"episodes":[]}"#,
     )
     .expect("the fixed manifest parses");
     let entry = EpisodeEntry {

@@ -23,10 +23,10 @@ pub enum BenchWhat {
         #[arg(long, default_value = "town1")]
         town: String,
         /// NPC cars.
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, default_value_t = 20, value_parser = super::bounds::count0(super::bounds::MAX_NPCS))]
         npcs: usize,
         /// Timed frames per observation mode.
-        #[arg(long, default_value_t = 200_000)]
+        #[arg(long, default_value_t = 200_000, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
         frames: usize,
         /// Print JSON.
         #[arg(long)]
@@ -36,10 +36,10 @@ pub enum BenchWhat {
     /// samples plus the paper's score, alone and batched over environments.
     Uncertainty {
         /// Timed decisions per repeat.
-        #[arg(long, default_value_t = 20_000)]
+        #[arg(long, default_value_t = 20_000, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
         iterations: usize,
         /// Environments batched together.
-        #[arg(long, default_value_t = 64)]
+        #[arg(long, default_value_t = 64, value_parser = super::bounds::count(super::bounds::MAX_BATCH))]
         batch: usize,
         /// Print JSON.
         #[arg(long)]

@@ -9,7 +9,7 @@ use crate::aggregation::{
     AggregationPolicy, Aggregator, BehaviorCloning, Budget, Collector, Dagger, Dart, HeadingNoise,
     RoundStats, Uail, UailConfig,
 };
-use crate::dataset::{Dataset, DatasetWriter, Manifest};
+use crate::dataset::{Dataset, DatasetWriter};
 use crate::drive::{DriveConfig, ExpertConfig, Town, Weather};
 use crate::env::Environment;
 use crate::env::{PointLane, PointLaneConfig, PointLaneExpert};
@@ -64,8 +64,8 @@ pub struct CollectArgs {
     #[arg(long, value_enum, default_value_t = Task::PointLane)]
     #[serde(default = "default_task")]
     pub env: Task,
-    /// The learner's policy for `--env drive`: a saved model (STEM of
-    /// STEM.mpk / STEM.json); without it a network is trained on
+    /// The learner's policy for `--env drive`: a model file saved by `uail
+    /// train`; without it a network is trained on
     /// --demonstrations expert frames first.
     #[arg(long)]
     #[serde(default)]
@@ -74,16 +74,16 @@ pub struct CollectArgs {
     #[arg(long, value_enum, default_value_t = Algorithm::Dagger)]
     pub algorithm: Algorithm,
     /// Frames to collect (collection time).
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, default_value_t = 10_000, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
     pub frames: usize,
     /// Stop early once this many labels were recorded.
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
     pub labels: Option<usize>,
     /// Frames of expert demonstrations the initial policy is trained on.
-    #[arg(long, default_value_t = 400)]
+    #[arg(long, default_value_t = 400, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
     pub demonstrations: usize,
     /// UAIL's threshold on the windowed ensemble variance.
-    #[arg(long, default_value_t = 0.002)]
+    #[arg(long, default_value_t = 0.002, value_parser = super::bounds::finite_non_negative())]
     pub eta: f64,
     /// Master seed.
     #[arg(long, default_value_t = 0)]
@@ -92,6 +92,11 @@ pub struct CollectArgs {
     #[arg(long)]
     #[serde(skip)]
     pub json: bool,
+    /// SHA-256 of the --model file when the collection started (recorded,
+    /// not a flag): a resume with a different file behind the path is refused.
+    #[arg(skip)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_sha256: Option<String>,
 }
 
 fn default_task() -> Task {
@@ -100,8 +105,18 @@ fn default_task() -> Task {
 
 /// Runs `uail collect`.
 pub fn run(args: &CollectArgs) -> Result<()> {
+    // What the run depends on besides its arguments: the model file's bytes.
+    let mut recorded_args = args.clone();
+    recorded_args.model_sha256 = match &args.model {
+        Some(path) => Some(crate::policy::network::file_sha256(path)?),
+        None => None,
+    };
+    let args = &recorded_args;
+    // The writer takes the directory's lock first: a second writer (another
+    // collect, a resume while one runs) is refused before it reads anything.
     let (mut writer, progress) = if args.resume {
-        let manifest = Manifest::load(&args.out)?;
+        let writer = DatasetWriter::open(&args.out)?;
+        let manifest = writer.manifest();
         let saved: CollectArgs = manifest
             .collection
             .clone()
@@ -111,17 +126,31 @@ pub fn run(args: &CollectArgs) -> Result<()> {
                 reason: "no `uail collect` arguments recorded; cannot resume".into(),
             })?;
         if !same_run(&saved, args) {
-            return Err(Error::User(format!(
-                "--resume must repeat the original arguments (recorded: {})",
-                serde_json::to_string(&saved).unwrap_or_default()
-            )));
+            let model_changed =
+                saved.model_sha256 != args.model_sha256 && saved.model == args.model;
+            return Err(Error::User(if model_changed {
+                format!(
+                    "--resume: the model file {} changed since the collection started (its SHA-256 differs); \
+                     resuming would mix two policies",
+                    args.model.as_ref().map_or(String::new(), |m| m.display().to_string())
+                )
+            } else {
+                format!(
+                    "--resume must repeat the original arguments (recorded: {})",
+                    serde_json::to_string(&saved).unwrap_or_default()
+                )
+            }));
         }
         let progress = manifest.progress.first().cloned().unwrap_or_default();
-        (DatasetWriter::open(&args.out)?, progress)
+        (writer, progress)
     } else {
-        let mut writer = DatasetWriter::create(&args.out)?;
+        // The arguments go into the very first manifest written.
         let recorded = serde_json::to_value(args).map_err(|e| Error::User(e.to_string()))?;
-        writer.set_collection(recorded)?;
+        let commands = match args.env {
+            Task::PointLane => 1,
+            Task::Drive => 4,
+        };
+        let writer = DatasetWriter::create_recording(&args.out, Some(recorded), Some(commands))?;
         (writer, RoundStats::default())
     };
 
@@ -134,6 +163,7 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         Task::PointLane => collect_point_lane(args, &budget, progress, &mut writer)?,
         Task::Drive => collect_drive(args, &budget, progress, &mut writer)?,
     };
+    writer.finish()?;
     if args.json {
         println!(
             "{}",
@@ -289,4 +319,5 @@ fn same_run(saved: &CollectArgs, now: &CollectArgs) -> bool {
         && saved.demonstrations == now.demonstrations
         && saved.eta == now.eta
         && saved.seed == now.seed
+        && saved.model_sha256 == now.model_sha256
 }

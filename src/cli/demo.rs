@@ -17,19 +17,19 @@ use crate::Result;
 #[derive(Debug, Args)]
 pub struct DemoArgs {
     /// Aggregation rounds (E).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, value_parser = super::bounds::count(super::bounds::MAX_ROUNDS))]
     pub rounds: usize,
     /// New labels per round (B).
-    #[arg(long, default_value_t = 400)]
+    #[arg(long, default_value_t = 400, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
     pub labels: usize,
     /// Frames of expert demonstrations in the initial dataset D0.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 200, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
     pub demonstrations: usize,
     /// UAIL's threshold on the windowed ensemble variance.
-    #[arg(long, default_value_t = 0.002)]
+    #[arg(long, default_value_t = 0.002, value_parser = super::bounds::finite_non_negative())]
     pub eta: f64,
     /// Evaluation episodes per final policy.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, value_parser = super::bounds::count(super::bounds::MAX_EPISODES))]
     pub eval_episodes: usize,
     /// Master seed.
     #[arg(long, default_value_t = 0)]

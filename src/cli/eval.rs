@@ -50,13 +50,13 @@ pub struct EvalArgs {
     #[arg(long, default_value = "intersections", value_parser = parse_suite)]
     pub suite: Suite,
     /// Episodes (cycling through the suite's cases and the weathers).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = super::bounds::count(super::bounds::MAX_EPISODES))]
     pub episodes: usize,
     /// Weathers to cycle through.
     #[arg(long, value_enum, default_value_t = WeathersArg::All)]
     pub weathers: WeathersArg,
     /// NPC cars (default: the suite's CoRL2017 traffic).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::count0(super::bounds::MAX_NPCS))]
     pub npcs: Option<usize>,
     /// Master seed.
     #[arg(long, default_value_t = 0)]

@@ -2,6 +2,7 @@
 //! its own file. Every command that reports figures takes `--json`.
 
 mod bench;
+mod bounds;
 mod collect;
 mod demo;
 mod eval;

@@ -7,13 +7,14 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::drive::ObservationMode;
-use crate::reproduce::{run, write_outputs, ReproduceConfig};
+use crate::reproduce::{run_resumable, write_outputs, ReproduceConfig, Stages};
 use crate::{Error, Result};
 
 /// Arguments of `uail reproduce`.
 #[derive(Debug, Args)]
 pub struct ReproduceArgs {
-    /// Directory for results.json, REPORT.md and the figures.
+    /// Directory for results.json, REPORT.md and the figures; finished
+    /// stages are kept in OUT/stages, so a rerun continues an interrupted run.
     #[arg(long)]
     pub out: PathBuf,
     /// The reduced protocol (one seed, smaller datasets; a few minutes on 2 cores).
@@ -76,7 +77,9 @@ pub fn run_command(args: &ReproduceArgs) -> Result<()> {
     );
     bar.enable_steady_tick(Duration::from_millis(200));
     let progress = |message: &str| bar.set_message(message.to_string());
-    let result = run(&config, &progress);
+    // Finished stages are kept in OUT/stages: a rerun continues from them.
+    let stages = Stages::open(args.out.join("stages"), &config)?;
+    let result = run_resumable(&config, &progress, &stages);
     bar.finish_and_clear();
     let outcome = result?;
     write_outputs(&outcome, &args.out)?;

@@ -19,10 +19,10 @@ pub struct RocArgs {
     #[arg(long, default_value = "town2")]
     pub town: String,
     /// Episodes.
-    #[arg(long, default_value_t = 60)]
+    #[arg(long, default_value_t = 60, value_parser = super::bounds::count(super::bounds::MAX_EPISODES))]
     pub episodes: usize,
     /// NPC cars.
-    #[arg(long, default_value_t = 15)]
+    #[arg(long, default_value_t = 15, value_parser = super::bounds::count0(super::bounds::MAX_NPCS))]
     pub npcs: usize,
     /// Seed.
     #[arg(long, default_value_t = 0)]
@@ -74,7 +74,7 @@ pub struct TableArgs {
     #[arg(long)]
     pub model: PathBuf,
     /// Frames per scenario (the paper used 9,600).
-    #[arg(long, default_value_t = 9_600)]
+    #[arg(long, default_value_t = 9_600, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
     pub frames: usize,
     /// Seed.
     #[arg(long, default_value_t = 0)]

@@ -6,9 +6,9 @@ use clap::Args;
 use serde::Serialize;
 
 use crate::dataset::Dataset;
-use crate::policy::network::{EpochLoss, NetworkLearner, NetworkLearnerConfig};
+use crate::policy::network::{EpochLoss, NetworkLearner, NetworkLearnerConfig, NetworkPolicy};
 use crate::policy::Learner;
-use crate::Result;
+use crate::{Error, Result};
 
 /// Arguments of `uail train`.
 #[derive(Debug, Args)]
@@ -16,14 +16,19 @@ pub struct TrainArgs {
     /// Dataset directory (as written by `uail collect`).
     #[arg(long)]
     pub data: PathBuf,
-    /// Where to save the model: writes STEM.mpk (parameters) and STEM.json (configuration).
+    /// The model file to write, taken literally (one file, written
+    /// atomically). An existing file that is not a uail model is not
+    /// overwritten without --force.
     #[arg(long)]
     pub out: PathBuf,
+    /// Overwrite --out even when it is not a uail model.
+    #[arg(long)]
+    pub force: bool,
     /// A JSON file with a NetworkLearnerConfig (default: the crate's defaults).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Maximum epochs (overrides the config).
-    #[arg(long)]
+    #[arg(long, value_parser = super::bounds::count(super::bounds::MAX_EPOCHS))]
     pub epochs: Option<usize>,
     /// Seed of initialisation, batch order and dropout masks.
     #[arg(long, default_value_t = 0)]
@@ -41,6 +46,27 @@ struct TrainReport {
     model: PathBuf,
 }
 
+/// Refuses an --out that would overwrite what `uail train` did not make.
+fn check_out(args: &TrainArgs) -> Result<()> {
+    let out = &args.out;
+    let Ok(meta) = std::fs::symlink_metadata(out) else {
+        return Ok(());
+    };
+    let refuse = |reason: &str| {
+        Err(Error::InvalidFile {
+            path: out.clone(),
+            reason: reason.into(),
+        })
+    };
+    if meta.is_dir() {
+        return refuse("is a directory; --out names the model file to write");
+    }
+    if !args.force && !NetworkPolicy::is_model_file(out) {
+        return refuse("exists and is not a uail model; pass --force to overwrite it");
+    }
+    Ok(())
+}
+
 /// Runs `uail train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
     let mut config: NetworkLearnerConfig = match &args.config {
@@ -50,6 +76,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if let Some(epochs) = args.epochs {
         config.epochs = epochs;
     }
+    check_out(args)?;
     let dataset = Dataset::load(&args.data)?;
     let mut learner = NetworkLearner::new(config)?;
     let model = learner.fit(&dataset, args.seed)?;

@@ -26,13 +26,27 @@
 //! # Ok::<(), uail::Error>(())
 //! ```
 
+mod codec;
 mod episode;
+mod lock;
+mod manifest;
+mod npy;
 mod sink;
-mod store;
+mod writer;
 
+pub use codec::decode_episode;
 pub use episode::{Episode, Frame};
+pub use lock::LOCK_FILE;
+pub use manifest::{
+    EpisodeEntry, Manifest, JOURNAL, MANIFEST, MAX_DIM, MAX_IMAGE_PIXELS, MAX_JOURNAL_BYTES,
+    MAX_MANIFEST_BYTES, OLDEST_SCHEMA_VERSION, SCHEMA_VERSION,
+};
+pub use npy::{parse_npy_header, NpyHeader};
 pub use sink::{EpisodeSink, Tee};
-pub use store::{decode_episode, DatasetWriter, EpisodeEntry, Manifest, SCHEMA_VERSION};
+pub use writer::DatasetWriter;
+
+// Where the submodules find who drove and the round statistics.
+pub(crate) use crate::aggregation::{Controller, RoundStats};
 
 use rand::Rng;
 

@@ -17,7 +17,11 @@ pub trait EpisodeSink {
 
 impl EpisodeSink for Dataset {
     fn next_episode_id(&self) -> u64 {
-        self.episodes().iter().map(|e| e.id + 1).max().unwrap_or(0)
+        self.episodes()
+            .iter()
+            .map(|e| e.id.saturating_add(1))
+            .max()
+            .unwrap_or(0)
     }
 
     fn accept(&mut self, episode: Episode, _progress: &RoundStats) -> Result<()> {

@@ -10,11 +10,13 @@
 mod figures;
 mod protocol;
 mod report;
+mod stages;
 mod study;
 mod world;
 
-pub use protocol::{run, Progress, Run};
+pub use protocol::{run, run_resumable, Progress, Run};
 pub use report::write_outputs;
+pub use stages::Stages;
 pub use study::{drive_with_signals, roc_results, table1, FrameSignals, Table1, Table1Row};
 pub use world::{CycleExpert, WeatherCycle};
 
@@ -132,7 +134,34 @@ impl ReproduceConfig {
         check_positive("uail_window", self.uail_window)?;
         check_positive("curve_rounds", self.curve_rounds)?;
         check_positive("curve_labels", self.curve_labels)?;
+        // Bounds before anything is sized from these numbers.
+        at_most("seeds", self.seeds.len(), 1_000)?;
+        at_most("passive_frames", self.passive_frames, MAX_FRAMES)?;
+        at_most("extra_frames", self.extra_frames, MAX_FRAMES)?;
+        at_most("eval_episodes", self.eval_episodes, MAX_EPISODES)?;
+        at_most("table1_frames", self.table1_frames, MAX_FRAMES)?;
+        at_most("roc_episodes", self.roc_episodes, MAX_EPISODES)?;
+        at_most("uail_window", self.uail_window, 1_000_000)?;
+        at_most("curve_rounds", self.curve_rounds, 1_000)?;
+        at_most("curve_labels", self.curve_labels, MAX_FRAMES)?;
         self.training.validate()
+    }
+}
+
+/// Most frames a `reproduce` config may ask for in one place.
+const MAX_FRAMES: usize = 100_000_000;
+/// Most episodes a `reproduce` config may ask for in one place.
+const MAX_EPISODES: usize = 1_000_000;
+
+fn at_most(name: &'static str, value: usize, max: usize) -> Result<()> {
+    if value <= max {
+        Ok(())
+    } else {
+        Err(Error::invalid(
+            name,
+            format!("{value} (at most {max})"),
+            "is larger than its bound (docs/LIMITS.md)",
+        ))
     }
 }
 

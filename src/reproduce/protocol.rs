@@ -4,6 +4,7 @@ use std::sync::{Arc, Mutex};
 
 use rand::seq::SliceRandom;
 
+use super::stages::{FirstState, Stages};
 use super::study::{self, SAMPLES};
 use super::world::{CycleExpert, WeatherCycle};
 use super::{
@@ -55,6 +56,17 @@ pub struct Run {
 
 /// Runs the whole protocol.
 pub fn run(config: &ReproduceConfig, progress: Progress<'_>) -> Result<Run> {
+    run_resumable(config, progress, &Stages::none())
+}
+
+/// Runs the whole protocol, saving each finished stage in `stages` and
+/// reusing the stages already there (a rerun continues where a killed run
+/// stopped, with the same results).
+pub fn run_resumable(
+    config: &ReproduceConfig,
+    progress: Progress<'_>,
+    stages: &Stages,
+) -> Result<Run> {
     config.validate()?;
     let towns = (Town::named_or_file("town1")?, Town::named_or_file("town2")?);
     let base = DriveConfig {
@@ -68,28 +80,62 @@ pub fn run(config: &ReproduceConfig, progress: Progress<'_>) -> Result<Run> {
         progress,
     };
     let mut seeds = Vec::with_capacity(config.seeds.len());
-    let mut first: Option<FirstSeed> = None;
-    for &seed in &config.seeds {
+    let mut first: Option<FirstSeed> = stages.load_first()?;
+    for (i, &seed) in config.seeds.iter().enumerate() {
+        let name = format!("seed-{seed}");
+        let needs_state = i == 0 && first.is_none();
+        if let Some(results) = stages.load::<SeedResults>(&name)? {
+            if !needs_state {
+                progress(&format!("seed {seed}: saved stage reused"));
+                seeds.push(results);
+                continue;
+            }
+        }
         let (results, state) = ctx.run_seed(seed)?;
+        stages.save(&name, &results)?;
         seeds.push(results);
-        first.get_or_insert(state);
+        if needs_state {
+            stages.save_first(&state)?;
+            first = Some(state);
+        }
     }
     let first = first.ok_or(Error::EmptyDataset {
         what: "reproduce: seeds",
     })?;
 
-    progress("Table I: uncertainty by scenario and command");
-    let table1 = study::table1(
-        &first.initial,
-        (&towns.0, &towns.1),
-        &base,
-        config.table1_frames,
-        derive_seed(first.seed, 0x7AB1E),
-    )?;
-    progress("Fig. 3: the starter model drives town2 for the ROC curves");
-    let (roc, roc_episodes) = ctx.roc(&first)?;
-    progress("learning curves over aggregation rounds");
-    let curves = ctx.curves(&first)?;
+    let table1 = match stages.load("table1")? {
+        Some(table1) => table1,
+        None => {
+            progress("Table I: uncertainty by scenario and command");
+            let table1 = study::table1(
+                &first.initial,
+                (&towns.0, &towns.1),
+                &base,
+                config.table1_frames,
+                derive_seed(first.seed, 0x7AB1E),
+            )?;
+            stages.save("table1", &table1)?;
+            table1
+        }
+    };
+    let (roc, roc_episodes) = match stages.load("roc")? {
+        Some(saved) => saved,
+        None => {
+            progress("Fig. 3: the starter model drives town2 for the ROC curves");
+            let saved = ctx.roc(&first)?;
+            stages.save("roc", &saved)?;
+            saved
+        }
+    };
+    let curves = match stages.load("curves")? {
+        Some(curves) => curves,
+        None => {
+            progress("learning curves over aggregation rounds");
+            let curves = ctx.curves(&first)?;
+            stages.save("curves", &curves)?;
+            curves
+        }
+    };
 
     let (table2, table2_extra) = summarise(&seeds);
     let map_eta = seeds.first().map_or(f64::NAN, |s| s.uail_eta);
@@ -109,12 +155,7 @@ pub fn run(config: &ReproduceConfig, progress: Progress<'_>) -> Result<Run> {
 }
 
 /// What the studies reuse from the first seed.
-struct FirstSeed {
-    seed: u64,
-    starter: Dataset,
-    held_out: Dataset,
-    initial: NetworkPolicy,
-}
+type FirstSeed = FirstState;
 
 struct Context<'a> {
     config: &'a ReproduceConfig,

@@ -52,9 +52,9 @@ pub fn write_outputs(run: &Run, dir: &Path) -> Result<()> {
         path: dir.to_path_buf(),
         source,
     })?;
+    // Atomic: a failed or killed write leaves the previous file, never a torn one.
     let write = |name: &str, bytes: &[u8]| {
-        let path = dir.join(name);
-        fs::write(&path, bytes).map_err(|source| Error::Io { path, source })
+        crate::files::write_atomic(dir.join(name), |w| std::io::Write::write_all(w, bytes))
     };
     let mut json = serde_json::to_string_pretty(&run.results)
         .map_err(|e| Error::User(format!("cannot serialise results: {e}")))?;

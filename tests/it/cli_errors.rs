@@ -26,7 +26,7 @@ fn invalid_arguments_are_one_line_errors() {
         ),
         (
             &["collect", "--frames", "0", "--out", "/tmp/uail-cli-zero"],
-            "`frames` = 0",
+            "'0' for '--frames",
         ),
         (
             &["reproduce", "--quick", "--out", "/proc/uail-cannot-write"],

@@ -105,7 +105,7 @@ fn a_schema_from_the_future_is_refused() {
     let dir = saved("future");
     let path = dir.join("manifest.json");
     let text = fs::read_to_string(&path).unwrap().replacen(
-        "\"schema_version\": 1",
+        &format!("\"schema_version\": {}", uail::dataset::SCHEMA_VERSION),
         "\"schema_version\": 9",
         1,
     );

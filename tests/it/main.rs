@@ -2,7 +2,9 @@
 
 mod cli_errors;
 mod collect_resume;
+mod config_validate;
 mod conformance;
+mod dataset_lock;
 mod dataset_store;
 mod drive_env;
 mod drive_expert;
@@ -12,7 +14,9 @@ mod gates_drive;
 mod gates_family;
 mod gates_paper;
 mod gates_params;
+mod hostile_inputs;
 mod loop_properties;
+mod model_kill;
 mod nn_camera;
 mod nn_drive_acceptance;
 mod nn_estimators;

@@ -31,7 +31,9 @@ fn round_trip_gives_identical_samples() {
             "features"
         });
         original.save(&stem).unwrap();
-        assert!(stem.with_extension("mpk").exists() && stem.with_extension("json").exists());
+        // One file, at exactly the path given.
+        assert!(stem.is_file());
+        assert!(!stem.with_extension("mpk").exists() && !stem.with_extension("json").exists());
         let mut loaded = NetworkPolicy::load(&stem).unwrap();
         assert_eq!(loaded.config(), original.config());
         assert_eq!(loaded.shape(), original.shape());
@@ -69,13 +71,32 @@ fn bad_files_name_the_file() {
         NetworkPolicy::load(d.join("nothing")),
         Err(Error::Io { .. })
     ));
-    // Garbage parameters.
-    std::fs::write(stem.with_extension("mpk"), b"not a record").unwrap();
+    let good = std::fs::read(&stem).unwrap();
+    let split = |bytes: &[u8]| {
+        let first = bytes.iter().position(|&b| b == b'\n').unwrap();
+        let second = first + 1 + bytes[first + 1..].iter().position(|&b| b == b'\n').unwrap();
+        (
+            bytes[..first + 1].to_vec(),
+            String::from_utf8(bytes[first + 1..second].to_vec()).unwrap(),
+            bytes[second + 1..].to_vec(),
+        )
+    };
+    // A flipped byte in the parameters.
+    let mut flipped = good.clone();
+    let last = flipped.len() - 3;
+    flipped[last] ^= 0x10;
+    std::fs::write(&stem, &flipped).unwrap();
     let err = NetworkPolicy::load(&stem).unwrap_err();
     assert!(matches!(err, Error::InvalidFile { .. }), "{err}");
-    assert!(err.to_string().contains("net.mpk"), "{err}");
-    // Parameters of another architecture.
-    policy.save(&stem).unwrap();
+    assert!(
+        err.to_string().contains("net") && err.to_string().contains("checksum"),
+        "{err}"
+    );
+    // Truncated.
+    std::fs::write(&stem, &good[..good.len() - 10]).unwrap();
+    let err = NetworkPolicy::load(&stem).unwrap_err();
+    assert!(err.to_string().contains("truncated"), "{err}");
+    // Parameters of another architecture, with a checksum that matches them.
     let other = NetworkPolicy::init(
         NetworkConfig {
             hidden: vec![7],
@@ -87,25 +108,47 @@ fn bad_files_name_the_file() {
     )
     .unwrap();
     other.save(d.join("other")).unwrap();
-    std::fs::copy(d.join("other.mpk"), stem.with_extension("mpk")).unwrap();
+    let (magic, header, _) = split(&good);
+    let (_, other_header, other_record) = split(&std::fs::read(d.join("other")).unwrap());
+    let value: serde_json::Value = serde_json::from_str(&other_header).unwrap();
+    let mut mixed: serde_json::Value = serde_json::from_str(&header).unwrap();
+    mixed["parameters"] = value["parameters"].clone();
+    let mut bytes = magic.clone();
+    bytes.extend_from_slice(mixed.to_string().as_bytes());
+    bytes.push(b'\n');
+    bytes.extend_from_slice(&other_record);
+    std::fs::write(&stem, &bytes).unwrap();
     let err = NetworkPolicy::load(&stem).unwrap_err();
-    assert!(matches!(err, Error::InvalidFile { .. }), "{err}");
-    // Malformed and unknown JSON fields.
-    policy.save(&stem).unwrap();
-    let json = std::fs::read_to_string(stem.with_extension("json")).unwrap();
-    std::fs::write(
-        stem.with_extension("json"),
-        json.replace("\"format\"", "\"bogus\": 1, \"format\""),
-    )
-    .unwrap();
+    assert!(err.to_string().contains("shapes do not match"), "{err}");
+    // Unknown header fields.
+    let mut bytes = magic.clone();
+    bytes.extend_from_slice(
+        header
+            .replace("\"format\"", "\"bogus\":1,\"format\"")
+            .as_bytes(),
+    );
+    bytes.push(b'\n');
+    bytes.extend_from_slice(&split(&good).2);
+    std::fs::write(&stem, &bytes).unwrap();
     let err = NetworkPolicy::load(&stem).unwrap_err();
     assert!(
-        err.to_string().contains("net.json") && err.to_string().contains("bogus"),
+        err.to_string().contains("net") && err.to_string().contains("bogus"),
         "{err}"
     );
-    std::fs::write(stem.with_extension("json"), "{").unwrap();
+    std::fs::write(&stem, "{").unwrap();
     assert!(matches!(
         NetworkPolicy::load(&stem),
         Err(Error::InvalidFile { .. })
     ));
+    // A model of an older uail (STEM.json + STEM.mpk) is named as such.
+    let old = d.join("old");
+    std::fs::write(old.with_extension("json"), r#"{"format":1}"#).unwrap();
+    std::fs::write(old.with_extension("mpk"), b"x").unwrap();
+    let err = NetworkPolicy::load(&old).unwrap_err();
+    assert!(err.to_string().contains("older uail"), "{err}");
+    let err = NetworkPolicy::load(old.with_extension("json")).unwrap_err();
+    assert!(err.to_string().contains("older uail"), "{err}");
+    // The good file still loads.
+    std::fs::write(&stem, &good).unwrap();
+    NetworkPolicy::load(&stem).unwrap();
 }

@@ -66,6 +66,7 @@ mod weights;
 pub use dropout::{DropoutPlan, Masks};
 pub use fast::FastMlp;
 pub use fast_cnn::FastCnn;
+pub use io::{file_sha256, MAX_MODEL_BYTES, MODEL_FORMAT};
 pub use learner::{EpochLoss, Loss, NetworkLearner, NetworkLearnerConfig};
 pub use model::{BranchedNet, Head};
 pub use policy::{ActionConfig, ActionMode, NetworkPolicy, Normalizer};
@@ -138,13 +139,31 @@ impl Default for NetworkConfig {
 impl NetworkConfig {
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
+        // Bounds first: nothing is sized from a width that cannot be honoured.
+        if self.hidden.len() + self.head_hidden.len() + self.conv.len() > MAX_LAYERS {
+            return Err(Error::invalid(
+                "hidden",
+                self.hidden.len() + self.head_hidden.len() + self.conv.len(),
+                "more than 64 layers in all (hidden, head_hidden, conv)",
+            ));
+        }
         for &h in self.hidden.iter().chain(&self.head_hidden) {
             check_positive("hidden", h)?;
+            if h > MAX_WIDTH {
+                return Err(Error::invalid("hidden", h, "must be <= 65536"));
+            }
         }
         for c in &self.conv {
             check_positive("conv.channels", c.channels)?;
             check_positive("conv.kernel", c.kernel)?;
             check_positive("conv.stride", c.stride)?;
+            if c.channels > MAX_WIDTH || c.kernel > 1024 || c.stride > 1024 {
+                return Err(Error::invalid(
+                    "conv",
+                    format!("{c:?}"),
+                    "channels must be <= 65536, kernel and stride <= 1024",
+                ));
+            }
         }
         check_rate("dropout_fc", self.dropout_fc)?;
         check_rate("dropout_conv", self.dropout_conv)?;
@@ -192,6 +211,15 @@ pub struct InputShape {
     pub actions: usize,
 }
 
+/// Most units in one layer (`hidden`, `head_hidden`, conv channels).
+const MAX_WIDTH: usize = 1 << 16;
+/// Most layers in all.
+const MAX_LAYERS: usize = 64;
+
+/// Most parameters a network may have (2^27, 512 MiB of `f32`): checked
+/// before any is allocated, for configs and model files alike.
+pub const MAX_PARAMETERS: u64 = 1 << 27;
+
 /// Sizes derived from a config and an input shape.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Layout {
@@ -221,8 +249,20 @@ impl Layout {
                     w = (w - layer.kernel) / layer.stride + 1;
                     conv_out.push([layer.channels, h, w]);
                 }
-                let flat = conv_out.last().map_or(c * h * w, |[c, h, w]| c * h * w);
-                flat + shape.features
+                let pixels = |[c, h, w]: [usize; 3]| c.checked_mul(h)?.checked_mul(w);
+                let too_big = || {
+                    Error::invalid(
+                        "image",
+                        format!("{:?}", shape.image),
+                        "holds more values than a network can take",
+                    )
+                };
+                for &out in &conv_out {
+                    pixels(out).ok_or_else(too_big)?;
+                }
+                let flat =
+                    pixels(conv_out.last().copied().unwrap_or([c, h, w])).ok_or_else(too_big)?;
+                flat.checked_add(shape.features).ok_or_else(too_big)?
             }
         };
         if trunk_in == 0 {
@@ -233,7 +273,45 @@ impl Layout {
             ));
         }
         check_positive("actions", shape.actions)?;
-        Ok(Layout { conv_out, trunk_in })
+        let layout = Layout { conv_out, trunk_in };
+        let channels = shape.image.map_or(0, |[c, _, _]| c);
+        match layout.parameters(config, channels, shape.actions) {
+            Some(n) if n <= MAX_PARAMETERS => Ok(layout),
+            _ => Err(Error::invalid(
+                "network",
+                format!("{config:?} on {shape:?}"),
+                "has more parameters than the 2^27 allowed (lower the widths or the image size)",
+            )),
+        }
+    }
+
+    /// Number of parameters of the network, `None` on overflow.
+    pub(crate) fn parameters(
+        &self,
+        config: &NetworkConfig,
+        channels: usize,
+        actions: usize,
+    ) -> Option<u64> {
+        let dense = |i: u64, o: u64| i.checked_mul(o)?.checked_add(o);
+        let mut total = 0u64;
+        let mut c_in = channels as u64;
+        for (layer, _) in config.conv.iter().zip(&self.conv_out) {
+            let k = (layer.kernel as u64).checked_mul(layer.kernel as u64)?;
+            total = total.checked_add(dense(c_in.checked_mul(k)?, layer.channels as u64)?)?;
+            c_in = layer.channels as u64;
+        }
+        let mut d = self.trunk_in as u64;
+        for &h in &config.hidden {
+            total = total.checked_add(dense(d, h as u64)?)?;
+            d = h as u64;
+        }
+        let mut head = 0u64;
+        for &h in &config.head_hidden {
+            head = head.checked_add(dense(d, h as u64)?)?;
+            d = h as u64;
+        }
+        head = head.checked_add(dense(d, actions as u64)?)?;
+        total.checked_add(head.checked_mul(config.num_commands as u64)?)
     }
 
     /// `(width, rate)` of every dropout site, in the order masks are drawn:
