@@ -185,11 +185,27 @@ fn check_headers(
             .by_index(index)
             .map_err(|e| format!("array `{name}`: {e}"))?;
         let size = entry.size();
-        let mut head = Vec::new();
-        (&mut entry)
-            .take(MAX_HEADER_BYTES as u64 + 12)
-            .read_to_end(&mut head)
-            .map_err(|e| format!("array `{name}`: {e}"))?;
+        // Read exactly the header (never to the end of the entry: the data
+        // are neither needed nor allocated here).
+        let at = |e: std::io::Error| format!("array `{name}`: {e}");
+        let mut head = vec![0u8; 12.min(usize::try_from(size).unwrap_or(12))];
+        entry.read_exact(&mut head).map_err(at)?;
+        let header_len = match head.get(6) {
+            Some(1) if head.len() >= 10 => 10 + usize::from(u16::from_le_bytes([head[8], head[9]])),
+            Some(2 | 3) if head.len() >= 12 => {
+                let len = u32::from_le_bytes([head[8], head[9], head[10], head[11]]);
+                12 + usize::try_from(len)
+                    .unwrap_or(usize::MAX)
+                    .min(MAX_HEADER_BYTES + 1)
+            }
+            _ => head.len(),
+        };
+        let header_len = header_len.min(usize::try_from(size).unwrap_or(usize::MAX));
+        if header_len > head.len() {
+            let mut rest = vec![0u8; header_len - head.len()];
+            entry.read_exact(&mut rest).map_err(at)?;
+            head.extend_from_slice(&rest);
+        }
         let header = parse_npy_header(&head).map_err(|e| format!("array `{name}`: {e}"))?;
         if &header.shape != shape {
             return Err(format!(

@@ -129,13 +129,14 @@ fn non_finite_floats_are_refused_by_name() {
     use uail::aggregation::{Uail, UailConfig};
     use uail::policy::network::{NetworkConfig, NetworkLearnerConfig};
     use uail::reproduce::ReproduceConfig;
+    // η = +∞ is a valid threshold (uncertainty never hands over); NaN is not.
+    let err = Uail::new(UailConfig {
+        eta: f64::NAN,
+        window: 5,
+    })
+    .unwrap_err();
+    assert!(err.to_string().contains("eta"), "{err}");
     for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-        let err = Uail::new(UailConfig {
-            eta: bad,
-            window: 5,
-        })
-        .unwrap_err();
-        assert!(err.to_string().contains("eta"), "{err}");
         let net = NetworkConfig {
             dropout_fc: bad,
             ..NetworkConfig::default()

@@ -173,9 +173,9 @@ fn sizes_are_checked_before_allocation() {
     // An npz header claiming a huge shape (the padding makes room for the digits).
     let file = data.join("episodes/000000.npz");
     let mut bytes = std::fs::read(&file).unwrap();
-    let from = b"'shape': (20, 3), }";
+    let from = b"'shape': (20, 3)}";
     let at = bytes.windows(from.len()).position(|w| w == from).unwrap();
-    let to = b"'shape': (1099511627776, 3), }";
+    let to = b"'shape': (1099511627776, 3)}";
     let end = at + to.len();
     assert!(bytes[at + from.len()..end].iter().all(|&b| b == b' '));
     bytes[at..end].copy_from_slice(to);

@@ -24,5 +24,6 @@ mod nn_fast_path;
 mod nn_learning;
 mod nn_mc_dropout;
 mod nn_save_load;
+mod reproduce_stages;
 mod reproduce_tiny;
 mod score_paper;
