@@ -45,6 +45,7 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod expert;
+pub mod files;
 #[cfg(feature = "ui")]
 pub mod human;
 pub mod policy;

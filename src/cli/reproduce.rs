@@ -7,13 +7,16 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::drive::ObservationMode;
-use crate::reproduce::{efficiency, run_with_gates, write_outputs, ReproduceConfig};
+use crate::reproduce::{
+    efficiency, run_with_gates_resumable, write_outputs, ReproduceConfig, Stages,
+};
 use crate::{Error, Result};
 
 /// Arguments of `uail reproduce`.
 #[derive(Debug, Args)]
 pub struct ReproduceArgs {
-    /// Directory for results.json, REPORT.md and the figures.
+    /// Directory for results.json, REPORT.md and the figures; finished
+    /// stages are kept in OUT/stages, so a rerun continues an interrupted run.
     #[arg(long)]
     pub out: PathBuf,
     /// The reduced protocol (one seed, smaller datasets; a few minutes on 2 cores).
@@ -99,7 +102,9 @@ pub fn run_command(args: &ReproduceArgs) -> Result<()> {
         }
         bar.set_position(done as u64);
     };
-    let result = run_with_gates(&config, &[], &progress, &step);
+    // Finished stages are kept in OUT/stages: a rerun continues from them.
+    let stages = Stages::open(args.out.join("stages"), &config)?;
+    let result = run_with_gates_resumable(&config, &[], &progress, &step, &stages);
     bar.finish_and_clear();
     let outcome = result?;
     write_outputs(&outcome, &args.out)?;

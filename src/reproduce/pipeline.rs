@@ -3,7 +3,7 @@
 
 use super::efficiency::{self, CustomGate};
 use super::protocol::{self, Progress, Run};
-use super::ReproduceConfig;
+use super::{ReproduceConfig, Stages};
 use crate::{Error, Result};
 
 /// Runs the protocol of `docs/REPRODUCTION.md`: Tables I–II, Fig. 3, the
@@ -11,6 +11,17 @@ use crate::{Error, Result};
 /// comparison with a verdict per claim.
 pub fn run(config: &ReproduceConfig, progress: Progress<'_>) -> Result<Run> {
     run_with_gates(config, &[], progress, &|_, _| {})
+}
+
+/// [`run`], saving each finished stage of the paper's protocol in `stages`
+/// and reusing those already there (a rerun continues where a killed run
+/// stopped, with the same results).
+pub fn run_resumable(
+    config: &ReproduceConfig,
+    progress: Progress<'_>,
+    stages: &Stages,
+) -> Result<Run> {
+    run_with_gates_resumable(config, &[], progress, &|_, _| {}, stages)
 }
 
 /// [`run`], with gates written in code joining the label-efficiency
@@ -37,13 +48,25 @@ pub fn run_with_gates(
     progress: Progress<'_>,
     step: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Run> {
+    run_with_gates_resumable(config, custom, progress, step, &Stages::none())
+}
+
+/// [`run_with_gates`] with the protocol's stages saved in and reused from
+/// `stages` (the label-efficiency comparison itself is not checkpointed).
+pub fn run_with_gates_resumable(
+    config: &ReproduceConfig,
+    custom: &[CustomGate],
+    progress: Progress<'_>,
+    step: &(dyn Fn(usize, usize) + Sync),
+    stages: &Stages,
+) -> Result<Run> {
     config.validate()?;
     if config.efficiency.is_none() && !custom.is_empty() {
         return Err(Error::User(
             "gates from code join the label-efficiency comparison, which this configuration skips (efficiency: null)".into(),
         ));
     }
-    let mut run = protocol::run(config, progress)?;
+    let mut run = protocol::run_resumable(config, progress, stages)?;
     if let Some(eff) = &config.efficiency {
         let mut results = efficiency::run(config, eff, custom, progress, step)?;
         results.claims = efficiency::claims(&results, &run.results.table1, &eff.bootstrap);
