@@ -12,165 +12,21 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use serde::{Deserialize, Serialize};
-
 use super::geometry::{wrap_angle, Segment, Vec2};
 use super::map::MapSpec;
 use crate::{Error, Result};
 
-/// Index of a lane in [`Town::lanes`].
-pub type LaneId = usize;
+pub mod ground;
+mod lane;
+mod lane_grid;
+mod node;
+mod raster;
 
-/// The four axis directions, counter-clockwise from east.
-pub const DIRS: [Vec2; 4] = [
-    Vec2::new(1.0, 0.0),
-    Vec2::new(0.0, 1.0),
-    Vec2::new(-1.0, 0.0),
-    Vec2::new(0.0, -1.0),
-];
-
-/// How a junction connector turns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Turn {
-    /// Straight through.
-    Straight,
-    /// A left turn (the long arc, crossing the oncoming lane's path).
-    Left,
-    /// A right turn (the short arc).
-    Right,
-}
-
-/// What a lane is.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub enum LaneKind {
-    /// One direction of a road between two nodes.
-    Road {
-        /// Road index.
-        road: usize,
-        /// Direction of travel (index into [`DIRS`]).
-        dir: usize,
-    },
-    /// A path through a node from an incoming to an outgoing road lane.
-    Connector {
-        /// The node.
-        node: usize,
-        /// Turn direction.
-        turn: Turn,
-        /// The incoming road lane.
-        from: LaneId,
-    },
-}
-
-/// One lane: a centreline segment and its successors.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Lane {
-    /// Centreline.
-    pub seg: Segment,
-    /// Road lane or connector.
-    pub kind: LaneKind,
-    /// Lanes that may follow this one.
-    pub succ: Vec<LaneId>,
-    /// The node this lane drives towards (for road lanes) or through (connectors).
-    pub end_node: usize,
-}
-
-impl Lane {
-    /// Centreline length.
-    pub fn length(&self) -> f64 {
-        self.seg.length()
-    }
-}
-
-/// A node of the built town.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Node {
-    /// Name from the map file.
-    pub id: String,
-    /// Position.
-    pub pos: Vec2,
-    /// The road leaving in each direction of [`DIRS`], if any.
-    pub arms: [Option<usize>; 4],
-}
-
-impl Node {
-    /// Number of roads meeting here.
-    pub fn degree(&self) -> usize {
-        self.arms.iter().filter(|a| a.is_some()).count()
-    }
-    /// Whether the node is a junction (T or 4-way), where commands are issued.
-    pub fn is_junction(&self) -> bool {
-        self.degree() >= 3
-    }
-}
-
-/// Ground types in the raster. Road lanes store their direction so that the
-/// opposite-lane test can compare it with the car's heading.
-pub mod ground {
-    /// Buildings and everything beyond the sidewalk.
-    pub const BUILDING: u8 = 0;
-    /// Curb and sidewalk.
-    pub const SIDEWALK: u8 = 1;
-    /// Junction area (drivable, no lane direction).
-    pub const JUNCTION: u8 = 2;
-    /// Road lane driving towards direction `d` is `LANE + d`.
-    pub const LANE: u8 = 3;
-    /// Flag bit: a painted lane marking.
-    pub const MARK: u8 = 0x80;
-    /// Mask that removes the marking bit.
-    pub const KIND: u8 = 0x7f;
-}
-
-/// A square-cell raster of ground types covering the town.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Raster {
-    /// World position of the corner of cell (0, 0).
-    pub origin: Vec2,
-    /// Cell side in metres.
-    pub resolution: f64,
-    /// Columns.
-    pub width: usize,
-    /// Rows.
-    pub height: usize,
-    /// Row-major ground codes (see [`ground`]).
-    pub cells: Vec<u8>,
-}
-
-impl Raster {
-    /// The ground code at world point `p` ([`ground::BUILDING`] outside).
-    #[inline]
-    pub fn at(&self, p: Vec2) -> u8 {
-        let inv = 1.0 / self.resolution;
-        let cx = ((p.x - self.origin.x) * inv).floor();
-        let cy = ((p.y - self.origin.y) * inv).floor();
-        if cx < 0.0 || cy < 0.0 {
-            return ground::BUILDING;
-        }
-        let (cx, cy) = (cx as usize, cy as usize);
-        if cx >= self.width || cy >= self.height {
-            return ground::BUILDING;
-        }
-        self.cells[cy * self.width + cx]
-    }
-
-    /// Whether `p` lies inside the raster.
-    pub fn contains(&self, p: Vec2) -> bool {
-        let q = p - self.origin;
-        q.x >= 0.0
-            && q.y >= 0.0
-            && q.x < self.width as f64 * self.resolution
-            && q.y < self.height as f64 * self.resolution
-    }
-}
-
-/// A point where a route may start or end: a lane and a distance along it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct LanePoint {
-    /// The lane.
-    pub lane: LaneId,
-    /// Metres along it.
-    pub s: f64,
-}
+pub use lane::{Lane, LaneId, LaneKind, LanePoint, Turn};
+use lane_grid::LaneGrid;
+pub use node::{Node, DIRS};
+use raster::build_raster;
+pub use raster::Raster;
 
 /// A built town. Cheap to share between environments through `Arc`.
 #[derive(Debug, Clone)]
@@ -211,17 +67,8 @@ pub const CONFLICT_DISTANCE: f64 = 3.2;
 /// Centreline distance below which a connector conflicts with the ego's (metres).
 pub const EGO_CONFLICT_DISTANCE: f64 = 5.0;
 
-#[derive(Debug, Clone)]
-struct LaneGrid {
-    origin: Vec2,
-    cell: f64,
-    width: usize,
-    height: usize,
-    lanes: Vec<Vec<LaneId>>,
-}
-
-const TOWN1: &str = include_str!("../../assets/towns/town1.map");
-const TOWN2: &str = include_str!("../../assets/towns/town2.map");
+const TOWN1: &str = include_str!("../../../assets/towns/town1.map");
+const TOWN2: &str = include_str!("../../../assets/towns/town2.map");
 
 /// Names of the bundled towns.
 pub const BUNDLED_TOWNS: [&str; 2] = ["town1", "town2"];
@@ -475,180 +322,6 @@ impl Town {
     pub fn ground(&self, p: Vec2) -> u8 {
         self.raster.at(p) & ground::KIND
     }
-}
-
-impl LaneGrid {
-    fn build(lanes: &[Lane], raster: &Raster) -> Self {
-        let cell = 8.0;
-        let origin = raster.origin;
-        let width = (raster.width as f64 * raster.resolution / cell).ceil() as usize + 1;
-        let height = (raster.height as f64 * raster.resolution / cell).ceil() as usize + 1;
-        let mut cells: Vec<Vec<LaneId>> = vec![Vec::new(); width * height];
-        for (id, lane) in lanes.iter().enumerate() {
-            let n = (lane.length() / 1.0).ceil() as usize + 1;
-            for i in 0..=n {
-                let s = lane.length() * i as f64 / n as f64;
-                let p = lane.seg.position(s, 0.0);
-                let cx = ((p.x - origin.x) / cell).floor() as i64;
-                let cy = ((p.y - origin.y) / cell).floor() as i64;
-                // Neighbours too, so any point within one cell of a lane sees it.
-                for dy in -1..=1 {
-                    for dx in -1..=1 {
-                        let (x, y) = (cx + dx, cy + dy);
-                        if x >= 0 && y >= 0 && (x as usize) < width && (y as usize) < height {
-                            let list = &mut cells[y as usize * width + x as usize];
-                            if !list.contains(&id) {
-                                list.push(id);
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        LaneGrid {
-            origin,
-            cell,
-            width,
-            height,
-            lanes: cells,
-        }
-    }
-
-    fn cell_of(&self, p: Vec2) -> Option<usize> {
-        let cx = ((p.x - self.origin.x) / self.cell).floor();
-        let cy = ((p.y - self.origin.y) / self.cell).floor();
-        if cx < 0.0 || cy < 0.0 || cx >= self.width as f64 || cy >= self.height as f64 {
-            return None;
-        }
-        Some(cy as usize * self.width + cx as usize)
-    }
-}
-
-fn build_raster(spec: &MapSpec, nodes: &[Node], lanes: &[Lane], n_road_lanes: usize) -> Raster {
-    use ground::*;
-    let w = spec.lane_width;
-    let j = spec.junction_half_size;
-    let sw = spec.sidewalk_width;
-    let margin = j + sw + 8.0;
-    let (mut lo, mut hi) = (
-        Vec2::new(f64::INFINITY, f64::INFINITY),
-        Vec2::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
-    );
-    for n in nodes {
-        lo = Vec2::new(lo.x.min(n.pos.x), lo.y.min(n.pos.y));
-        hi = Vec2::new(hi.x.max(n.pos.x), hi.y.max(n.pos.y));
-    }
-    let res = 0.25;
-    let origin = Vec2::new(lo.x - margin, lo.y - margin);
-    let width = ((hi.x - lo.x + 2.0 * margin) / res).ceil() as usize;
-    let height = ((hi.y - lo.y + 2.0 * margin) / res).ceil() as usize;
-    let mut cells = vec![BUILDING; width * height];
-    let prio = |c: u8| match c & KIND {
-        BUILDING => 0,
-        SIDEWALK => 1,
-        _ => 2,
-    };
-    // Paints cells whose centres lie in the world box [a, b] with `f`.
-    let mut paint = |a: Vec2, b: Vec2, f: &dyn Fn(Vec2) -> u8| {
-        let x0 = (((a.x - origin.x) / res).floor().max(0.0)) as usize;
-        let y0 = (((a.y - origin.y) / res).floor().max(0.0)) as usize;
-        let x1 = (((b.x - origin.x) / res).ceil() as usize).min(width);
-        let y1 = (((b.y - origin.y) / res).ceil() as usize).min(height);
-        for cy in y0..y1 {
-            for cx in x0..x1 {
-                let p = Vec2::new(
-                    origin.x + (cx as f64 + 0.5) * res,
-                    origin.y + (cy as f64 + 0.5) * res,
-                );
-                let c = f(p);
-                let old = &mut cells[cy * width + cx];
-                if prio(c) > prio(*old) {
-                    *old = c;
-                }
-            }
-        }
-    };
-    for lane in lanes.iter().take(n_road_lanes) {
-        let LaneKind::Road { dir, .. } = lane.kind else {
-            continue;
-        };
-        let seg = lane.seg;
-        let len = seg.length();
-        let p0 = seg.position(0.0, 0.0);
-        let p1 = seg.position(len, 0.0);
-        let pad = 0.5 * w + w + sw;
-        let a = Vec2::new(p0.x.min(p1.x) - pad, p0.y.min(p1.y) - pad);
-        let b = Vec2::new(p0.x.max(p1.x) + pad, p0.y.max(p1.y) + pad);
-        // Each lane paints its own half of the road plus its curb side.
-        paint(a, b, &|p| {
-            let (s, r) = seg.local(p);
-            if !(0.0..=len).contains(&s) {
-                return BUILDING;
-            }
-            if (-0.5 * w..=0.5 * w).contains(&r) {
-                let mut c = LANE + dir as u8;
-                // Dashed centre line on the left edge of the lane.
-                if r > 0.5 * w - 0.13 && (s % 6.0) < 3.0 {
-                    c |= MARK;
-                }
-                c
-            } else if r < -0.5 * w && r >= -0.5 * w - sw {
-                SIDEWALK
-            } else {
-                BUILDING
-            }
-        });
-    }
-    for n in nodes {
-        let c = n.pos;
-        let arms = n.arms;
-        let pad = j + sw;
-        paint(
-            Vec2::new(c.x - pad, c.y - pad),
-            Vec2::new(c.x + pad, c.y + pad),
-            &|p| {
-                let d = p - c;
-                if d.x.abs() > j || d.y.abs() > j {
-                    return SIDEWALK;
-                }
-                if junction_drivable(d, &arms, w, j) {
-                    JUNCTION
-                } else {
-                    SIDEWALK
-                }
-            },
-        );
-    }
-    Raster {
-        origin,
-        resolution: res,
-        width,
-        height,
-        cells,
-    }
-}
-
-/// Whether offset `d` from a node centre (inside its junction square) is
-/// drivable: the centre square, the strips of existing arms, and the corners
-/// between two existing arms outside a curb fillet of radius `j - w`.
-fn junction_drivable(d: Vec2, arms: &[Option<usize>; 4], w: f64, j: f64) -> bool {
-    let (ax, ay) = (d.x.abs(), d.y.abs());
-    let east = arms[0].is_some();
-    let north = arms[1].is_some();
-    let west = arms[2].is_some();
-    let south = arms[3].is_some();
-    let hx = if d.x >= 0.0 { east } else { west };
-    let hy = if d.y >= 0.0 { north } else { south };
-    if ax <= w && ay <= w {
-        return true;
-    }
-    if ay <= w {
-        return hx;
-    }
-    if ax <= w {
-        return hy;
-    }
-    hx && hy && (Vec2::new(j - ax, j - ay)).norm() > j - w
 }
 
 #[cfg(test)]

@@ -1,0 +1,352 @@
+//! [`DriveEnv`]: the driving task as an [`Environment`].
+//!
+//! Action `[steer, throttle]` in [-1, 1] (negative throttle brakes), held for
+//! one 0.1 s control step integrated in physics sub-steps. Each step emits
+//! [`Event::Progress`] (metres driven, per-frame odometry as in CARLA's
+//! km-per-infraction), [`Event::Infraction`] (counted as in
+//! [`super::infraction`]) and [`Event::GoalReached`]. The episode terminates
+//! at the goal (within 2 m), on a severe failure (the car's centre leaves the
+//! map or drives past the sidewalk into a building block; a collision too if
+//! `collision_terminates`), and is truncated at the CoRL2017 timeout
+//! (route length at 10 km/h plus 10 s).
+
+use std::sync::Arc;
+
+use super::camera::Camera;
+use super::infraction::{footprint, Footprint, InfractionCounter};
+use super::observation::Scene;
+use super::route::{Command, Route};
+use super::town::{ground, Town};
+use super::traffic::{EgoView, Npc, Traffic, MAX_NPCS};
+use super::vehicle::{Rect, VehicleState};
+use super::weather::Weather;
+use crate::env::{Environment, Event, InfractionKind, Observation, Step};
+use crate::error::{check_finite, check_len};
+use crate::rng::{derive_seed, rng_from_seed, UailRng};
+use crate::{Error, Result};
+use rand::Rng;
+
+mod claims;
+mod config;
+mod perception;
+mod scenario;
+
+pub use config::{DriveConfig, RouteCase};
+pub use scenario::{goal_position, lane_pose};
+
+/// Bit of the ego in junction claims.
+const EGO_BIT: u64 = 1;
+
+/// The driving environment.
+#[derive(Debug, Clone)]
+pub struct DriveEnv {
+    cfg: DriveConfig,
+    town: Arc<Town>,
+    ego: VehicleState,
+    route: Route,
+    scene: Scene,
+    traffic: Traffic,
+    counter: InfractionCounter,
+    rng: UailRng,
+    noise: UailRng,
+    seed: u64,
+    frame: u64,
+    max_frames: u64,
+    odometer: f64,
+    ego_holds: Option<usize>,
+    footprint: Footprint,
+    done: bool,
+    camera: Camera,
+}
+
+impl DriveEnv {
+    /// Validates `config`, loads its town and resets with seed 0.
+    pub fn new(config: DriveConfig) -> Result<Self> {
+        config.validate()?;
+        let town = Town::named_or_file(&config.town)?;
+        Self::with_town(config, town)
+    }
+
+    /// Like [`new`](Self::new) but shares an already built town (its name
+    /// must match `config.town` only by convention).
+    pub fn with_town(config: DriveConfig, town: Arc<Town>) -> Result<Self> {
+        config.validate()?;
+        if let Some(case) = &config.case {
+            Route::plan(&town, case.start, case.goal)?;
+        }
+        let start = town.spawn_points[0];
+        let route = Route::plan(&town, start, start)?;
+        let traffic = Traffic::empty(&town);
+        let mut env = DriveEnv {
+            cfg: config,
+            town,
+            ego: VehicleState::default(),
+            route,
+            scene: Scene::default(),
+            traffic,
+            counter: InfractionCounter::default(),
+            rng: rng_from_seed(0),
+            noise: rng_from_seed(0),
+            seed: 0,
+            frame: 0,
+            max_frames: 1,
+            odometer: 0.0,
+            ego_holds: None,
+            footprint: Footprint::default(),
+            done: false,
+            camera: Camera::default(),
+        };
+        env.reset(0)?;
+        Ok(env)
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &DriveConfig {
+        &self.cfg
+    }
+    /// The town.
+    pub fn town(&self) -> &Arc<Town> {
+        &self.town
+    }
+    /// The ego car's state (privileged).
+    pub fn ego(&self) -> &VehicleState {
+        &self.ego
+    }
+    /// The current route (replanned when the car strays onto another lane).
+    pub fn route(&self) -> &Route {
+        &self.route
+    }
+    /// Privileged per-frame facts (route tracking, leader, junction, command).
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+    /// The NPC cars.
+    pub fn npcs(&self) -> &[Npc] {
+        &self.traffic.cars
+    }
+    /// Frames since the reset.
+    pub fn frame(&self) -> u64 {
+        self.frame
+    }
+    /// The frame at which the episode is truncated.
+    pub fn max_frames(&self) -> u64 {
+        self.max_frames
+    }
+    /// Metres driven since the reset.
+    pub fn odometer(&self) -> f64 {
+        self.odometer
+    }
+    /// Infraction counts so far: opposite lane, offroad, collision.
+    pub fn infraction_counts(&self) -> [u32; 3] {
+        self.counter.counts
+    }
+    /// The last frame's footprint fractions.
+    pub fn footprint(&self) -> Footprint {
+        self.footprint
+    }
+    /// The control period in seconds.
+    pub fn dt(&self) -> f64 {
+        1.0 / self.cfg.control_hz
+    }
+
+    /// Sets the weather from the next reset on.
+    pub fn set_weather(&mut self, weather: Weather) {
+        self.cfg.weather = weather;
+    }
+    /// Sets (or clears) the fixed route from the next reset on.
+    pub fn set_case(&mut self, case: Option<RouteCase>) -> Result<()> {
+        if let Some(c) = &case {
+            Route::plan(&self.town, c.start, c.goal)?;
+        }
+        self.cfg.case = case;
+        Ok(())
+    }
+    /// Sets the number of NPCs from the next reset on.
+    pub fn set_npcs(&mut self, npcs: usize) -> Result<()> {
+        if npcs > MAX_NPCS {
+            return Err(Error::invalid("npcs", npcs, "must be at most 62"));
+        }
+        self.cfg.npcs = npcs;
+        Ok(())
+    }
+
+    fn random_case(&mut self) -> Result<Route> {
+        let sp = &self.town.spawn_points;
+        let (lo, hi) = self.cfg.route_length_m;
+        let mut fallback = None;
+        for _ in 0..100 {
+            let a = sp[self.rng.random_range(0..sp.len())];
+            let b = sp[self.rng.random_range(0..sp.len())];
+            if let Ok(route) = Route::plan(&self.town, a, b) {
+                if (lo..=hi).contains(&route.length) {
+                    return Ok(route);
+                }
+                if fallback.as_ref().is_none_or(|f: &Route| {
+                    (f.length - 0.5 * (lo + hi)).abs() > (route.length - 0.5 * (lo + hi)).abs()
+                }) {
+                    fallback = Some(route);
+                }
+            }
+        }
+        fallback.ok_or_else(|| Error::invalid("town", &self.cfg.town, "no route could be planned"))
+    }
+    /// The command of the current frame.
+    pub fn command(&self) -> Command {
+        self.scene.command
+    }
+
+    /// Whether the last step ended the episode.
+    pub fn is_done(&self) -> bool {
+        self.done
+    }
+}
+
+impl Environment for DriveEnv {
+    fn action_dim(&self) -> usize {
+        2
+    }
+
+    fn reset(&mut self, seed: u64) -> Result<Observation> {
+        self.seed = seed;
+        self.rng = rng_from_seed(derive_seed(seed, 0));
+        self.noise = rng_from_seed(derive_seed(seed, 2));
+        self.route = match self.cfg.case {
+            Some(case) => Route::plan(&self.town, case.start, case.goal)?,
+            None => self.random_case()?,
+        };
+        let start = self.route.start;
+        let seg = self.town.lanes[start.lane].seg;
+        self.ego = VehicleState {
+            pos: seg.position(start.s, 0.0),
+            heading: seg.heading(start.s),
+            ..Default::default()
+        };
+        let mut traffic_rng = rng_from_seed(derive_seed(seed, 1));
+        self.traffic = Traffic::spawn(
+            &self.town,
+            self.cfg.npcs,
+            &self.cfg.idm,
+            self.ego.pos,
+            &mut traffic_rng,
+        );
+        self.rng = traffic_rng;
+        self.counter = InfractionCounter::default();
+        self.frame = 0;
+        self.odometer = 0.0;
+        self.ego_holds = None;
+        self.done = false;
+        self.scene = Scene::default();
+        let timeout_s =
+            self.route.length / 1000.0 / self.cfg.timeout_kmh * 3600.0 + self.cfg.timeout_extra_s;
+        self.max_frames = (timeout_s * self.cfg.control_hz).ceil() as u64;
+        self.track_and_claim();
+        self.perceive();
+        self.footprint = footprint(
+            &self.town,
+            self.ego.pos,
+            self.ego.heading,
+            self.cfg.vehicle.length,
+            self.cfg.vehicle.width,
+        );
+        Ok(self.observe())
+    }
+
+    fn step(&mut self, action: &[f32]) -> Result<Step> {
+        check_len(|| "drive action [steer, throttle]".into(), 2, action.len())?;
+        check_finite(|| "drive action".into(), action)?;
+        if self.done {
+            return Err(Error::User(
+                "DriveEnv::step called after the episode ended; call reset".into(),
+            ));
+        }
+        let dt = 1.0 / self.cfg.control_hz;
+        let sub = dt / self.cfg.physics_substeps as f64;
+        let prev = self.ego.pos;
+        let u_prev = self.scene.u;
+        for _ in 0..self.cfg.physics_substeps {
+            self.ego.step(
+                &self.cfg.vehicle,
+                f64::from(action[0]),
+                f64::from(action[1]),
+                sub,
+            );
+        }
+        let moved = (self.ego.pos - prev).norm();
+        self.odometer += moved;
+        self.frame += 1;
+        self.track_and_claim();
+        let view = EgoView {
+            pos: self.ego.pos,
+            heading: self.ego.heading,
+            speed: self.ego.speed,
+        };
+        self.traffic
+            .step(&self.town, &self.cfg.idm, view, dt, &mut self.rng);
+        self.perceive();
+
+        let v = &self.cfg.vehicle;
+        let ego_rect = Rect::new(self.ego.pos, self.ego.heading, v.length, v.width);
+        let mut collided = false;
+        for car in &mut self.traffic.cars {
+            let r = Rect::new(
+                car.pos,
+                car.heading,
+                super::traffic::CAR_LENGTH,
+                super::traffic::CAR_WIDTH,
+            );
+            if ego_rect.overlaps(&r) {
+                collided = true;
+                car.speed = 0.0;
+            }
+        }
+        if collided {
+            self.ego.speed = 0.0;
+        }
+        self.footprint = footprint(
+            &self.town,
+            self.ego.pos,
+            self.ego.heading,
+            v.length,
+            v.width,
+        );
+        let mut kinds: Vec<InfractionKind> = Vec::new();
+        self.counter.update(
+            self.frame,
+            self.footprint,
+            collided,
+            &self.cfg.infractions,
+            self.cfg.control_hz,
+            &mut kinds,
+        );
+        let mut events: Vec<Event> = Vec::with_capacity(kinds.len() + 2);
+        if moved > 0.0 {
+            events.push(Event::Progress { meters: moved });
+        }
+        let mut reward = (self.scene.u - u_prev).clamp(-5.0, 5.0);
+        for k in kinds {
+            reward -= 1.0;
+            events.push(Event::Infraction(k));
+        }
+        let mut terminated = false;
+        if (self.ego.pos - self.route.goal_pos).norm() < self.cfg.goal_radius_m {
+            events.push(Event::GoalReached);
+            reward += 10.0;
+            terminated = true;
+        }
+        let severe = !self.town.raster.contains(self.ego.pos)
+            || self.town.ground(self.ego.pos) == ground::BUILDING
+            || (collided && self.cfg.collision_terminates);
+        if severe {
+            terminated = true;
+        }
+        let truncated = !terminated && self.frame >= self.max_frames;
+        self.done = terminated || truncated;
+        Ok(Step {
+            observation: self.observe(),
+            reward,
+            terminated,
+            truncated,
+            events,
+        })
+    }
+}

@@ -1,0 +1,109 @@
+//! What the ego perceives each frame: the leader, the junction ahead, the
+//! command, and the observation (features or camera).
+
+use super::{DriveEnv, EGO_BIT};
+use crate::drive::observation::{self, JunctionAhead, ObservationMode, CAMERA_FEATURES};
+use crate::drive::town::LaneKind;
+use crate::env::{Image, Observation};
+use crate::rng::derive_seed;
+
+impl DriveEnv {
+    pub(super) fn perceive(&mut self) {
+        let town = &*self.town;
+        let idx = self.scene.route_index;
+        let u = self.scene.u;
+        let half_len = 0.5 * self.cfg.vehicle.length;
+        // Nearest car in a corridor along the route ahead.
+        let mut leader: Option<(f64, f64)> = None;
+        for car in &self.traffic.cars {
+            if (car.pos - self.ego.pos).norm2() > 45.0 * 45.0 {
+                continue;
+            }
+            let mut k = idx;
+            while k < self.route.lanes.len() {
+                let seg = &town.lanes[self.route.lanes[k]].seg;
+                let start = self.route.offsets[k] - u;
+                if start > 45.0 {
+                    break;
+                }
+                let (s, r) = seg.local(car.pos);
+                if s >= -0.5 && s <= seg.length() + 0.5 && r.abs() < 2.4 {
+                    let along = start + s;
+                    if along > 0.0 {
+                        let gap =
+                            (along - half_len - 0.5 * crate::drive::traffic::CAR_LENGTH).max(0.0);
+                        if leader.is_none_or(|l| gap < l.0) {
+                            leader = Some((gap, car.speed));
+                        }
+                    }
+                    break;
+                }
+                k += 1;
+            }
+        }
+        self.scene.leader = leader;
+        self.scene.junction = self.route.next_junction(idx).and_then(|k| {
+            let conn = self.route.lanes[k];
+            match town.lanes[conn].kind {
+                LaneKind::Connector { node, .. } => {
+                    let holds = self.ego_holds == Some(node);
+                    Some(JunctionAhead {
+                        node,
+                        distance: if k == idx {
+                            0.0
+                        } else {
+                            (self.route.offsets[k] - u - half_len).max(0.0)
+                        },
+                        blocked: !holds && !self.traffic.can_claim(town, conn, EGO_BIT),
+                        route_index: k,
+                    })
+                }
+                _ => None,
+            }
+        });
+        self.scene.command = self.route.command(town, idx, u);
+    }
+
+    pub(super) fn observe(&mut self) -> Observation {
+        let effect = self.cfg.weather.effect();
+        match self.cfg.observation {
+            ObservationMode::Features => {
+                let mut features = Vec::with_capacity(observation::FEATURE_NAMES.len());
+                observation::features(
+                    &self.town,
+                    &self.ego,
+                    &self.route,
+                    &self.scene,
+                    &effect,
+                    &mut self.noise,
+                    &mut features,
+                );
+                Observation {
+                    features,
+                    image: None,
+                    command: self.scene.command.code(),
+                }
+            }
+            ObservationMode::Camera => {
+                let mut image =
+                    Image::zeros(3, crate::drive::camera::SIZE, crate::drive::camera::SIZE);
+                self.camera.render(
+                    &self.town,
+                    &self.ego,
+                    &self.traffic.cars,
+                    &effect,
+                    derive_seed(self.seed, self.frame),
+                    &mut image,
+                );
+                let mut features = Vec::with_capacity(CAMERA_FEATURES);
+                features.push((self.ego.speed / 10.0) as f32);
+                observation::push_command(self.scene.command, &mut features);
+                Observation {
+                    features,
+                    image: Some(image),
+                    command: self.scene.command.code(),
+                }
+            }
+        }
+    }
+}
