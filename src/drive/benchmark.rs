@@ -34,11 +34,11 @@ use rand::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::env::{DriveConfig, DriveEnv, RouteCase};
+use super::env::{Disturbance, DriveConfig, DriveEnv, RouteCase};
 use super::expert::{DriveExpert, ExpertConfig, Style};
 use super::observation::ObservationMode;
 use super::route::{Command, Route};
-use super::town::{LaneKind, LanePoint, Town, Turn};
+use super::town::{LaneKind, Town, Turn};
 use super::weather::{Weather, WeatherSet};
 use crate::eval::{
     self, Agent, EpisodeReport, EpisodeSpec, EvalReport, ExpertAgent, RandomAgent, ZeroAgent,
@@ -61,16 +61,20 @@ pub enum Suite {
     Navigation,
     /// CoRL2017 "navigation with dynamic obstacles".
     NavigationDynamic,
+    /// Lane keeping (after highway-env's lane-keeping-v0): long routes
+    /// driven under lateral gusts and a road crown, no traffic.
+    LaneKeeping,
 }
 
 impl Suite {
     /// All suites.
-    pub const ALL: [Suite; 5] = [
+    pub const ALL: [Suite; 6] = [
         Suite::Intersections,
         Suite::Straight,
         Suite::OneTurn,
         Suite::Navigation,
         Suite::NavigationDynamic,
+        Suite::LaneKeeping,
     ];
 
     /// The snake_case name.
@@ -81,6 +85,7 @@ impl Suite {
             Suite::OneTurn => "one_turn",
             Suite::Navigation => "navigation",
             Suite::NavigationDynamic => "navigation_dynamic",
+            Suite::LaneKeeping => "lane_keeping",
         }
     }
 
@@ -93,7 +98,7 @@ impl Suite {
                 Error::invalid(
                     "suite",
                     name,
-                    "unknown suite (intersections, straight, one_turn, navigation, navigation_dynamic)",
+                    "unknown suite (intersections, straight, one_turn, navigation, navigation_dynamic, lane_keeping)",
                 )
             })
     }
@@ -129,8 +134,52 @@ pub struct Case {
 pub fn cases(town: &Town, suite: Suite) -> Result<Vec<Case>> {
     match suite {
         Suite::Intersections => intersection_cases(town),
+        Suite::LaneKeeping => lane_keeping_cases(town),
         _ => corl_cases(town, suite),
     }
+}
+
+/// Whether `suite` can be built in `town`: the junction suites need
+/// junctions (the lane-keeping track has none).
+pub fn applicable(town: &Town, suite: Suite) -> bool {
+    cases(town, suite).is_ok()
+}
+
+/// 25 routes (fixed-seed draws between spawn points) whose length is a
+/// quarter to a half of the town's road length.
+fn lane_keeping_cases(town: &Town) -> Result<Vec<Case>> {
+    let sp = &town.spawn_points;
+    let total = town.road_length_m();
+    let (lo, hi) = (0.25 * total, 0.5 * total);
+    let mut rng = rng_from_seed(derive_seed(0x1A4E_C0DE, 6));
+    let mut out: Vec<Case> = Vec::new();
+    for _ in 0..20_000 {
+        if out.len() == 25 {
+            break;
+        }
+        let a = sp[rng.random_range(0..sp.len())];
+        let b = sp[rng.random_range(0..sp.len())];
+        let Ok(route) = Route::plan(town, a, b) else {
+            continue;
+        };
+        if (lo..=hi).contains(&route.length)
+            && !out.iter().any(|c| c.route.start == a && c.route.goal == b)
+        {
+            out.push(Case {
+                route: RouteCase { start: a, goal: b },
+                label: Suite::LaneKeeping.name().to_string(),
+                length_m: route.length,
+            });
+        }
+    }
+    if out.len() < 25 {
+        return Err(Error::invalid(
+            "town",
+            &town.name,
+            "has too few long routes for the lane_keeping suite (need 25)",
+        ));
+    }
+    Ok(out)
 }
 
 fn intersection_cases(town: &Town) -> Result<Vec<Case>> {
@@ -144,14 +193,8 @@ fn intersection_cases(town: &Town) -> Result<Vec<Case>> {
         };
         let exit = lane.succ[0];
         let len_in = town.lanes[from].length();
-        let start = LanePoint {
-            lane: from,
-            s: (len_in - 40.0).max(2.0),
-        };
-        let goal = LanePoint {
-            lane: exit,
-            s: 25.0f64.min(town.lanes[exit].length() - 2.0),
-        };
+        let start = town.point_before(from, len_in, 40.0);
+        let goal = town.point_after(exit, 25.0);
         let route = Route::plan(town, start, goal)?;
         let k = match turn {
             Turn::Left => 0,
@@ -211,7 +254,10 @@ fn corl_cases(town: &Town, suite: Suite) -> Result<Vec<Case>> {
         let bends = route
             .lanes
             .iter()
-            .filter(|&&l| town.lanes[l].seg.curvature() != 0.0)
+            .filter(|&&l| {
+                matches!(town.lanes[l].kind, LaneKind::Connector { .. })
+                    && town.lanes[l].seg.curvature() != 0.0
+            })
             .count();
         let non_straight = turns.iter().filter(|t| **t != Turn::Straight).count();
         let ok = match suite {
@@ -310,6 +356,9 @@ pub struct SuiteConfig {
     pub seed: u64,
     /// Run episodes on the rayon pool (results are identical either way).
     pub parallel: bool,
+    /// Lateral disturbances; `None` uses the suite's
+    /// ([`Disturbance::lane_keeping`] for `lane_keeping`, none otherwise).
+    pub disturbance: Option<Disturbance>,
 }
 
 impl Default for SuiteConfig {
@@ -324,6 +373,7 @@ impl Default for SuiteConfig {
             observation: ObservationMode::Features,
             seed: 0,
             parallel: true,
+            disturbance: None,
         }
     }
 }
@@ -407,10 +457,18 @@ where
     let all_cases = cases(&town, cfg.suite)?;
     let weathers = cfg.weathers.weathers();
     let npcs = cfg.npcs.unwrap_or(cfg.suite.default_npcs(&cfg.town));
+    let disturbance = cfg
+        .disturbance
+        .unwrap_or(if cfg.suite == Suite::LaneKeeping {
+            Disturbance::lane_keeping()
+        } else {
+            Disturbance::default()
+        });
     let base = DriveConfig {
         town: cfg.town.clone(),
         npcs,
         observation: cfg.observation,
+        disturbance,
         ..Default::default()
     };
     base.validate()?;

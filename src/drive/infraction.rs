@@ -12,7 +12,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::geometry::Vec2;
-use super::town::{ground, Town, DIRS};
+use super::town::{ground, Town};
 use crate::env::InfractionKind;
 use crate::{Error, Result};
 
@@ -89,7 +89,7 @@ pub fn footprint(town: &Town, pos: Vec2, heading: f64, length: f64, width: f64) 
             let g = town.ground(pos + f * a + l * b);
             if g <= ground::SIDEWALK {
                 off += 1;
-            } else if g >= ground::LANE && DIRS[(g - ground::LANE) as usize].dot(f) < -1e-6 {
+            } else if g >= ground::LANE && ground::direction(g - ground::LANE).dot(f) < -1e-6 {
                 opposite += 1;
             }
         }

@@ -28,6 +28,7 @@ pub mod batch;
 pub mod bench;
 pub mod benchmark;
 pub mod camera;
+pub mod centreline;
 pub mod env;
 pub mod expert;
 pub mod geometry;

@@ -503,10 +503,16 @@ fn malformed_map_files_are_rejected_with_line_and_field() {
             "extra",
         ),
         (
-            good.replace("node d 0 100", "node d 10 100"),
+            good.replace("road d a", "curve d a 5 -20 50"),
             "line 9",
-            "axis-aligned",
+            "`radius`",
         ),
+        (
+            good.replace("road d a", "curve d a 30 -20"),
+            "line 9",
+            "`y1`",
+        ),
+        (format!("{good}light b 40 0\n"), "line 10", "`node`"),
         (format!("lane_width nan\n{good}"), "line 1", "`lane_width`"),
     ];
     for (text, line, field) in cases {

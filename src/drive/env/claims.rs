@@ -34,8 +34,7 @@ impl DriveEnv {
         let j = town.junction_half_size;
         let half_len = 0.5 * self.cfg.vehicle.length;
         if let Some(node) = self.ego_holds {
-            let d = self.ego.pos - town.nodes[node].pos;
-            if d.x.abs().max(d.y.abs()) > j + half_len + 0.5 {
+            if town.nodes[node].area_distance(self.ego.pos) > j + half_len + 0.5 {
                 let approaching = self.route.next_junction(idx).is_some_and(|k| {
                     town.junction_turn(self.route.lanes[k]).map(|t| t.0) == Some(node)
                         && self.route.offsets[k] - u < claim_distance(self.ego.speed) + half_len
@@ -68,8 +67,7 @@ impl DriveEnv {
         // A car inside a junction area off its reserved path (or with none)
         // reserves the whole junction, wherever it came from.
         for (n, node) in town.nodes.iter().enumerate() {
-            let d = self.ego.pos - node.pos;
-            if node.is_junction() && d.x.abs() < j && d.y.abs() < j {
+            if node.is_junction() && node.area_distance(self.ego.pos) < j {
                 if self.ego_holds != Some(n) || r.abs() > 1.5 {
                     if let Some(old) = self.ego_holds.filter(|&o| o != n) {
                         self.traffic.release_node(town, old, EGO_BIT);

@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::disturbance::Disturbance;
 use crate::drive::infraction::InfractionThresholds;
 use crate::drive::observation::ObservationMode;
 use crate::drive::town::LanePoint;
@@ -57,6 +58,8 @@ pub struct DriveConfig {
     /// Lateral distance from the route beyond which the route is replanned
     /// from the lane the car is on (metres).
     pub replan_distance_m: f64,
+    /// Lateral disturbances of the ego (gusts, road crown); none by default.
+    pub disturbance: Disturbance,
 }
 
 impl Default for DriveConfig {
@@ -78,6 +81,7 @@ impl Default for DriveConfig {
             timeout_extra_s: 10.0,
             goal_radius_m: 2.0,
             replan_distance_m: 5.0,
+            disturbance: Disturbance::default(),
         }
     }
 }
@@ -139,6 +143,7 @@ impl DriveConfig {
             ));
         }
         self.vehicle.validate()?;
+        self.disturbance.validate()?;
         self.infractions.validate()?;
         let (a, b) = self.idm.speed_range;
         if !(a > 0.0 && b >= a && b < 30.0) {

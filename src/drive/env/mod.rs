@@ -28,10 +28,12 @@ use rand::Rng;
 
 mod claims;
 mod config;
+pub mod disturbance;
 mod perception;
 mod scenario;
 
 pub use config::{DriveConfig, RouteCase};
+pub use disturbance::{Disturbance, DisturbanceState};
 pub use scenario::{goal_position, lane_pose};
 
 /// Bit of the ego in junction claims.
@@ -57,6 +59,8 @@ pub struct DriveEnv {
     footprint: Footprint,
     done: bool,
     camera: Camera,
+    disturb: DisturbanceState,
+    disturb_rng: UailRng,
 }
 
 impl DriveEnv {
@@ -95,6 +99,8 @@ impl DriveEnv {
             footprint: Footprint::default(),
             done: false,
             camera: Camera::default(),
+            disturb: DisturbanceState::default(),
+            disturb_rng: rng_from_seed(0),
         };
         env.reset(0)?;
         Ok(env)
@@ -210,6 +216,8 @@ impl Environment for DriveEnv {
         self.seed = seed;
         self.rng = rng_from_seed(derive_seed(seed, 0));
         self.noise = rng_from_seed(derive_seed(seed, 2));
+        self.disturb_rng = rng_from_seed(derive_seed(seed, 3));
+        self.disturb = DisturbanceState::default();
         self.route = match self.cfg.case {
             Some(case) => Route::plan(&self.town, case.start, case.goal)?,
             None => self.random_case()?,
@@ -270,6 +278,17 @@ impl Environment for DriveEnv {
                 f64::from(action[1]),
                 sub,
             );
+        }
+        let t = self.frame as f64 * dt;
+        let v_lat = self.disturb.lateral_velocity(
+            &self.cfg.disturbance,
+            t,
+            dt,
+            self.ego.speed,
+            &mut self.disturb_rng,
+        );
+        if v_lat != 0.0 {
+            self.ego.pos = self.ego.pos + self.ego.forward().perp() * (v_lat * dt);
         }
         let moved = (self.ego.pos - prev).norm();
         self.odometer += moved;

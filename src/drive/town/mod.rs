@@ -12,18 +12,23 @@
 use std::path::Path;
 use std::sync::Arc;
 
+use super::centreline;
 use super::geometry::{wrap_angle, Segment, Vec2};
-use super::map::MapSpec;
+use super::map::{self, MapSpec};
 use crate::{Error, Result};
 
+mod conflicts;
 pub mod ground;
 mod lane;
 mod lane_grid;
+mod light;
 mod node;
 mod raster;
 
+pub use conflicts::{CONFLICT_DISTANCE, EGO_CONFLICT_DISTANCE};
 pub use lane::{Lane, LaneId, LaneKind, LanePoint, Turn};
 use lane_grid::LaneGrid;
+pub use light::{LightState, TrafficLight};
 pub use node::{Node, DIRS};
 use raster::build_raster;
 pub use raster::Raster;
@@ -41,8 +46,11 @@ pub struct Town {
     pub junction_half_size: f64,
     /// Nodes.
     pub nodes: Vec<Node>,
-    /// Roads as `(from node, to node, lane from→to, lane to→from)`.
+    /// Roads as `(from node, to node, first lane from→to, first lane to→from)`.
     pub roads: Vec<(usize, usize, LaneId, LaneId)>,
+    /// Per road: its lanes from→to and to→from, piece by piece (a straight
+    /// road has one piece each way; a curved one alternates lines and arcs).
+    pub road_pieces: Vec<[Vec<LaneId>; 2]>,
     /// All lanes: road lanes first, then connectors.
     pub lanes: Vec<Lane>,
     /// Ground raster (0.25 m cells).
@@ -59,31 +67,35 @@ pub struct Town {
     pub near: Vec<Vec<LaneId>>,
     /// Per node: its connectors.
     pub node_connectors: Vec<Vec<LaneId>>,
+    /// Traffic lights at junctions.
+    pub lights: Vec<TrafficLight>,
+    road_length: f64,
     grid: LaneGrid,
 }
 
-/// Centreline distance below which two junction connectors conflict (metres).
-pub const CONFLICT_DISTANCE: f64 = 3.2;
-/// Centreline distance below which a connector conflicts with the ego's (metres).
-pub const EGO_CONFLICT_DISTANCE: f64 = 5.0;
-
 const TOWN1: &str = include_str!("../../../assets/towns/town1.map");
 const TOWN2: &str = include_str!("../../../assets/towns/town2.map");
+const TOWN3: &str = include_str!("../../../assets/towns/town3.map");
+const TRACK: &str = include_str!("../../../assets/towns/track.map");
 
-/// Names of the bundled towns.
-pub const BUNDLED_TOWNS: [&str; 2] = ["town1", "town2"];
+/// Names of the bundled towns: `town1` (training), `town2` (test),
+/// `town3` (curved roads, skewed junctions) and `track` (a closed winding
+/// lane-keeping road).
+pub const BUNDLED_TOWNS: [&str; 4] = ["town1", "town2", "town3", "track"];
 
 impl Town {
-    /// A bundled town: `town1` (training) or `town2` (novel test town).
+    /// A bundled town (see [`BUNDLED_TOWNS`]).
     pub fn bundled(name: &str) -> Result<Self> {
         let text = match name {
             "town1" => TOWN1,
             "town2" => TOWN2,
+            "town3" => TOWN3,
+            "track" => TRACK,
             _ => {
                 return Err(Error::invalid(
                     "town",
                     name,
-                    "unknown town (bundled: town1, town2; or load a map file)",
+                    "unknown town (bundled: town1, town2, town3, track; or load a map file)",
                 ))
             }
         };
@@ -113,6 +125,10 @@ impl Town {
     pub fn build(spec: &MapSpec) -> Result<Self> {
         let w = spec.lane_width;
         let j = spec.junction_half_size;
+        let axis_of = |h: f64| -> Option<usize> {
+            let u = Vec2::from_heading(h);
+            DIRS.iter().position(|d| (u - *d).norm() < 1e-9)
+        };
         let mut nodes: Vec<Node> = spec
             .nodes
             .iter()
@@ -120,80 +136,132 @@ impl Town {
                 id: n.id.clone(),
                 pos: n.pos,
                 arms: [None; 4],
+                spokes: Vec::new(),
+                square: true,
             })
             .collect();
-        let dir_of = |d: Vec2| -> usize {
-            if d.x.abs() > d.y.abs() {
-                if d.x > 0.0 {
-                    0
-                } else {
-                    2
+        for (ri, pieces) in spec.centrelines.iter().enumerate() {
+            let (a, b) = spec.roads[ri];
+            let last = &pieces[pieces.len() - 1];
+            let ha = pieces[0].heading(0.0);
+            let hb = wrap_angle(last.heading(last.length()) + std::f64::consts::PI);
+            for (n, h) in [(a, ha), (b, hb)] {
+                nodes[n].spokes.push((h, ri));
+                match axis_of(h) {
+                    Some(d) => nodes[n].arms[d] = Some(ri),
+                    None => nodes[n].square = false,
                 }
-            } else if d.y > 0.0 {
-                1
-            } else {
-                3
             }
-        };
+        }
         let mut lanes: Vec<Lane> = Vec::new();
         let mut roads = Vec::new();
+        let mut road_pieces = Vec::new();
+        // (last piece arriving, node) and (first piece leaving, node).
+        let mut arrivals: Vec<(LaneId, usize, f64)> = Vec::new();
+        let mut departures: Vec<(LaneId, usize, f64, usize)> = Vec::new();
         for (ri, &(a, b)) in spec.roads.iter().enumerate() {
-            let (pa, pb) = (nodes[a].pos, nodes[b].pos);
-            let d = dir_of(pb - pa);
-            nodes[a].arms[d] = Some(ri);
-            nodes[b].arms[(d + 2) % 4] = Some(ri);
+            let pieces = &spec.centrelines[ri];
             let mut ids = [0; 2];
-            for (k, (from, to, dir)) in [(a, b, d), (b, a, (d + 2) % 4)].into_iter().enumerate() {
-                let u = DIRS[dir];
-                let right = u.perp() * -1.0;
-                let p0 = nodes[from].pos + u * j + right * (0.5 * w);
-                let p1 = nodes[to].pos - u * j + right * (0.5 * w);
+            let mut chains: [Vec<LaneId>; 2] = [Vec::new(), Vec::new()];
+            for (k, (from, to)) in [(a, b), (b, a)].into_iter().enumerate() {
+                let along: Vec<Segment> = if k == 0 {
+                    pieces.clone()
+                } else {
+                    pieces.iter().rev().map(centreline::reversed).collect()
+                };
+                let n = along.len();
                 ids[k] = lanes.len();
-                lanes.push(Lane {
-                    seg: Segment::line(p0, p1),
-                    kind: LaneKind::Road { road: ri, dir },
-                    succ: Vec::new(),
-                    end_node: to,
-                });
+                for (i, raw) in along.iter().enumerate() {
+                    let seg = &centreline::offset(raw, -0.5 * w);
+                    let len = seg.length();
+                    let s0 = if i == 0 { j } else { 0.0 };
+                    let s1 = if i + 1 == n { len - j } else { len };
+                    let lane_seg = if n == 1 {
+                        // Straight road: the original construction, exactly.
+                        let pa = nodes[from].pos;
+                        let pb = nodes[to].pos;
+                        let d = pb - pa;
+                        let u = match axis_of(d.y.atan2(d.x)) {
+                            Some(ax) => DIRS[ax],
+                            None => d * (1.0 / d.norm()),
+                        };
+                        let right = u.perp() * -1.0;
+                        Segment::line(
+                            pa + u * j + right * (0.5 * w),
+                            pb - u * j + right * (0.5 * w),
+                        )
+                    } else {
+                        centreline::trimmed(seg, s0, s1)
+                    };
+                    let id = lanes.len();
+                    if i > 0 {
+                        lanes[id - 1].succ.push(id);
+                    }
+                    chains[k].push(id);
+                    lanes.push(Lane {
+                        seg: lane_seg,
+                        kind: LaneKind::Road {
+                            road: ri,
+                            dir: ground::bin(lane_seg.heading(0.0)) as usize,
+                        },
+                        succ: Vec::new(),
+                        end_node: to,
+                    });
+                }
+                let first = chains[k][0];
+                let last = chains[k][n - 1];
+                let h_from = nodes[from]
+                    .spokes
+                    .iter()
+                    .find(|s| s.1 == ri)
+                    .map_or(0.0, |s| s.0);
+                let h_to = nodes[to]
+                    .spokes
+                    .iter()
+                    .find(|s| s.1 == ri)
+                    .map_or(0.0, |s| s.0);
+                arrivals.push((last, to, h_to));
+                departures.push((first, from, h_from, ri));
             }
             roads.push((a, b, ids[0], ids[1]));
+            road_pieces.push(chains);
         }
         let n_road_lanes = lanes.len();
+        arrivals.sort_by_key(|a| a.0);
+        departures.sort_by_key(|d| d.0);
         // Connectors: from every lane arriving at a node to every lane leaving it
-        // in another direction (no U-turns).
+        // on another road (no U-turns).
         for n in 0..nodes.len() {
-            for lin in 0..n_road_lanes {
-                let LaneKind::Road { dir: hin, .. } = lanes[lin].kind else {
+            for &(lin, _, h_in) in arrivals.iter().filter(|a| a.1 == n) {
+                let LaneKind::Road { road: road_in, .. } = lanes[lin].kind else {
                     continue;
                 };
-                if lanes[lin].end_node != n {
-                    continue;
-                }
-                for lout in 0..n_road_lanes {
-                    let LaneKind::Road { road, dir: hout } = lanes[lout].kind else {
-                        continue;
-                    };
-                    let (ra, rb, _, _) = roads[road];
-                    let starts_here = lanes[lout].end_node != n && (ra == n || rb == n);
-                    if !starts_here {
+                for &(lout, _, h_out, road_out) in departures.iter().filter(|d| d.1 == n) {
+                    if road_out == road_in {
                         continue;
                     }
-                    let turn = match (hout + 4 - hin) % 4 {
+                    let theta = wrap_angle(h_out - (h_in + std::f64::consts::PI));
+                    let turn = match map::turn_class(theta) {
                         0 => Turn::Straight,
                         1 => Turn::Left,
-                        3 => Turn::Right,
-                        _ => continue,
+                        _ => Turn::Right,
                     };
-                    let start = lanes[lin].seg.position(lanes[lin].length(), 0.0);
-                    let psi = lanes[lin].seg.heading(0.0);
-                    let seg = match turn {
-                        Turn::Straight => Segment::line(start, lanes[lout].seg.position(0.0, 0.0)),
-                        Turn::Left => {
-                            Segment::arc(start, psi, j + 0.5 * w, std::f64::consts::FRAC_PI_2)
+                    let seg = if nodes[n].square {
+                        let start = lanes[lin].seg.position(lanes[lin].length(), 0.0);
+                        let psi = lanes[lin].seg.heading(0.0);
+                        match turn {
+                            Turn::Straight => {
+                                Segment::line(start, lanes[lout].seg.position(0.0, 0.0))
+                            }
+                            Turn::Left => {
+                                Segment::arc(start, psi, j + 0.5 * w, std::f64::consts::FRAC_PI_2)
+                            }
+                            Turn::Right => {
+                                Segment::arc(start, psi, j - 0.5 * w, -std::f64::consts::FRAC_PI_2)
+                            }
                         }
-                        Turn::Right => {
-                            Segment::arc(start, psi, j - 0.5 * w, -std::f64::consts::FRAC_PI_2)
-                        }
+                    } else {
+                        centreline::connector(nodes[n].pos, h_in, h_out, j, w)
                     };
                     let end = seg.position(seg.length(), 0.0);
                     debug_assert!((end - lanes[lout].seg.position(0.0, 0.0)).norm() < 1e-6);
@@ -218,39 +286,7 @@ impl Town {
                 node_connectors[node].push(id);
             }
         }
-        let sample = |id: LaneId| -> Vec<Vec2> {
-            let seg = lanes[id].seg;
-            let n = (seg.length() / 0.5).ceil() as usize;
-            (0..=n)
-                .map(|k| seg.position(seg.length() * k as f64 / n as f64, 0.0))
-                .collect()
-        };
-        let mut conflicts = vec![Vec::new(); lanes.len()];
-        let mut near = vec![Vec::new(); lanes.len()];
-        for list in &node_connectors {
-            for &a in list {
-                for &b in list {
-                    let from = |l: LaneId| match lanes[l].kind {
-                        LaneKind::Connector { from, .. } => from,
-                        _ => usize::MAX,
-                    };
-                    if a == b || from(a) == from(b) {
-                        continue;
-                    }
-                    let (pa, pb) = (sample(a), sample(b));
-                    let gap = pa
-                        .iter()
-                        .flat_map(|&p| pb.iter().map(move |&q| (p - q).norm()))
-                        .fold(f64::INFINITY, f64::min);
-                    if gap < CONFLICT_DISTANCE {
-                        conflicts[a].push(b);
-                    }
-                    if gap < EGO_CONFLICT_DISTANCE {
-                        near[a].push(b);
-                    }
-                }
-            }
-        }
+        let (conflicts, near) = conflicts::build(&lanes, &node_connectors);
         let raster = build_raster(spec, &nodes, &lanes, n_road_lanes);
         let grid = LaneGrid::build(&lanes, &raster);
         let mut spawn_points = Vec::new();
@@ -264,6 +300,23 @@ impl Town {
                 });
             }
         }
+        let road_length = spec
+            .centrelines
+            .iter()
+            .zip(&spec.roads)
+            .map(|(pieces, &(a, b))| {
+                if pieces.len() == 1 {
+                    (spec.nodes[b].pos - spec.nodes[a].pos).norm()
+                } else {
+                    pieces.iter().map(Segment::length).sum()
+                }
+            })
+            .sum();
+        let lights = spec
+            .lights
+            .iter()
+            .map(|l| TrafficLight::from_spec(l, &roads))
+            .collect();
         Ok(Town {
             name: spec.name.clone(),
             lane_width: w,
@@ -271,22 +324,115 @@ impl Town {
             junction_half_size: j,
             nodes,
             roads,
+            road_pieces,
             lanes,
             raster,
             spawn_points,
             conflicts,
             near,
             node_connectors,
+            lights,
+            road_length,
             grid,
         })
     }
 
     /// Total length of road (each two-way road once, node to node), in metres.
     pub fn road_length_m(&self) -> f64 {
-        self.roads
+        self.road_length
+    }
+
+    /// Whether `p` lies inside the junction area of `node` (enlarged by `margin`).
+    pub fn in_junction_area(&self, node: usize, p: Vec2, margin: f64) -> bool {
+        self.nodes[node].area_distance(p) < self.junction_half_size + margin
+    }
+
+    /// The point `metres` before `(lane, s)` along the road's pieces (not
+    /// across junctions), clamped 2 m after the first piece's start.
+    pub fn point_before(&self, lane: LaneId, s: f64, metres: f64) -> LanePoint {
+        let (mut lane, mut left) = (lane, metres - s);
+        while left > 0.0 {
+            match self.previous_piece(lane) {
+                Some(prev) => {
+                    lane = prev;
+                    let len = self.lanes[lane].length();
+                    if left <= len {
+                        return LanePoint {
+                            lane,
+                            s: len - left,
+                        };
+                    }
+                    left -= len;
+                }
+                None => {
+                    return LanePoint {
+                        lane,
+                        s: 2.0f64.min(self.lanes[lane].length()),
+                    }
+                }
+            }
+        }
+        LanePoint { lane, s: -left }
+    }
+
+    /// The point `metres` after the start of `lane` along the road's pieces,
+    /// clamped 2 m before the last piece's end.
+    pub fn point_after(&self, lane: LaneId, metres: f64) -> LanePoint {
+        let (mut lane, mut left) = (lane, metres);
+        loop {
+            let len = self.lanes[lane].length();
+            if left <= len - 2.0 {
+                return LanePoint { lane, s: left };
+            }
+            match self.next_piece(lane) {
+                Some(next) => {
+                    left -= len;
+                    lane = next;
+                }
+                None => {
+                    return LanePoint {
+                        lane,
+                        s: (len - 2.0).max(0.0),
+                    }
+                }
+            }
+        }
+    }
+
+    fn chain_of(&self, lane: LaneId) -> Option<(&[LaneId], usize)> {
+        let LaneKind::Road { road, .. } = self.lanes[lane].kind else {
+            return None;
+        };
+        self.road_pieces[road]
             .iter()
-            .map(|&(a, b, _, _)| (self.nodes[b].pos - self.nodes[a].pos).norm())
-            .sum()
+            .find_map(|c| c.iter().position(|&l| l == lane).map(|i| (c.as_slice(), i)))
+    }
+
+    /// The road piece before `lane` on the same road, if any.
+    pub fn previous_piece(&self, lane: LaneId) -> Option<LaneId> {
+        let (chain, i) = self.chain_of(lane)?;
+        (i > 0).then(|| chain[i - 1])
+    }
+
+    /// The road piece after `lane` on the same road, if any.
+    pub fn next_piece(&self, lane: LaneId) -> Option<LaneId> {
+        let (chain, i) = self.chain_of(lane)?;
+        chain.get(i + 1).copied()
+    }
+
+    /// The traffic light governing `lane` when it is a junction connector:
+    /// `(light index, the road the connector comes from)`.
+    pub fn light_for(&self, lane: LaneId) -> Option<(usize, usize)> {
+        let LaneKind::Connector { node, from, .. } = self.lanes[lane].kind else {
+            return None;
+        };
+        let LaneKind::Road { road, .. } = self.lanes[from].kind else {
+            return None;
+        };
+        self.lights
+            .iter()
+            .position(|l| l.node == node)
+            .map(|i| (i, road))
     }
 
     /// Whether lane `id` is a connector inside a junction (T or 4-way).
@@ -349,6 +495,92 @@ mod tests {
         }
     }
 
+    /// FNV-1a of the raster (lane codes mapped back to the four axis
+    /// directions) and a hash of every lane end: town1 and town2 are built
+    /// exactly as before roads could curve (values printed by the previous
+    /// builder).
+    fn fingerprint(t: &Town) -> (u64, u64) {
+        let mut h: u64 = 1469598103934665603;
+        for &c in &t.raster.cells {
+            let k = c & ground::KIND;
+            let v = if k >= ground::LANE {
+                ground::LANE + (k - ground::LANE) / 16
+            } else {
+                k
+            } | (c & ground::MARK);
+            h = (h ^ u64::from(v)).wrapping_mul(1099511628211);
+        }
+        let mut g: u64 = 0;
+        for l in &t.lanes {
+            let p = l.seg.position(l.length(), 0.3);
+            g = g
+                .wrapping_mul(31)
+                .wrapping_add((p.x * 1e6).round() as i64 as u64)
+                .wrapping_add((p.y * 1e6).round() as i64 as u64)
+                .wrapping_mul(7)
+                .wrapping_add(l.succ.len() as u64);
+        }
+        (h, g)
+    }
+
+    #[test]
+    fn town1_and_town2_keep_their_layout_exactly() {
+        let t1 = Town::bundled("town1").unwrap();
+        let t2 = Town::bundled("town2").unwrap();
+        assert_eq!(fingerprint(&t1), (0x5fb07bc138081b, 0x6c3c0e95eeac5190));
+        assert_eq!(fingerprint(&t2), (0xc79f7719c4f495b7, 0x1cad0436b2cc9354));
+        assert_eq!((t1.lanes.len(), t1.spawn_points.len()), (112, 120));
+        assert_eq!((t2.lanes.len(), t2.spawn_points.len()), (90, 64));
+        assert_eq!(t1.road_length_m(), 2080.0);
+        assert_eq!(t2.road_length_m(), 1200.0);
+    }
+
+    #[test]
+    fn curved_towns_build_and_connect() {
+        let track = Town::bundled("track").unwrap();
+        assert!(track.road_length_m() >= 2000.0, "{}", track.road_length_m());
+        assert!(track.nodes.iter().all(|n| !n.is_junction()));
+        let max_curv = track
+            .lanes
+            .iter()
+            .map(|l| l.seg.curvature().abs())
+            .fold(0.0, f64::max);
+        // Inner lane of a 25 m corner: radius 23 m.
+        assert!((1.0 / 25.0..=1.0 / 20.0).contains(&max_curv), "{max_curv}");
+        let town3 = Town::bundled("town3").unwrap();
+        assert!(town3.nodes.iter().any(|n| n.is_junction() && !n.square));
+        for t in [&track, &town3] {
+            for (id, lane) in t.lanes.iter().enumerate() {
+                assert!(!lane.succ.is_empty(), "{} lane {id} is a dead end", t.name);
+                let end = lane.seg.position(lane.length(), 0.0);
+                for &n in &lane.succ {
+                    let start = t.lanes[n].seg.position(0.0, 0.0);
+                    assert!((end - start).norm() < 1e-6, "{} lane {id} -> {n}", t.name);
+                    let dh =
+                        wrap_angle(lane.seg.heading(lane.length()) - t.lanes[n].seg.heading(0.0));
+                    assert!(dh.abs() < 1e-6, "{} heading jump {id} -> {n}", t.name);
+                }
+                // Road lanes lie on their own, correctly directed ground.
+                if matches!(lane.kind, LaneKind::Road { .. }) {
+                    for k in 1..10 {
+                        let s = lane.length() * k as f64 / 10.0;
+                        let g = t.ground(lane.seg.position(s, 0.0));
+                        assert!(g >= ground::LANE, "{} lane {id} at {s}: {g}", t.name);
+                        let d = ground::direction(g - ground::LANE);
+                        assert!(d.dot(Vec2::from_heading(lane.seg.heading(s))) > 0.99);
+                        let curb = t.ground(lane.seg.position(s, -0.5 * t.lane_width - 1.0));
+                        assert_eq!(curb, ground::SIDEWALK, "{} lane {id}", t.name);
+                    }
+                } else {
+                    for k in 0..=10 {
+                        let p = lane.seg.position(lane.length() * k as f64 / 10.0, 0.0);
+                        assert!(t.ground(p) >= ground::JUNCTION, "{} connector {id}", t.name);
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn lanes_are_on_their_own_ground() {
         let t = Town::bundled("town2").unwrap();
@@ -362,7 +594,7 @@ mod tests {
                         assert_eq!(g, ground::LANE + dir as u8);
                         // The other lane of the road is 4 m to the left.
                         let left = t.ground(lane.seg.position(s, t.lane_width));
-                        assert_eq!(left, ground::LANE + ((dir + 2) % 4) as u8);
+                        assert_eq!(left, ground::LANE + ((dir + 32) % 64) as u8);
                         let curb = t.ground(lane.seg.position(s, -0.5 * t.lane_width - 1.0));
                         assert_eq!(curb, ground::SIDEWALK);
                     }

@@ -19,17 +19,33 @@ pub struct Node {
     pub id: String,
     /// Position.
     pub pos: Vec2,
-    /// The road leaving in each direction of [`DIRS`], if any.
+    /// The road leaving in each direction of [`DIRS`], if any (axis-aligned arms only).
     pub arms: [Option<usize>; 4],
+    /// Every road leaving the node: `(heading of its arm, road index)`.
+    pub spokes: Vec<(f64, usize)>,
+    /// Whether every arm is axis-aligned: the junction area is then the
+    /// square of side `2 · junction_half_size` with rounded curbs; otherwise
+    /// it is the disc of radius `junction_half_size` around the node.
+    pub square: bool,
 }
 
 impl Node {
     /// Number of roads meeting here.
     pub fn degree(&self) -> usize {
-        self.arms.iter().filter(|a| a.is_some()).count()
+        self.spokes.len()
     }
     /// Whether the node is a junction (T or 4-way), where commands are issued.
     pub fn is_junction(&self) -> bool {
         self.degree() >= 3
+    }
+    /// Distance of `p` from the node in the junction area's metric: the
+    /// larger axis offset for a square area, Euclidean for a disc.
+    pub fn area_distance(&self, p: Vec2) -> f64 {
+        let d = p - self.pos;
+        if self.square {
+            d.x.abs().max(d.y.abs())
+        } else {
+            d.norm()
+        }
     }
 }

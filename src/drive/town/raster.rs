@@ -3,7 +3,8 @@
 use super::ground;
 use super::lane::{Lane, LaneKind};
 use super::node::Node;
-use crate::drive::geometry::Vec2;
+use crate::drive::centreline;
+use crate::drive::geometry::{Segment, Vec2};
 use crate::drive::map::MapSpec;
 
 /// A square-cell raster of ground types covering the town.
@@ -63,9 +64,10 @@ pub(super) fn build_raster(
         Vec2::new(f64::INFINITY, f64::INFINITY),
         Vec2::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
     );
-    for n in nodes {
-        lo = Vec2::new(lo.x.min(n.pos.x), lo.y.min(n.pos.y));
-        hi = Vec2::new(hi.x.max(n.pos.x), hi.y.max(n.pos.y));
+    let via = spec.shapes.iter().flat_map(|sh| sh.via.iter().copied());
+    for p in nodes.iter().map(|n| n.pos).chain(via) {
+        lo = Vec2::new(lo.x.min(p.x), lo.y.min(p.y));
+        hi = Vec2::new(hi.x.max(p.x), hi.y.max(p.y));
     }
     let res = 0.25;
     let origin = Vec2::new(lo.x - margin, lo.y - margin);
@@ -103,11 +105,16 @@ pub(super) fn build_raster(
         };
         let seg = lane.seg;
         let len = seg.length();
-        let p0 = seg.position(0.0, 0.0);
-        let p1 = seg.position(len, 0.0);
         let pad = 0.5 * w + w + sw;
-        let a = Vec2::new(p0.x.min(p1.x) - pad, p0.y.min(p1.y) - pad);
-        let b = Vec2::new(p0.x.max(p1.x) + pad, p0.y.max(p1.y) + pad);
+        let (mut a, mut b) = (
+            Vec2::new(f64::INFINITY, f64::INFINITY),
+            Vec2::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
+        );
+        for p in centreline::sample(&[seg], 1.0) {
+            a = Vec2::new(a.x.min(p.x - pad), a.y.min(p.y - pad));
+            b = Vec2::new(b.x.max(p.x + pad), b.y.max(p.y + pad));
+        }
+        let curved = seg.curvature() != 0.0;
         // Each lane paints its own half of the road plus its curb side.
         paint(a, b, &|p| {
             let (s, r) = seg.local(p);
@@ -115,7 +122,11 @@ pub(super) fn build_raster(
                 return BUILDING;
             }
             if (-0.5 * w..=0.5 * w).contains(&r) {
-                let mut c = LANE + dir as u8;
+                let mut c = if curved {
+                    lane_code(seg.heading(s))
+                } else {
+                    LANE + dir as u8
+                };
                 // Dashed centre line on the left edge of the lane.
                 if r > 0.5 * w - 0.13 && (s % 6.0) < 3.0 {
                     c |= MARK;
@@ -128,8 +139,40 @@ pub(super) fn build_raster(
             }
         });
     }
-    for n in nodes {
+    for (id, n) in nodes.iter().enumerate() {
         let c = n.pos;
+        if !n.square {
+            let connectors: Vec<Segment> = lanes
+                .iter()
+                .filter(|l| matches!(l.kind, LaneKind::Connector { node, .. } if node == id))
+                .map(|l| l.seg)
+                .collect();
+            let spokes: Vec<Vec2> = n.spokes.iter().map(|s| Vec2::from_heading(s.0)).collect();
+            let pad = j + sw + w;
+            paint(
+                Vec2::new(c.x - pad, c.y - pad),
+                Vec2::new(c.x + pad, c.y + pad),
+                &|p| {
+                    let d = p - c;
+                    let strip = spokes.iter().any(|u| {
+                        let along = d.dot(*u);
+                        (-w..=j).contains(&along) && u.cross(d).abs() <= w
+                    });
+                    let on_path = connectors.iter().any(|seg| {
+                        let (s, r) = seg.local(p);
+                        (-0.5..=seg.length() + 0.5).contains(&s) && r.abs() <= 0.5 * w + 0.25
+                    });
+                    if strip || on_path {
+                        JUNCTION
+                    } else if d.norm() <= j + sw {
+                        SIDEWALK
+                    } else {
+                        BUILDING
+                    }
+                },
+            );
+            continue;
+        }
         let arms = n.arms;
         let pad = j + sw;
         paint(
