@@ -416,7 +416,7 @@ pub struct SuiteReport {
 }
 
 /// The infraction kinds the driving suites report (even at zero).
-pub const INFRACTION_KINDS: [&str; 3] = ["collision", "offroad", "opposite_lane"];
+pub const INFRACTION_KINDS: [&str; 4] = ["collision", "offroad", "opposite_lane", "red_light"];
 
 /// Runs a built-in driver on a suite.
 pub fn run_suite(cfg: &SuiteConfig) -> Result<SuiteReport> {

@@ -77,8 +77,11 @@ pub struct JunctionAhead {
     pub node: usize,
     /// Distance from the front bumper to the entry line (0 inside).
     pub distance: f64,
-    /// Whether another car holds it, so the ego must wait.
+    /// Whether the ego must wait: another car holds it, or its light is
+    /// red (or amber with room to stop).
     pub blocked: bool,
+    /// The traffic light of the ego's approach, if the junction has one.
+    pub light: Option<crate::drive::town::LightState>,
     /// The route's index of the junction connector.
     pub route_index: usize,
 }

@@ -21,7 +21,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::geometry::{wrap_angle, Vec2};
-use super::town::{LaneId, LaneKind, Town};
+use super::town::{must_stop, LaneId, LaneKind, Town};
 use crate::rng::UailRng;
 
 /// Intelligent Driver Model and NPC behaviour parameters.
@@ -296,6 +296,7 @@ impl Traffic {
         params: &IdmParams,
         ego: EgoView,
         dt: f64,
+        time_s: f64,
         rng: &mut UailRng,
     ) {
         let n = self.cars.len();
@@ -309,7 +310,13 @@ impl Traffic {
                 continue;
             }
             if let Some((conn, dist)) = approaching_junction(town, &car) {
-                if dist <= claim_distance(car.speed) {
+                let stop = dist > 0.0
+                    && town
+                        .light_state(conn, time_s)
+                        .is_some_and(|l| must_stop(l, dist, car.speed));
+                if stop {
+                    self.set_waiting(town, bit, None);
+                } else if dist <= claim_distance(car.speed) {
                     if self.can_claim(town, conn, bit) {
                         self.claim(town, conn, bit);
                         self.cars[i].holds = Some(conn);
@@ -327,7 +334,7 @@ impl Traffic {
         }
         // 2. Accelerations from the state at the start of the step.
         for i in 0..n {
-            self.accel[i] = self.idm_accel(town, params, i, ego);
+            self.accel[i] = self.idm_accel(town, params, i, ego, time_s);
         }
         // 3. Integration along lanes.
         for i in 0..n {
@@ -359,7 +366,7 @@ impl Traffic {
         }
     }
 
-    fn idm_accel(&self, town: &Town, p: &IdmParams, i: usize, ego: EgoView) -> f64 {
+    fn idm_accel(&self, town: &Town, p: &IdmParams, i: usize, ego: EgoView, time_s: f64) -> f64 {
         let car = &self.cars[i];
         let path = [car.lane, car.plan[0], car.plan[1]];
         let mut v0 = car.v0;
@@ -378,7 +385,12 @@ impl Traffic {
             // Stop at the entry line of a junction this car does not hold.
             if k > 0 {
                 if let LaneKind::Connector { node, .. } = town.lanes[lane].kind {
-                    if town.nodes[node].is_junction() && car.holds != Some(lane) {
+                    let entry = offset - 0.5 * CAR_LENGTH;
+                    let red = entry > 0.0
+                        && town
+                            .light_state(lane, time_s)
+                            .is_some_and(|l| must_stop(l, entry, car.speed));
+                    if town.nodes[node].is_junction() && (car.holds != Some(lane) || red) {
                         let d = offset - 1.0 - 0.5 * CAR_LENGTH;
                         if d < gap {
                             gap = d.max(0.01);
@@ -496,7 +508,7 @@ mod tests {
             assert_eq!(t.cars.len(), count);
             let start: Vec<Vec2> = t.cars.iter().map(|c| c.pos).collect();
             for step in 0..6000 {
-                t.step(&town, &p, ego, 0.1, &mut rng);
+                t.step(&town, &p, ego, 0.1, step as f64 * 0.1, &mut rng);
                 for a in 0..t.cars.len() {
                     for b in a + 1..t.cars.len() {
                         let (ca, cb) = (t.cars[a], t.cars[b]);

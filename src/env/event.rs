@@ -28,6 +28,8 @@ pub enum InfractionKind {
     OppositeLane,
     /// Driving (partly) off the road: onto the curb or sidewalk.
     Offroad,
+    /// Entering a junction while its traffic light is red (CARLA leaderboard).
+    RedLight,
     /// Any other failure a user's environment reports.
     Other(String),
 }
@@ -38,6 +40,7 @@ impl std::fmt::Display for InfractionKind {
             InfractionKind::Collision => f.write_str("collision"),
             InfractionKind::OppositeLane => f.write_str("opposite_lane"),
             InfractionKind::Offroad => f.write_str("offroad"),
+            InfractionKind::RedLight => f.write_str("red_light"),
             InfractionKind::Other(name) => f.write_str(name),
         }
     }

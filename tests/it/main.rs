@@ -7,6 +7,7 @@ mod dataset_store;
 mod drive_env;
 mod drive_expert;
 mod drive_learning;
+mod drive_suites;
 mod errors;
 mod gates_drive;
 mod gates_family;

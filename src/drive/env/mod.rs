@@ -16,7 +16,7 @@ use super::camera::Camera;
 use super::infraction::{footprint, Footprint, InfractionCounter};
 use super::observation::Scene;
 use super::route::{Command, Route};
-use super::town::{ground, Town};
+use super::town::{ground, LaneKind, LightState, Town};
 use super::traffic::{EgoView, Npc, Traffic, MAX_NPCS};
 use super::vehicle::{Rect, VehicleState};
 use super::weather::Weather;
@@ -61,6 +61,7 @@ pub struct DriveEnv {
     camera: Camera,
     disturb: DisturbanceState,
     disturb_rng: UailRng,
+    red_lights: u32,
 }
 
 impl DriveEnv {
@@ -101,6 +102,7 @@ impl DriveEnv {
             camera: Camera::default(),
             disturb: DisturbanceState::default(),
             disturb_rng: rng_from_seed(0),
+            red_lights: 0,
         };
         env.reset(0)?;
         Ok(env)
@@ -153,6 +155,14 @@ impl DriveEnv {
     /// The control period in seconds.
     pub fn dt(&self) -> f64 {
         1.0 / self.cfg.control_hz
+    }
+    /// Seconds since the reset (the traffic lights' clock).
+    pub fn time_s(&self) -> f64 {
+        self.frame as f64 / self.cfg.control_hz
+    }
+    /// Red lights run since the reset (entries into a junction on red).
+    pub fn red_light_count(&self) -> u32 {
+        self.red_lights
     }
 
     /// Sets the weather from the next reset on.
@@ -218,6 +228,7 @@ impl Environment for DriveEnv {
         self.noise = rng_from_seed(derive_seed(seed, 2));
         self.disturb_rng = rng_from_seed(derive_seed(seed, 3));
         self.disturb = DisturbanceState::default();
+        self.red_lights = 0;
         self.route = match self.cfg.case {
             Some(case) => Route::plan(&self.town, case.start, case.goal)?,
             None => self.random_case()?,
@@ -292,15 +303,31 @@ impl Environment for DriveEnv {
         }
         let moved = (self.ego.pos - prev).norm();
         self.odometer += moved;
+        let lane_before = self.route.lanes[self.scene.route_index];
+        // The light as it was while the car crossed the entry line.
+        let t_entry = self.time_s();
         self.frame += 1;
         self.track_and_claim();
+        let lane_now = self.route.lanes[self.scene.route_index];
+        let ran_red = lane_now != lane_before
+            && !matches!(
+                self.town.lanes[lane_before].kind,
+                LaneKind::Connector { .. }
+            )
+            && self.town.light_state(lane_now, t_entry) == Some(LightState::Red);
         let view = EgoView {
             pos: self.ego.pos,
             heading: self.ego.heading,
             speed: self.ego.speed,
         };
-        self.traffic
-            .step(&self.town, &self.cfg.idm, view, dt, &mut self.rng);
+        self.traffic.step(
+            &self.town,
+            &self.cfg.idm,
+            view,
+            dt,
+            self.time_s(),
+            &mut self.rng,
+        );
         self.perceive();
 
         let v = &self.cfg.vehicle;
@@ -337,6 +364,10 @@ impl Environment for DriveEnv {
             self.cfg.control_hz,
             &mut kinds,
         );
+        if ran_red {
+            self.red_lights += 1;
+            kinds.push(InfractionKind::RedLight);
+        }
         let mut events: Vec<Event> = Vec::with_capacity(kinds.len() + 2);
         if moved > 0.0 {
             events.push(Event::Progress { meters: moved });

@@ -3,7 +3,7 @@
 
 use super::{DriveEnv, EGO_BIT};
 use crate::drive::observation::{self, JunctionAhead, ObservationMode, CAMERA_FEATURES};
-use crate::drive::town::LaneKind;
+use crate::drive::town::{must_stop, LaneKind};
 use crate::env::{Image, Observation};
 use crate::rng::derive_seed;
 
@@ -47,14 +47,20 @@ impl DriveEnv {
             match town.lanes[conn].kind {
                 LaneKind::Connector { node, .. } => {
                     let holds = self.ego_holds == Some(node);
+                    let distance = if k == idx {
+                        0.0
+                    } else {
+                        (self.route.offsets[k] - u - half_len).max(0.0)
+                    };
+                    let light = town.light_state(conn, self.time_s());
+                    let red = k != idx
+                        && distance > 0.5
+                        && light.is_some_and(|l| must_stop(l, distance, self.ego.speed));
                     Some(JunctionAhead {
                         node,
-                        distance: if k == idx {
-                            0.0
-                        } else {
-                            (self.route.offsets[k] - u - half_len).max(0.0)
-                        },
-                        blocked: !holds && !self.traffic.can_claim(town, conn, EGO_BIT),
+                        distance,
+                        blocked: red || (!holds && !self.traffic.can_claim(town, conn, EGO_BIT)),
+                        light,
                         route_index: k,
                     })
                 }

@@ -68,6 +68,17 @@ impl TrafficLight {
     }
 }
 
+/// Whether a car `distance` metres before the entry line at `speed` must
+/// stop for `state`: always on red, on amber when it can still stop at
+/// 3 m/s² (otherwise it clears the junction on amber, which is legal).
+pub fn must_stop(state: LightState, distance: f64, speed: f64) -> bool {
+    match state {
+        LightState::Green => false,
+        LightState::Red => true,
+        LightState::Amber => distance > speed * speed / 6.0,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -28,7 +28,7 @@ mod raster;
 pub use conflicts::{CONFLICT_DISTANCE, EGO_CONFLICT_DISTANCE};
 pub use lane::{Lane, LaneId, LaneKind, LanePoint, Turn};
 use lane_grid::LaneGrid;
-pub use light::{LightState, TrafficLight};
+pub use light::{must_stop, LightState, TrafficLight};
 pub use node::{Node, DIRS};
 use raster::build_raster;
 pub use raster::Raster;
@@ -231,7 +231,7 @@ impl Town {
         departures.sort_by_key(|d| d.0);
         // Connectors: from every lane arriving at a node to every lane leaving it
         // on another road (no U-turns).
-        for n in 0..nodes.len() {
+        for (n, node) in nodes.iter().enumerate() {
             for &(lin, _, h_in) in arrivals.iter().filter(|a| a.1 == n) {
                 let LaneKind::Road { road: road_in, .. } = lanes[lin].kind else {
                     continue;
@@ -246,7 +246,7 @@ impl Town {
                         1 => Turn::Left,
                         _ => Turn::Right,
                     };
-                    let seg = if nodes[n].square {
+                    let seg = if node.square {
                         let start = lanes[lin].seg.position(lanes[lin].length(), 0.0);
                         let psi = lanes[lin].seg.heading(0.0);
                         match turn {
@@ -261,7 +261,7 @@ impl Town {
                             }
                         }
                     } else {
-                        centreline::connector(nodes[n].pos, h_in, h_out, j, w)
+                        centreline::connector(node.pos, h_in, h_out, j, w)
                     };
                     let end = seg.position(seg.length(), 0.0);
                     debug_assert!((end - lanes[lout].seg.position(0.0, 0.0)).norm() < 1e-6);
@@ -433,6 +433,13 @@ impl Town {
             .iter()
             .position(|l| l.node == node)
             .map(|i| (i, road))
+    }
+
+    /// The light state for junction connector `lane` at time `t` (seconds),
+    /// if its junction has a light.
+    pub fn light_state(&self, lane: LaneId, t: f64) -> Option<LightState> {
+        self.light_for(lane)
+            .map(|(li, road)| self.lights[li].state(road, t).0)
     }
 
     /// Whether lane `id` is a connector inside a junction (T or 4-way).
