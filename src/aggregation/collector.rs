@@ -264,15 +264,15 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
             observation.features.len(),
         )?;
         check_finite(|| at("observation features"), &observation.features)?;
-        let agent_action = policy.act(observation)?;
-        check_len(|| at("agent action"), action_dim, agent_action.len())?;
-        check_finite(|| at("agent action"), &agent_action)?;
         let expert_action = self.expert.act(self.env)?;
         check_len(|| at("expert action"), action_dim, expert_action.len())?;
         check_finite(|| at("expert action"), &expert_action)?;
 
+        // One draw per frame: when the estimator's samples are its policy's
+        // action draws (MC-Dropout), the agent acts on the samples U scores.
         let mut score = None;
         let mut samples = None;
+        let mut drawn_action = None;
         if gate.uses_uncertainty() {
             if let Some((estimator, scorer)) = uncertainty {
                 let s = estimator.sample(observation, rng)?;
@@ -284,10 +284,17 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
                         value: u,
                     });
                 }
+                drawn_action = estimator.action_from_samples(&s);
                 score = Some(u);
                 samples = Some(s);
             }
         }
+        let agent_action = match drawn_action {
+            Some(action) => action?,
+            None => policy.act(observation)?,
+        };
+        check_len(|| at("agent action"), action_dim, agent_action.len())?;
+        check_finite(|| at("agent action"), &agent_action)?;
         let input = GateInput {
             round,
             episode_step: step,

@@ -3,6 +3,7 @@
 use clap::{Args, Subcommand};
 
 use crate::drive::bench::{throughput, ThroughputConfig};
+use crate::policy::network::bench::{training_throughput, TrainBenchConfig};
 use crate::uncertainty::bench::{decision_latency, LatencyConfig};
 use crate::Result;
 
@@ -45,11 +46,62 @@ pub enum BenchWhat {
         #[arg(long)]
         json: bool,
     },
+    /// Training frames per second of the default feature and camera
+    /// networks (batch 64, Adam), on the hand-written CPU path and on burn's
+    /// (the GPU in a build with `wgpu` or `cuda`).
+    Train {
+        /// Timed mini-batch steps per repeat (hand-written path).
+        #[arg(long, default_value_t = 30)]
+        steps: usize,
+        /// Timed steps per repeat on burn's path.
+        #[arg(long, default_value_t = 3)]
+        burn_steps: usize,
+        /// Frames per mini-batch.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Repeats (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Runs `uail bench`.
 pub fn run(args: &BenchArgs) -> Result<()> {
     match &args.what {
+        BenchWhat::Train {
+            steps,
+            burn_steps,
+            batch,
+            repeats,
+            json,
+        } => {
+            let report = training_throughput(&TrainBenchConfig {
+                steps: *steps,
+                burn_steps: *burn_steps,
+                batch: *batch,
+                repeats: *repeats,
+                ..TrainBenchConfig::default()
+            })?;
+            if *json {
+                return super::print_json(&report);
+            }
+            for r in &report.rates {
+                println!(
+                    "{} ({}), {} path on {}: {:.0} frames/s ({:.2} ms per batch of {})",
+                    r.network,
+                    r.architecture,
+                    r.path,
+                    r.device,
+                    r.frames_per_second,
+                    r.ms_per_step,
+                    batch
+                );
+            }
+            Ok(())
+        }
         BenchWhat::Env {
             town,
             npcs,

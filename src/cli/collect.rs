@@ -10,7 +10,7 @@ use crate::aggregation::{
     RoundStats, Uail, UailConfig,
 };
 use crate::dataset::{Dataset, DatasetWriter, Manifest};
-use crate::drive::{DriveConfig, ExpertConfig, Town, Weather};
+use crate::drive::{DriveConfig, ExpertConfig, ObservationMode, Town, Weather};
 use crate::env::Environment;
 use crate::env::{PointLane, PointLaneConfig, PointLaneExpert};
 use crate::expert::Expert;
@@ -70,6 +70,11 @@ pub struct CollectArgs {
     #[arg(long)]
     #[serde(default)]
     pub model: Option<PathBuf>,
+    /// Learner observations with `--env drive`: `features` or `camera`
+    /// (raster + CNN).
+    #[arg(long, default_value = "features", value_parser = super::reproduce::parse_obs)]
+    #[serde(default)]
+    pub obs: ObservationMode,
     /// The gate.
     #[arg(long, value_enum, default_value_t = Algorithm::Dagger)]
     pub algorithm: Algorithm,
@@ -100,6 +105,11 @@ fn default_task() -> Task {
 
 /// Runs `uail collect`.
 pub fn run(args: &CollectArgs) -> Result<()> {
+    if args.env == Task::PointLane && args.obs == ObservationMode::Camera {
+        return Err(Error::User(
+            "--obs camera needs --env drive (point-lane has no camera)".into(),
+        ));
+    }
     let (mut writer, progress) = if args.resume {
         let manifest = Manifest::load(&args.out)?;
         let saved: CollectArgs = manifest
@@ -212,7 +222,11 @@ fn collect_drive(
     writer: &mut DatasetWriter,
 ) -> Result<(String, RoundStats)> {
     let town = Town::named_or_file("town1")?;
-    let world = || WeatherCycle::new(&town, &DriveConfig::default(), 20, &Weather::TRAIN);
+    let drive = DriveConfig {
+        observation: args.obs,
+        ..DriveConfig::default()
+    };
+    let world = || WeatherCycle::new(&town, &drive, 20, &Weather::TRAIN);
     let policy = match &args.model {
         Some(stem) => NetworkPolicy::load(stem)?,
         None => {
@@ -282,6 +296,7 @@ fn one_round<'u, E: Environment, X: Expert<E>>(
 
 fn same_run(saved: &CollectArgs, now: &CollectArgs) -> bool {
     saved.env == now.env
+        && saved.obs == now.obs
         && saved.model == now.model
         && saved.algorithm == now.algorithm
         && saved.frames == now.frames

@@ -3,7 +3,7 @@
 use clap::{Args, ValueEnum};
 
 use crate::drive::benchmark::{run_suite, run_suite_with, Driver, Suite, SuiteConfig, SuiteReport};
-use crate::drive::{DriveEnv, ExpertConfig, Style, WeatherSet};
+use crate::drive::{DriveEnv, ExpertConfig, ObservationMode, Style, WeatherSet};
 use crate::eval::{Agent, PolicyAgent};
 use crate::policy::network::NetworkPolicy;
 use crate::Result;
@@ -58,6 +58,10 @@ pub struct EvalArgs {
     /// NPC cars (default: the suite's CoRL2017 traffic).
     #[arg(long)]
     pub npcs: Option<usize>,
+    /// What the driver observes: `features`, or `camera` (for a model
+    /// trained on camera frames).
+    #[arg(long, default_value = "features", value_parser = super::reproduce::parse_obs)]
+    pub obs: ObservationMode,
     /// Master seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -103,13 +107,24 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         },
         npcs: args.npcs,
         seed: args.seed,
+        observation: args.obs,
         ..SuiteConfig::default()
     };
     let report = match &args.model {
         None => run_suite(&config)?,
         Some(stem) => {
             // burn modules are Send but not Sync: each worker clones its own.
-            let shared = std::sync::Mutex::new(NetworkPolicy::load(stem)?);
+            let policy = NetworkPolicy::load(stem)?;
+            let camera = policy.shape().image.is_some();
+            if camera != (args.obs == ObservationMode::Camera) {
+                return Err(crate::Error::User(format!(
+                    "{} was trained on {} observations: pass --obs {}",
+                    stem.display(),
+                    if camera { "camera" } else { "feature" },
+                    if camera { "camera" } else { "features" },
+                )));
+            }
+            let shared = std::sync::Mutex::new(policy);
             run_suite_with(&config, &stem.display().to_string(), || {
                 let policy = match shared.lock() {
                     Ok(guard) => guard.clone(),

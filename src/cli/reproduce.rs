@@ -33,7 +33,7 @@ pub struct ReproduceArgs {
     pub json: bool,
 }
 
-fn parse_obs(name: &str) -> std::result::Result<ObservationMode, String> {
+pub(super) fn parse_obs(name: &str) -> std::result::Result<ObservationMode, String> {
     match name {
         "features" => Ok(ObservationMode::Features),
         "camera" => Ok(ObservationMode::Camera),

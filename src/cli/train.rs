@@ -6,9 +6,10 @@ use clap::Args;
 use serde::Serialize;
 
 use crate::dataset::Dataset;
+use crate::drive::ObservationMode;
 use crate::policy::network::{EpochLoss, NetworkLearner, NetworkLearnerConfig};
 use crate::policy::Learner;
-use crate::Result;
+use crate::{Error, Result};
 
 /// Arguments of `uail train`.
 #[derive(Debug, Args)]
@@ -22,6 +23,11 @@ pub struct TrainArgs {
     /// A JSON file with a NetworkLearnerConfig (default: the crate's defaults).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// The observations the dataset must hold: `features`, or `camera`
+    /// (trains the CNN trunk on the frames' images). Default: whatever the
+    /// dataset holds.
+    #[arg(long, value_parser = super::reproduce::parse_obs)]
+    pub obs: Option<ObservationMode>,
     /// Maximum epochs (overrides the config).
     #[arg(long)]
     pub epochs: Option<usize>,
@@ -51,6 +57,19 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         config.epochs = epochs;
     }
     let dataset = Dataset::load(&args.data)?;
+    if let Some(obs) = args.obs {
+        let has_images = dataset.frames().any(|f| f.observation.image.is_some());
+        let wanted = obs == ObservationMode::Camera;
+        if has_images != wanted {
+            return Err(Error::User(format!(
+                "--obs {}: the dataset in {} holds {} observations (collect with `--obs {}`)",
+                if wanted { "camera" } else { "features" },
+                args.data.display(),
+                if has_images { "camera" } else { "feature" },
+                if wanted { "camera" } else { "features" },
+            )));
+        }
+    }
     let mut learner = NetworkLearner::new(config)?;
     let model = learner.fit(&dataset, args.seed)?;
     model.save(&args.out)?;

@@ -66,6 +66,10 @@ impl UncertaintyEstimator for McDropout {
     ) -> Result<Vec<Samples>> {
         self.policy.sample_batch(observations, self.samples, rng)
     }
+
+    fn action_from_samples(&self, samples: &Samples) -> Option<Result<Vec<f32>>> {
+        self.policy.action_from_samples(samples)
+    }
 }
 
 /// Builds a [`McDropout`] around each round's freshly trained network.

@@ -138,6 +138,15 @@ pub trait UncertaintyEstimator {
     ) -> Result<Vec<Samples>> {
         observations.iter().map(|o| self.sample(o, rng)).collect()
     }
+
+    /// The action the estimator's own policy takes on this draw of `samples`
+    /// (MC-Dropout: the wrapped network's mode or mean of the samples), or
+    /// `None` when its samples are not its policy's action draws. A collector
+    /// that gets `Some` acts on the same samples it scores, one draw per frame.
+    fn action_from_samples(&self, samples: &Samples) -> Option<Result<Vec<f32>>> {
+        let _ = samples;
+        None
+    }
 }
 
 impl<U: UncertaintyEstimator + ?Sized> UncertaintyEstimator for Box<U> {
@@ -153,6 +162,9 @@ impl<U: UncertaintyEstimator + ?Sized> UncertaintyEstimator for Box<U> {
         rng: &mut UailRng,
     ) -> Result<Vec<Samples>> {
         (**self).sample_batch(observations, rng)
+    }
+    fn action_from_samples(&self, samples: &Samples) -> Option<Result<Vec<f32>>> {
+        (**self).action_from_samples(samples)
     }
 }
 

@@ -22,3 +22,4 @@ mod nn_mc_dropout;
 mod nn_save_load;
 mod reproduce_tiny;
 mod score_paper;
+mod uail_one_draw;

@@ -12,7 +12,7 @@ fn demonstrations(seeds: std::ops::Range<u64>) -> Dataset {
     let mut episodes = Vec::new();
     for seed in seeds {
         let mut obs = env.reset(seed).unwrap();
-        expert.reset(seed);
+        Expert::<PointLane>::reset(&mut expert, seed);
         let mut episode = Episode::new(seed);
         for step in 0..200 {
             let action = expert.act(&env).unwrap();

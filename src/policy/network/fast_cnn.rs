@@ -325,7 +325,7 @@ fn mask_maps(maps: &mut Array2<f32>, positions: usize, masks: &Masks, site: usiz
 ///
 /// A byte of mask bits at a time, through a table of its eight 0/1 factors:
 /// a loop the compiler vectorises, where testing one bit per value does not.
-fn apply_bits(values: &mut [f32], bits: &[u64], first: usize, scale: f32) {
+pub(super) fn apply_bits(values: &mut [f32], bits: &[u64], first: usize, scale: f32) {
     let table = byte_factors();
     let bit_at = |unit: usize| (bits[unit / 64] >> (unit % 64)) & 1 == 1;
     let mut i = 0;

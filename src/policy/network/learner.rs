@@ -7,6 +7,7 @@ use rand::seq::SliceRandom;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+use super::fast_train::{Batch, FastTrainer};
 use super::model::{BurnMasks, NetInput};
 use super::{
     ActionConfig, BranchedNet, DropoutPlan, InputShape, Layout, NetworkConfig, NetworkPolicy,
@@ -27,6 +28,33 @@ pub enum Loss {
     Mse,
     /// Mean absolute error (Codevilla et al. train with L2; L1 is robust to outliers).
     L1,
+}
+
+/// Which implementation runs the training passes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrainingPath {
+    /// The hand-written CPU passes in a build without a GPU feature, burn's
+    /// autodiff on the GPU backend otherwise.
+    #[default]
+    Auto,
+    /// Hand-written forward, backward and Adam on the CPU (im2col and a
+    /// maintained GEMM; equal to burn's to float rounding, and much faster
+    /// than burn's ndarray backend for camera networks).
+    Fast,
+    /// burn's autodiff on [`TrainingBackend`].
+    Burn,
+}
+
+impl TrainingPath {
+    /// Whether this setting trains on the hand-written CPU passes in this build.
+    pub fn is_fast(self) -> bool {
+        match self {
+            TrainingPath::Auto => !cfg!(any(feature = "wgpu", feature = "cuda")),
+            TrainingPath::Fast => true,
+            TrainingPath::Burn => false,
+        }
+    }
 }
 
 /// Everything [`NetworkLearner`] needs: architecture, optimisation, action setting.
@@ -55,6 +83,8 @@ pub struct NetworkLearnerConfig {
     pub start: TrainingStart,
     /// How the fitted policy acts.
     pub action: ActionConfig,
+    /// Which implementation runs the training passes.
+    pub trainer: TrainingPath,
 }
 
 impl Default for NetworkLearnerConfig {
@@ -70,6 +100,7 @@ impl Default for NetworkLearnerConfig {
             patience: Some(5),
             start: TrainingStart::Warm,
             action: ActionConfig::default(),
+            trainer: TrainingPath::Auto,
         }
     }
 }
@@ -251,6 +282,46 @@ fn batch_input<B: burn::tensor::backend::Backend>(
     )
 }
 
+/// Host-side copies of the frames `idx` of `a`, for [`FastTrainer`].
+#[derive(Default)]
+struct HostBatch {
+    pixels: Vec<f32>,
+    features: Vec<f32>,
+    labels: Vec<f32>,
+    commands: Vec<usize>,
+}
+
+impl HostBatch {
+    fn gather(&mut self, a: &Arrays, idx: &[usize], shape: &InputShape) {
+        let (f, act) = (shape.features, shape.actions);
+        let p = shape.image.map_or(0, |[c, h, w]| c * h * w);
+        self.pixels.clear();
+        self.features.clear();
+        self.labels.clear();
+        self.commands.clear();
+        for &i in idx {
+            self.pixels.extend_from_slice(&a.pixels[i * p..(i + 1) * p]);
+            self.features
+                .extend_from_slice(&a.features[i * f..(i + 1) * f]);
+            self.labels
+                .extend_from_slice(&a.labels[i * act..(i + 1) * act]);
+            self.commands.push(a.commands[i]);
+        }
+    }
+
+    fn batch(&self) -> Batch<'_> {
+        Batch {
+            pixels: &self.pixels,
+            features: &self.features,
+            labels: &self.labels,
+            commands: &self.commands,
+        }
+    }
+}
+
+/// Frames per chunk of the fast path's validation pass (bounds its memory).
+const VALIDATION_CHUNK: usize = 256;
+
 fn scalar<B: burn::tensor::backend::Backend>(t: Tensor<B, 1>) -> Result<f64> {
     t.into_data()
         .convert::<f64>()
@@ -318,6 +389,12 @@ impl Learner for NetworkLearner {
         let present: Vec<&Vec<usize>> = by_command.iter().filter(|v| !v.is_empty()).collect();
 
         let mut optim = AdamConfig::new().init::<TrainingBackend, BranchedNet<TrainingBackend>>();
+        let mut fast = if cfg.trainer.is_fast() {
+            Some(FastTrainer::from_net(&net, &shape)?)
+        } else {
+            None
+        };
+        let mut host = HostBatch::default();
         let batches = train_idx.len().div_ceil(cfg.batch_size);
         let mut best: Option<(f64, BranchedNet<TrainingBackend>)> = None;
         let mut since_best = 0;
@@ -339,6 +416,12 @@ impl Learner for NetworkLearner {
                         [b * cfg.batch_size..((b + 1) * cfg.batch_size).min(epoch_order.len())]
                         .to_vec()
                 };
+                if let Some(trainer) = fast.as_mut() {
+                    host.gather(&arrays, &idx, &shape);
+                    let masks = plan.draw(idx.len(), &mut rng);
+                    train_loss += trainer.step(&host.batch(), &masks, cfg.loss, cfg.lr)?;
+                    continue;
+                }
                 let (input, target) =
                     batch_input::<TrainingBackend>(&arrays, &idx, &shape, &device);
                 let masks = plan.draw(idx.len(), &mut rng);
@@ -355,6 +438,14 @@ impl Learner for NetworkLearner {
             }
             let validation = if val_idx.is_empty() {
                 None
+            } else if let Some(trainer) = fast.as_mut() {
+                let mut total = 0.0;
+                for chunk in val_idx.chunks(VALIDATION_CHUNK) {
+                    host.gather(&arrays, chunk, &shape);
+                    let identity = plan.identity(chunk.len());
+                    total += trainer.loss(&host.batch(), &identity, cfg.loss)? * chunk.len() as f64;
+                }
+                Some(total / val_idx.len() as f64)
             } else {
                 let inner = net.valid();
                 let (input, target) = batch_input(&arrays, val_idx, &shape, &device);
@@ -378,6 +469,9 @@ impl Learner for NetworkLearner {
                     });
                 }
                 if best.as_ref().is_none_or(|(b, _)| v < *b) {
+                    if let Some(trainer) = &fast {
+                        net = trainer.write_into(net, &device);
+                    }
                     best = Some((v, net.clone()));
                     since_best = 0;
                 } else {
@@ -387,6 +481,9 @@ impl Learner for NetworkLearner {
                     }
                 }
             }
+        }
+        if let (Some(trainer), None) = (&fast, &best) {
+            net = trainer.write_into(net, &device);
         }
         let net = best.map_or(net, |(_, n)| n);
         self.previous = Some((shape, normalizer.clone(), net.clone()));

@@ -54,9 +54,12 @@
 //! # Ok::<(), uail::Error>(())
 //! ```
 
+pub mod bench;
 mod dropout;
 mod fast;
 mod fast_cnn;
+mod fast_train;
+mod gemm;
 mod io;
 mod learner;
 mod model;
@@ -66,7 +69,7 @@ mod weights;
 pub use dropout::{DropoutPlan, Masks};
 pub use fast::FastMlp;
 pub use fast_cnn::FastCnn;
-pub use learner::{EpochLoss, Loss, NetworkLearner, NetworkLearnerConfig};
+pub use learner::{EpochLoss, Loss, NetworkLearner, NetworkLearnerConfig, TrainingPath};
 pub use model::{BranchedNet, Head};
 pub use policy::{ActionConfig, ActionMode, NetworkPolicy, Normalizer};
 

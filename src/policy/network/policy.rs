@@ -460,6 +460,26 @@ impl NetworkPolicy {
         })
     }
 
+    /// The action this policy takes on a given draw of its MC-Dropout
+    /// samples (their per-control mode or mean, clamped to [-1, 1]), or
+    /// `None` when it acts on the deterministic pass. Lets a collector act on
+    /// the very samples it scores instead of drawing a second set.
+    pub fn action_from_samples(&self, samples: &Samples) -> Option<Result<Action>> {
+        let action = match self.action.mode {
+            ActionMode::Deterministic => return None,
+            ActionMode::Mean => samples.mean(),
+            ActionMode::Mode => mode_action(&self.action.binning, samples),
+        };
+        if action.len() != self.shape.actions {
+            return Some(Err(Error::DimensionMismatch {
+                what: "samples' action dimension".into(),
+                expected: self.shape.actions,
+                got: action.len(),
+            }));
+        }
+        Some(Ok(action.into_iter().map(|x| x.clamp(-1.0, 1.0)).collect()))
+    }
+
     fn act_many(&mut self, observations: &[Observation]) -> Result<Vec<Action>> {
         let a = self.shape.actions;
         let actions: Vec<Action> = match self.action.mode {
