@@ -53,7 +53,7 @@ pub enum BenchWhat {
         /// Timed mini-batch steps per repeat (hand-written path).
         #[arg(long, default_value_t = 30)]
         steps: usize,
-        /// Timed steps per repeat on burn's path.
+        /// Timed steps per repeat on burn's path (0: skip it).
         #[arg(long, default_value_t = 3)]
         burn_steps: usize,
         /// Frames per mini-batch.

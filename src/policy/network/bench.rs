@@ -31,7 +31,8 @@ pub struct TrainBenchConfig {
     pub batch: usize,
     /// Timed steps per repeat on the hand-written path.
     pub steps: usize,
-    /// Timed steps per repeat on burn's path (slow on the CPU for the camera).
+    /// Timed steps per repeat on burn's path (slow on the CPU for the
+    /// camera); 0 skips burn's path.
     pub burn_steps: usize,
     /// Untimed steps before each measurement.
     pub warmup: usize,
@@ -289,7 +290,7 @@ fn burn_rate(w: &Workload, c: &TrainBenchConfig) -> Result<TrainRate> {
     let mut optim = AdamConfig::new().init::<TrainingBackend, BranchedNet<TrainingBackend>>();
     let mut rng = rng_from_seed(c.seed ^ 0xBE7C);
     let mut host = HostFrames::default();
-    let steps = c.burn_steps.max(1);
+    let steps = c.burn_steps;
     let mut seconds = Vec::with_capacity(c.repeats);
     let mut i = 0;
     for _ in 0..c.repeats {
@@ -362,7 +363,9 @@ pub fn training_throughput(config: &TrainBenchConfig) -> Result<TrainBenchReport
     let mut rates = Vec::new();
     for w in [&feature, &camera] {
         rates.push(fast_rate(w, config)?);
-        rates.push(burn_rate(w, config)?);
+        if config.burn_steps > 0 {
+            rates.push(burn_rate(w, config)?);
+        }
     }
     Ok(TrainBenchReport {
         config: config.clone(),

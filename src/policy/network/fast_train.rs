@@ -124,7 +124,9 @@ struct Workspace {
     head_rows: Vec<Vec<usize>>,
     head: Vec<Vec<Vec<f32>>>,
     pred: Vec<f32>,
-    patches: Vec<f32>,
+    /// Per convolution: one frame's patches.
+    patches: Vec<Vec<f32>>,
+    patches_t: Vec<f32>,
     d_patches: Vec<f32>,
     grad_a: Vec<f32>,
     grad_b: Vec<f32>,
@@ -344,6 +346,7 @@ impl FastTrainer {
         } = self;
         let (features, actions) = (*features, *actions);
         ws.conv.resize_with(convs.len(), Vec::new);
+        ws.patches.resize_with(convs.len(), Vec::new);
         for (site, conv) in convs.iter().enumerate() {
             let (before, rest) = ws.conv.split_at_mut(site);
             let input = if site == 0 {
@@ -351,7 +354,7 @@ impl FastTrainer {
             } else {
                 &before[site - 1]
             };
-            conv.forward(input, n, &mut rest[0], &mut ws.patches);
+            conv.forward(input, n, &mut rest[0], &mut ws.patches[site]);
             mask_rows(&mut rest[0], n, masks, site, None);
         }
         // The trunk's input: flattened maps (channel-major) then the features.
@@ -521,7 +524,7 @@ impl FastTrainer {
                     n,
                     &d_maps,
                     (site > 0).then_some(&mut d_input),
-                    &mut ws.patches,
+                    &mut ws.patches_t,
                     &mut ws.d_patches,
                 );
                 d_maps = d_input;
@@ -731,8 +734,37 @@ impl Conv {
                     let out = &mut patches[row * positions..(row + 1) * positions];
                     for (oy, line) in out.chunks_exact_mut(ow).enumerate().take(oh) {
                         let src = &channel[(oy * stride + ky) * iw + kx..];
-                        for (ox, v) in line.iter_mut().enumerate() {
-                            *v = src[ox * stride];
+                        if stride == 1 {
+                            line.copy_from_slice(&src[..ow]);
+                        } else {
+                            for (v, &x) in line.iter_mut().zip(src.iter().step_by(stride)) {
+                                *v = x;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// One frame's patches transposed, `[positions, in · k · k]`: the layout
+    /// in which the weight gradient's product reads its reduction dimension
+    /// (positions) as the slow one of both operands, so the GEMM's packing
+    /// copies contiguous runs instead of gathering with a stride.
+    fn im2col_t(&self, input: &[f32], patches_t: &mut [f32]) {
+        let [c_in, ih, iw] = self.input;
+        let [_, oh, ow] = self.output;
+        let (k, stride, rows) = (self.kernel, self.stride, self.patch_rows());
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let row = &mut patches_t[(oy * ow + ox) * rows..(oy * ow + ox + 1) * rows];
+                let mut out = row.chunks_exact_mut(k);
+                for ci in 0..c_in {
+                    let channel = &input[ci * ih * iw..(ci + 1) * ih * iw];
+                    for ky in 0..k {
+                        let start = (oy * stride + ky) * iw + ox * stride;
+                        if let Some(line) = out.next() {
+                            line.copy_from_slice(&channel[start..start + k]);
                         }
                     }
                 }
@@ -753,8 +785,9 @@ impl Conv {
                     let grads = &d_patches[row * positions..(row + 1) * positions];
                     for (oy, line) in grads.chunks_exact(ow).enumerate().take(oh) {
                         let base = (oy * stride + ky) * iw + kx;
-                        for (ox, &g) in line.iter().enumerate() {
-                            channel[base + ox * stride] += g;
+                        let targets = channel[base..].iter_mut().step_by(stride);
+                        for (d, &g) in targets.zip(line) {
+                            *d += g;
                         }
                     }
                 }
@@ -762,12 +795,14 @@ impl Conv {
         }
     }
 
-    /// ReLU of the convolution of `n` frames `[n, c · h · w]` into `out`.
+    /// ReLU of the convolution of `n` frames `[n, c · h · w]` into `out`
+    /// (`patches`: one frame's patches at a time).
     fn forward(&self, input: &[f32], n: usize, out: &mut Vec<f32>, patches: &mut Vec<f32>) {
         let in_len: usize = self.input.iter().product();
         let out_len: usize = self.output.iter().product();
         let (rows, positions) = (self.patch_rows(), self.positions());
-        patches.resize(rows * positions, 0.0);
+        let per_frame = rows * positions;
+        patches.resize(per_frame, 0.0);
         out.clear();
         out.resize(n * out_len, 0.0);
         for (frame, y) in input
@@ -795,22 +830,23 @@ impl Conv {
     }
 
     /// Weight and bias gradients from the output gradient `d_out`
-    /// (`[n, out · positions]`, already through ReLU and mask), and the
-    /// input's gradient when asked.
+    /// (`[n, out · positions]`, already through ReLU and mask) and the
+    /// frames' `input`, and the input's gradient when asked.
     fn backward(
         &mut self,
         input: &[f32],
         n: usize,
         d_out: &[f32],
         mut d_input: Option<&mut Vec<f32>>,
-        patches: &mut Vec<f32>,
+        patches_t: &mut Vec<f32>,
         d_patches: &mut Vec<f32>,
     ) {
         let in_len: usize = self.input.iter().product();
         let out_len: usize = self.output.iter().product();
         let (rows, positions, channels) = (self.patch_rows(), self.positions(), self.output[0]);
-        patches.resize(rows * positions, 0.0);
-        d_patches.resize(rows * positions, 0.0);
+        let per_frame = rows * positions;
+        patches_t.resize(per_frame, 0.0);
+        d_patches.resize(per_frame, 0.0);
         self.w.grad.fill(0.0);
         self.b.grad.fill(0.0);
         if let Some(d) = d_input.as_deref_mut() {
@@ -818,19 +854,18 @@ impl Conv {
             d.resize(n * in_len, 0.0);
         }
         for r in 0..n {
-            let frame = &input[r * in_len..(r + 1) * in_len];
             let dy = &d_out[r * out_len..(r + 1) * out_len];
             for (g, channel) in self.b.grad.iter_mut().zip(dy.chunks_exact(positions)) {
                 *g += channel.iter().sum::<f32>();
             }
-            self.im2col(frame, patches);
+            self.im2col_t(&input[r * in_len..(r + 1) * in_len], patches_t);
             // dW += dY · patchesᵀ
             sgemm(
                 channels,
                 positions,
                 rows,
                 View::rows(dy, positions),
-                View::transposed(patches, positions),
+                View::rows(patches_t, rows),
                 &mut self.w.grad,
                 rows,
                 true,
