@@ -10,7 +10,7 @@ use crate::aggregation::{
     RoundStats, ScoreKind,
 };
 use crate::dataset::{Dataset, DatasetWriter};
-use crate::drive::{DriveConfig, ExpertConfig, Town, Weather};
+use crate::drive::{DriveConfig, ExpertConfig, ObservationMode, Town, Weather};
 use crate::env::Environment;
 use crate::expert::Expert;
 use crate::policy::network::{NetworkLearner, NetworkLearnerConfig, NetworkPolicy};
@@ -55,6 +55,11 @@ pub struct CollectArgs {
     #[arg(long)]
     #[serde(default)]
     pub model: Option<PathBuf>,
+    /// Learner observations with `--env drive`: `features` or `camera`
+    /// (raster + CNN).
+    #[arg(long, default_value = "features", value_parser = super::reproduce::parse_obs)]
+    #[serde(default)]
+    pub obs: ObservationMode,
     /// The gate: any built-in gate by name (see `uail::aggregation::BUILTIN_GATES`).
     #[arg(long, default_value = "dagger", value_parser = clap::builder::PossibleValuesParser::new(gate_names()))]
     pub algorithm: String,
@@ -90,6 +95,11 @@ fn default_task() -> Task {
 
 /// Runs `uail collect`.
 pub fn run(args: &CollectArgs) -> Result<()> {
+    if args.env == Task::PointLane && args.obs == ObservationMode::Camera {
+        return Err(Error::User(
+            "--obs camera needs --env drive (point-lane has no camera)".into(),
+        ));
+    }
     // What the run depends on besides its arguments: the model file's bytes.
     let mut recorded_args = args.clone();
     recorded_args.model_sha256 = match &args.model {
@@ -222,7 +232,11 @@ fn collect_drive(
     writer: &mut DatasetWriter,
 ) -> Result<(String, RoundStats)> {
     let town = Town::named_or_file("town1")?;
-    let world = || WeatherCycle::new(&town, &DriveConfig::default(), 20, &Weather::TRAIN);
+    let drive = DriveConfig {
+        observation: args.obs,
+        ..DriveConfig::default()
+    };
+    let world = || WeatherCycle::new(&town, &drive, 20, &Weather::TRAIN);
     let policy = match &args.model {
         Some(stem) => NetworkPolicy::load(stem)?,
         None => {
@@ -289,6 +303,7 @@ fn one_round<'u, E: Environment, X: Expert<E>>(
 
 fn same_run(saved: &CollectArgs, now: &CollectArgs) -> bool {
     saved.env == now.env
+        && saved.obs == now.obs
         && saved.model == now.model
         && saved.algorithm == now.algorithm
         && saved.frames == now.frames

@@ -3,7 +3,7 @@
 use clap::{Args, ValueEnum};
 
 use crate::drive::benchmark::{run_suite, Driver, Suite, SuiteConfig, SuiteReport};
-use crate::drive::{run_suite_policy, ExpertConfig, Style, WeatherSet};
+use crate::drive::{run_suite_policy, ExpertConfig, ObservationMode, Style, WeatherSet};
 use crate::policy::network::NetworkPolicy;
 use crate::Result;
 
@@ -57,6 +57,10 @@ pub struct EvalArgs {
     /// NPC cars (default: the suite's CoRL2017 traffic).
     #[arg(long, value_parser = super::bounds::count0(super::bounds::MAX_NPCS))]
     pub npcs: Option<usize>,
+    /// What the driver observes: `features`, or `camera` (for a model
+    /// trained on camera frames).
+    #[arg(long, default_value = "features", value_parser = super::reproduce::parse_obs)]
+    pub obs: ObservationMode,
     /// Master seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -102,15 +106,24 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         },
         npcs: args.npcs,
         seed: args.seed,
+        observation: args.obs,
         ..SuiteConfig::default()
     };
     let report = match &args.model {
         None => run_suite(&config)?,
-        Some(stem) => run_suite_policy(
-            &config,
-            &stem.display().to_string(),
-            &NetworkPolicy::load(stem)?,
-        )?,
+        Some(stem) => {
+            let policy = NetworkPolicy::load(stem)?;
+            let camera = policy.shape().image.is_some();
+            if camera != (args.obs == ObservationMode::Camera) {
+                return Err(crate::Error::User(format!(
+                    "{} was trained on {} observations: pass --obs {}",
+                    stem.display(),
+                    if camera { "camera" } else { "feature" },
+                    if camera { "camera" } else { "features" },
+                )));
+            }
+            run_suite_policy(&config, &stem.display().to_string(), &policy)?
+        }
     };
     if args.json {
         super::print_json(&report)

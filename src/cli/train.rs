@@ -6,6 +6,7 @@ use clap::Args;
 use serde::Serialize;
 
 use crate::dataset::Dataset;
+use crate::drive::ObservationMode;
 use crate::policy::network::{EpochLoss, NetworkLearner, NetworkLearnerConfig, NetworkPolicy};
 use crate::policy::Learner;
 use crate::{Error, Result};
@@ -27,6 +28,11 @@ pub struct TrainArgs {
     /// A JSON file with a NetworkLearnerConfig (default: the crate's defaults).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// The observations the dataset must hold: `features`, or `camera`
+    /// (trains the CNN trunk on the frames' images). Default: whatever the
+    /// dataset holds.
+    #[arg(long, value_parser = super::reproduce::parse_obs)]
+    pub obs: Option<ObservationMode>,
     /// Maximum epochs (overrides the config).
     #[arg(long, value_parser = super::bounds::count(super::bounds::MAX_EPOCHS))]
     pub epochs: Option<usize>,
@@ -78,6 +84,19 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     }
     check_out(args)?;
     let dataset = Dataset::load(&args.data)?;
+    if let Some(obs) = args.obs {
+        let has_images = dataset.frames().any(|f| f.observation.image.is_some());
+        let wanted = obs == ObservationMode::Camera;
+        if has_images != wanted {
+            return Err(Error::User(format!(
+                "--obs {}: the dataset in {} holds {} observations (collect with `--obs {}`)",
+                if wanted { "camera" } else { "features" },
+                args.data.display(),
+                if has_images { "camera" } else { "feature" },
+                if wanted { "camera" } else { "features" },
+            )));
+        }
+    }
     let mut learner = NetworkLearner::new(config)?;
     let model = learner.fit(&dataset, args.seed)?;
     model.save(&args.out)?;

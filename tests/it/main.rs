@@ -35,3 +35,4 @@ mod reproduce_efficiency;
 mod reproduce_stages;
 mod reproduce_tiny;
 mod score_paper;
+mod uail_one_draw;
