@@ -473,9 +473,6 @@ fn session_thread(
                     send(ServerMessage::error(e.to_string()));
                 }
                 send(status(&session, running));
-                if !running || Instant::now() < next {
-                    continue;
-                }
             }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
@@ -500,7 +497,8 @@ fn session_thread(
                 send(status(&session, running));
             }
         }
-        if !running {
+        // Training is polled on every pass; a frame only when it is due.
+        if !running || Instant::now() < next {
             continue;
         }
         match session.ensure_episode() {
