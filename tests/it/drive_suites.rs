@@ -56,7 +56,9 @@ fn disturbances_move_the_car_sideways_and_are_seeded() {
         .unwrap();
         env.reset(seed).unwrap();
         for _ in 0..150 {
-            env.step(&[0.0, 0.4]).unwrap();
+            if env.step(&[0.0, 0.4]).unwrap().done() {
+                break;
+            }
         }
         env.ego().pos
     };

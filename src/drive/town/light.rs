@@ -69,13 +69,15 @@ impl TrafficLight {
 }
 
 /// Whether a car `distance` metres before the entry line at `speed` must
-/// stop for `state`: always on red, on amber when it can still stop at
-/// 3 m/s² (otherwise it clears the junction on amber, which is legal).
+/// stop for `state`: always on red, on amber when it can still stop
+/// comfortably (the expert brakes at 2.5 m/s² to 1.5 m before the line, so
+/// amber stops when `distance > v²/4 + 2`); otherwise it clears the
+/// junction within the 3 s amber, which is legal.
 pub fn must_stop(state: LightState, distance: f64, speed: f64) -> bool {
     match state {
         LightState::Green => false,
         LightState::Red => true,
-        LightState::Amber => distance > speed * speed / 6.0,
+        LightState::Amber => distance > speed * speed / 4.0 + 2.0,
     }
 }
 
