@@ -105,8 +105,7 @@ fn entering_on_red_is_a_red_light_infraction_and_the_expert_waits() {
                 let step = env.step(&a).unwrap();
                 let red = step
                     .events
-                    .iter()
-                    .any(|e| *e == Event::Infraction(InfractionKind::RedLight));
+                    .contains(&Event::Infraction(InfractionKind::RedLight));
                 if red {
                     if reckless {
                         reckless_reds += 1;
