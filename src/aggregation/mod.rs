@@ -219,6 +219,22 @@ pub struct StepFeedback<'a> {
 }
 
 /// The gate of a data-aggregation algorithm. See the [module docs](self).
+///
+/// # When each hook is called
+///
+/// [`Aggregator::run`] and [`Collector`] call the hooks in this order:
+///
+/// 1. [`uses_uncertainty`](Self::uses_uncertainty) — once before the first
+///    round (an estimator must then be configured) and at every frame; treat
+///    it as a constant of the gate.
+/// 2. [`prepare_round`](Self::prepare_round) — once per round, after the
+///    learner was trained on the aggregated data and the estimator built.
+///    The initial demonstrations ([`Aggregator::demonstrations`]) never call
+///    it. A composite gate prepares each part with [`RoundContext::reborrow`].
+/// 3. per episode: [`begin_episode`](Self::begin_episode) with the episode's
+///    seed, then per frame [`decide`](Self::decide) followed — after the
+///    environment stepped under the decided action — by
+///    [`observe`](Self::observe).
 pub trait AggregationPolicy {
     /// A short name for tables and logs.
     fn name(&self) -> &str;

@@ -138,8 +138,8 @@ pub static BUILTIN_GATES: &[GateSpec] = &[
     GateSpec {
         name: "hg-dagger",
         label: "HG-DAgger",
-        summary: "HG-DAgger: the (simulated) human takes over when the learner strays",
-        score: ScoreKind::None,
+        summary: "HG-DAgger: the (simulated) human takes over when the learner strays; learns a risk threshold from the ensemble's doubt",
+        score: ScoreKind::Variance,
         build: |_| Ok(Box::new(HgDagger::new(HgDaggerConfig::default())?)),
     },
     GateSpec {

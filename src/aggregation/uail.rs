@@ -52,7 +52,7 @@ impl UailConfig {
 /// expert-control rate ([`with_target_rate`](Self::with_target_rate)): in
 /// [`prepare_round`](AggregationPolicy::prepare_round) the round's estimator
 /// scores every frame of the [`HeldOut`] data as it would online
-/// ([`windowed_scores`]) and η becomes the quantile above which that share of
+/// ([`windowed_scores`](super::windowed_scores)) and η becomes the quantile above which that share of
 /// windowed scores lies ([`quantile_threshold`](super::quantile_threshold)).
 /// Collection visits states the learner knows less well than its calibration
 /// data, so the realised expert share is usually above the target.

@@ -33,7 +33,7 @@ impl NpyHeader {
 }
 
 /// Parses the header at the start of `bytes` (the whole file, or at least
-/// its first [`MAX_HEADER_BYTES`] + 12 bytes); the error says what is wrong.
+/// its first `MAX_HEADER_BYTES` + 12 bytes); the error says what is wrong.
 pub fn parse_npy_header(bytes: &[u8]) -> Result<NpyHeader, String> {
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
         return Err("not an .npy array (bad magic)".into());

@@ -33,7 +33,7 @@ pub struct RoundStats {
     pub infractions_by_kind: BTreeMap<String, usize>,
     /// Episodes with at least one infraction.
     pub episodes_with_infraction: usize,
-    /// Frames dropped for a bad value (see [`OnBadValue`](super::OnBadValue)).
+    /// Frames dropped for a bad value (see [`OnBadValue`](crate::aggregation::OnBadValue)).
     #[serde(default)]
     pub dropped_frames: usize,
     /// Distance driven, metres (from [`Event::Progress`](crate::env::Event::Progress)).
