@@ -106,7 +106,11 @@ pub struct EpisodeEntry {
 pub(crate) struct JournalRecord {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub episode: Option<EpisodeEntry>,
-    pub progress: RoundStats,
+    /// The collection's progress after this record; absent for episodes
+    /// appended outside a collection ([`DatasetWriter::append`](super::DatasetWriter::append)),
+    /// which must not reset a round's progress on replay.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub progress: Option<RoundStats>,
 }
 
 impl Manifest {
@@ -218,6 +222,11 @@ impl Manifest {
             }
             let record: JournalRecord =
                 serde_json::from_value(value).map_err(|e| at(e.to_string()))?;
+            if record.episode.is_none() && record.progress.is_none() {
+                return Err(at(
+                    "a journal line names neither an episode nor progress".into()
+                ));
+            }
             self.apply(record);
         }
         Ok(())
@@ -227,7 +236,9 @@ impl Manifest {
         if let Some(entry) = record.episode {
             self.episodes.push(entry);
         }
-        self.record_progress(record.progress);
+        if let Some(progress) = record.progress {
+            self.record_progress(progress);
+        }
     }
 
     pub(crate) fn record_progress(&mut self, progress: RoundStats) {

@@ -131,7 +131,7 @@ impl DatasetWriter {
     fn add(&mut self, episode: &Episode, progress: Option<&RoundStats>) -> Result<()> {
         let mut record = JournalRecord {
             episode: None,
-            progress: progress.cloned().unwrap_or_default(),
+            progress: progress.cloned(),
         };
         let mut dims_changed = false;
         if !episode.frames.is_empty() {
@@ -197,24 +197,20 @@ impl DatasetWriter {
         }
         if dims_changed {
             // Once per dataset: the header changes, so write a snapshot.
-            self.commit(record, progress.is_some());
+            self.commit(record);
             return self.write_snapshot();
         }
         self.append_journal(&record)?;
-        self.commit(record, progress.is_some());
+        self.commit(record);
         Ok(())
     }
 
-    fn commit(&mut self, record: JournalRecord, with_progress: bool) {
+    fn commit(&mut self, record: JournalRecord) {
         if let Some(entry) = &record.episode {
             self.ids.insert(entry.id);
             self.next_id = self.next_id.max(entry.id + 1);
         }
-        if with_progress {
-            self.manifest.apply(record);
-        } else if let Some(entry) = record.episode {
-            self.manifest.episodes.push(entry);
-        }
+        self.manifest.apply(record);
     }
 
     fn append_journal(&mut self, record: &JournalRecord) -> Result<()> {
