@@ -303,6 +303,7 @@ impl Gate {
                     "collision" => InfractionKind::Collision,
                     "offroad" => InfractionKind::Offroad,
                     "opposite_lane" => InfractionKind::OppositeLane,
+                    "red_light" => InfractionKind::RedLight,
                     _ => InfractionKind::Other(k),
                 })
             })
