@@ -71,6 +71,11 @@ impl PyPolicy {
     pub fn stash(&self) -> Stash {
         Rc::clone(&self.stash)
     }
+
+    /// The Python callable, for an estimator that asks it for (action, samples).
+    pub fn callback(&self, py: Python<'_>) -> Py<PyAny> {
+        self.callback.clone_ref(py)
+    }
 }
 
 impl Policy for PyPolicy {
@@ -116,6 +121,11 @@ pub struct PyEstimator {
     stash: Stash,
     errors: CallbackError,
     last_n: usize,
+    /// The policy, asked for `(action, samples)` when the collector draws the
+    /// samples before it asks for the action (one draw per frame).
+    policy: Option<Py<PyAny>>,
+    /// The action that came with the last samples.
+    drawn: RefCell<Option<Action>>,
 }
 
 impl PyEstimator {
@@ -125,7 +135,37 @@ impl PyEstimator {
             stash,
             errors,
             last_n: 0,
+            policy: None,
+            drawn: RefCell::new(None),
         }
+    }
+
+    /// Samples from the policy's own `(action, samples)` return value.
+    pub fn with_policy(mut self, policy: Py<PyAny>) -> Self {
+        self.policy = Some(policy);
+        self
+    }
+
+    fn ask_policy(&self, observation: &Observation) -> Result<Option<Samples>> {
+        let Some(cb) = &self.policy else {
+            return Ok(None);
+        };
+        let drawn = Python::attach(|py| -> PyResult<Option<(Action, Samples)>> {
+            let obs = convert::observation(py, observation)?;
+            let out = cb.bind(py).call1((obs,))?;
+            if let Ok(t) = out.cast::<PyTuple>() {
+                if t.len() == 2 {
+                    let (_, action) = convert::float_array(&t.get_item(0)?, "policy action")?;
+                    return Ok(Some((action, samples_from(&t.get_item(1)?)?)));
+                }
+            }
+            Ok(None)
+        })
+        .map_err(|e| self.errors.keep(e, "policy"))?;
+        Ok(drawn.map(|(action, samples)| {
+            *self.drawn.borrow_mut() = Some(action);
+            samples
+        }))
     }
 }
 
@@ -141,7 +181,11 @@ impl UncertaintyEstimator for PyEstimator {
                 samples_from(&cb.bind(py).call1((obs,))?)
             })
             .map_err(|e| self.errors.keep(e, "sampler"))?,
-            None => self.stash.borrow_mut().take().ok_or_else(|| {
+            None => match self.stash.borrow_mut().take() {
+                Some(samples) => Some(samples),
+                None => self.ask_policy(observation)?,
+            }
+            .ok_or_else(|| {
                 Error::User(
                     "the gate uses uncertainty: pass sampler=, or let the policy return (action, samples)"
                         .into(),
@@ -150,6 +194,10 @@ impl UncertaintyEstimator for PyEstimator {
         };
         self.last_n = samples.len();
         Ok(samples)
+    }
+
+    fn action_from_samples(&self, _samples: &Samples) -> Option<Result<Vec<f32>>> {
+        self.drawn.borrow_mut().take().map(Ok)
     }
 }
 
@@ -304,7 +352,9 @@ fn collect(
         Some(cb) => AnyExpert::Python(cb, errors.clone()),
     };
     let mut policy = PyPolicy::new(policy, errors.clone());
-    let mut estimator = PyEstimator::new(sampler, policy.stash(), errors.clone());
+    let callback = Python::attach(|py| policy.callback(py));
+    let mut estimator =
+        PyEstimator::new(sampler, policy.stash(), errors.clone()).with_policy(callback);
     let uses = gate.gate().uses_uncertainty();
     if uses && score.is_none() {
         return Err(UailError::new_err(format!(
