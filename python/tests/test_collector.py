@@ -59,7 +59,7 @@ def test_collector_writes_a_dataset_uail_train_reads(tmp_path, uail_binary):
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
     assert report["frames"] == stats["labels"]
-    assert os.path.exists(tmp_path / "model.mpk")
+    assert os.path.isfile(tmp_path / "model")  # one file, at exactly --out
 
 
 def test_callable_expert_and_episode_budget(tmp_path):
