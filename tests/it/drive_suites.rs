@@ -74,4 +74,3 @@ fn disturbances_move_the_car_sideways_and_are_seeded() {
     assert_eq!(windy, run(Disturbance::lane_keeping(), 5));
     assert_ne!(windy, run(Disturbance::lane_keeping(), 6));
 }
-
