@@ -162,8 +162,14 @@ impl<G: AggregationPolicy> Windowed<G> {
     }
 }
 
-/// Labelled when either decision labels the frame.
-fn merge_label(mut chosen: Decision, other: &Decision) -> Decision {
+/// The first decision whose controller is `decisive` (else `a`), labelled
+/// when either decision labels the frame.
+fn pick(a: Decision, b: Decision, decisive: Controller) -> Decision {
+    let (mut chosen, other) = if a.controller != decisive && b.controller == decisive {
+        (b, a)
+    } else {
+        (a, b)
+    };
     chosen.label |= other.label;
     chosen
 }
@@ -186,13 +192,7 @@ impl<A: AggregationPolicy, B: AggregationPolicy> AggregationPolicy for Either<A,
     fn decide(&mut self, input: &GateInput<'_>, rng: &mut UailRng) -> Result<Decision> {
         let a = self.first.decide(input, rng)?;
         let b = self.second.decide(input, rng)?;
-        Ok(if a.controller == Controller::Expert {
-            merge_label(a, &b)
-        } else if b.controller == Controller::Expert {
-            merge_label(b, &a)
-        } else {
-            merge_label(a, &b)
-        })
+        Ok(pick(a, b, Controller::Expert))
     }
     fn observe(&mut self, feedback: &StepFeedback<'_>) {
         self.first.observe(feedback);
@@ -218,13 +218,7 @@ impl<A: AggregationPolicy, B: AggregationPolicy> AggregationPolicy for Both<A, B
     fn decide(&mut self, input: &GateInput<'_>, rng: &mut UailRng) -> Result<Decision> {
         let a = self.first.decide(input, rng)?;
         let b = self.second.decide(input, rng)?;
-        Ok(if a.controller == Controller::Agent {
-            merge_label(a, &b)
-        } else if b.controller == Controller::Agent {
-            merge_label(b, &a)
-        } else {
-            merge_label(a, &b)
-        })
+        Ok(pick(a, b, Controller::Agent))
     }
     fn observe(&mut self, feedback: &StepFeedback<'_>) {
         self.first.observe(feedback);
