@@ -57,7 +57,19 @@ async function waitFor(fn, what, timeout = 60000) {
     await sleep(50);
   }
 }
-function manifest() { return JSON.parse(fs.readFileSync(path.join(data, "manifest.json"), "utf8")); }
+// The dataset as a reader sees it: `manifest.json` plus the complete lines of
+// the journal it names (docs/DATASET.md); the server folds the journal into
+// the manifest only when it closes the dataset.
+function manifest() {
+  const m = JSON.parse(fs.readFileSync(path.join(data, "manifest.json"), "utf8"));
+  if (!m.journal) return m;
+  const text = fs.readFileSync(path.join(data, m.journal), "utf8");
+  for (const line of text.slice(0, text.lastIndexOf("\n") + 1).split("\n").filter((l) => l)) {
+    const record = JSON.parse(line);
+    if (record.episode) m.episodes.push(record.episode);
+  }
+  return m;
+}
 function log(id) {
   return JSON.parse(fs.readFileSync(path.join(data, "human", String(id).padStart(6, "0") + ".json"), "utf8"));
 }
