@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
-use axum::http::{header, StatusCode};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::get;
 use axum::Router;
@@ -77,6 +77,23 @@ pub fn token_matches(given: Option<&str>, expected: &str) -> bool {
         return false;
     }
     a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// Whether a WebSocket upgrade may proceed, judged by its `Origin` and `Host`
+/// headers. A browser always sends `Origin`: it must name this very server
+/// (`http://` + the `Host` the page was loaded from), so a page from another
+/// site cannot open the socket even if it learnt the token (a defence against
+/// cross-site WebSocket hijacking and DNS rebinding beside the token).
+/// Clients that are not browsers send no `Origin` and are judged by the token
+/// alone.
+pub fn origin_allowed(origin: Option<&str>, host: Option<&str>) -> bool {
+    match (origin, host) {
+        (None, _) => true,
+        (Some(origin), Some(host)) => origin
+            .strip_prefix("http://")
+            .is_some_and(|o| o.eq_ignore_ascii_case(host)),
+        (Some(_), None) => false,
+    }
 }
 
 /// The town's ground raster for the page: `UAILMAP1`, then little-endian
@@ -297,9 +314,22 @@ async fn websocket(
     ws: WebSocketUpgrade,
     State(shared): State<Arc<Shared>>,
     Query(q): Query_,
+    headers: HeaderMap,
 ) -> Response {
     if !token_matches(q.get("token").map(String::as_str), &shared.token) {
         return refused();
+    }
+    let text = |name| {
+        headers
+            .get(name)
+            .and_then(|v: &HeaderValue| v.to_str().ok())
+    };
+    if !origin_allowed(text(header::ORIGIN), text(header::HOST)) {
+        return (
+            StatusCode::FORBIDDEN,
+            "the page's origin is not this server\n",
+        )
+            .into_response();
     }
     ws.max_message_size(MAX_MESSAGE_BYTES * 4)
         .on_upgrade(move |socket| client(socket, shared))
@@ -534,4 +564,39 @@ fn session_thread(
     }
     // Dropping the session records the episode in flight.
     let _ = session.end_episode("shutdown");
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_this_servers_own_origin_may_open_the_socket() {
+        let host = Some("127.0.0.1:8080");
+        assert!(origin_allowed(None, host), "non-browser clients send none");
+        assert!(origin_allowed(Some("http://127.0.0.1:8080"), host));
+        assert!(origin_allowed(
+            Some("http://LOCALHOST:1"),
+            Some("localhost:1")
+        ));
+        for foreign in [
+            "http://evil.example",
+            "http://127.0.0.1:8081",
+            "https://127.0.0.1:8080",
+            "http://127.0.0.1:8080.evil.example",
+            "null",
+            "",
+        ] {
+            assert!(!origin_allowed(Some(foreign), host), "{foreign}");
+        }
+        assert!(!origin_allowed(Some("http://127.0.0.1:8080"), None));
+    }
+
+    #[test]
+    fn tokens_compare_whole() {
+        assert!(token_matches(Some("ab12"), "ab12"));
+        assert!(!token_matches(Some("ab1"), "ab12"));
+        assert!(!token_matches(Some("ab13"), "ab12"));
+        assert!(!token_matches(None, "ab12"));
+    }
 }

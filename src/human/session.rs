@@ -98,7 +98,7 @@ pub struct SessionConfig {
     pub eta: f64,
     /// UAIL's window T (frames).
     pub window: usize,
-    /// A saved model (STEM of STEM.mpk / STEM.json) to drive with.
+    /// A saved model file to drive with.
     pub model: Option<PathBuf>,
     /// Drive with the simulated human-response expert instead of a person.
     pub simulated_expert: bool,

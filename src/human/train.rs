@@ -1,7 +1,7 @@
 //! "Train on what I drove": fits the branched network on the session's
 //! dataset directory in a background thread, one epoch at a time so the page
 //! can show progress, and saves the model inside the directory
-//! (`DIR/models/model-NNN.mpk` / `.json`).
+//! (`DIR/models/model-NNN.uail`, one file each, never overwritten).
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, TryRecvError};
@@ -16,6 +16,9 @@ use crate::policy::network::{NetworkLearner, NetworkLearnerConfig, NetworkPolicy
 use crate::policy::{Learner, TrainingStart};
 use crate::rng::derive_seed;
 use crate::{Error, Result};
+
+/// At most this many models are kept in `DATA/models` (`model-001` … `model-999`).
+const MAX_MODELS: usize = 999;
 
 /// Most epochs the page may ask for.
 pub const MAX_EPOCHS: usize = 500;
@@ -35,7 +38,7 @@ pub struct TrainProgress {
     pub loss: Option<f64>,
     /// The error, when it failed.
     pub message: Option<String>,
-    /// The saved model's stem (file name), when done.
+    /// The saved model's file name (in `DATA/models`), when done.
     pub model: Option<String>,
 }
 
@@ -69,9 +72,9 @@ impl Training {
                 let outcome = train(&dir, epochs, seed, &shared);
                 if let Ok(mut p) = shared.lock() {
                     match &outcome {
-                        Ok((_, stem)) => {
+                        Ok((_, path)) => {
                             p.state = "done";
-                            p.model = stem.file_name().map(|n| n.to_string_lossy().into_owned());
+                            p.model = path.file_name().map(|n| n.to_string_lossy().into_owned());
                         }
                         Err(e) => {
                             p.state = "failed";
@@ -147,10 +150,16 @@ fn train(
         path: models.clone(),
         source,
     })?;
-    let stem = (1..)
-        .map(|k| models.join(format!("model-{k:03}")))
-        .find(|s| !s.with_extension("json").exists())
-        .unwrap_or_else(|| models.join("model"));
-    model.save(&stem)?;
-    Ok((model, stem))
+    // The first free number: a model once saved is never overwritten.
+    let path = (1..=MAX_MODELS)
+        .map(|k| models.join(format!("model-{k:03}.uail")))
+        .find(|p| !p.exists())
+        .ok_or_else(|| {
+            Error::User(format!(
+                "{} already holds {MAX_MODELS} models; move some away",
+                models.display()
+            ))
+        })?;
+    model.save(&path)?;
+    Ok((model, path))
 }

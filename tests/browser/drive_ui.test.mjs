@@ -234,7 +234,7 @@ test("train on what I drove; in UAIL with a low η the page asks for a takeover 
   }
   assert.equal(l.frames.filter((f) => f.labelled).length, entry.frames);
   assert.ok(entry.frames >= 10, "the person drove " + entry.frames + " frames");
-  assert.ok(fs.existsSync(path.join(data, "models", done.model + ".mpk")));
+  assert.ok(fs.statSync(path.join(data, "models", done.model)).isFile(), "the model is one file in DATA/models");
 });
 
 test("a wheel with pedals (Gamepad API) is mapped with dead zones and the mapping is remembered", async () => {

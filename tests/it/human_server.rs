@@ -167,6 +167,26 @@ fn the_token_is_required_and_only_loopback_listens() {
         }
     }
     assert!(connect(&server, t).is_ok());
+    // A page of another site that learnt the token still cannot open the socket.
+    let url = format!("ws://127.0.0.1:{}/ws?token={t}", server.port);
+    for (origin, allowed) in [
+        ("http://evil.example".to_string(), false),
+        (format!("http://127.0.0.1:{}", server.port), true),
+    ] {
+        use tungstenite::client::IntoClientRequest;
+        let mut request = url.as_str().into_client_request().unwrap();
+        request
+            .headers_mut()
+            .insert("origin", origin.parse().unwrap());
+        match tungstenite::connect(request) {
+            Ok(_) => assert!(allowed, "origin {origin} was let in"),
+            Err(tungstenite::Error::Http(r)) => {
+                assert!(!allowed, "origin {origin} refused");
+                assert_eq!(r.status(), 403);
+            }
+            Err(e) => panic!("origin {origin}: {e}"),
+        }
+    }
     // Bound to 127.0.0.1 only: another loopback address is not served.
     assert!(TcpStream::connect(("127.0.0.2", server.port)).is_err());
     let _ = std::fs::remove_dir_all(&root);
