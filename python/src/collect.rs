@@ -451,16 +451,17 @@ fn merge(
                 .map_err(|e| Error::User(format!("collection metadata: {e}")))?;
             writer.set_collection(value)?;
         }
+        // Episodes first, then each round's totals: a statistics record may
+        // count no more than the episodes already listed.
         for dataset in &all {
             for episode in dataset.episodes() {
-                let stats = totals
-                    .iter()
-                    .find(|t| t.round == episode.round)
-                    .cloned()
-                    .unwrap_or_default();
-                writer.accept(episode.clone(), &stats)?;
+                writer.append(episode)?;
             }
         }
+        for total in &totals {
+            writer.record_progress(total)?;
+        }
+        writer.finish()?;
         serde_json::to_string(&totals).map_err(|e| Error::User(e.to_string()))
     })
     .py_err()

@@ -44,10 +44,6 @@ def test_plan_covers_every_episode_once():
         shards.plan(0, 2)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open bug: the shard merge writes per-round progress whose label count disagrees with the merged episodes, which the manifest check of issue 18 now refuses",
-)
 def test_shards_merge_to_the_single_run(tmp_path, single):
     for i in range(3):
         shards.run_shard(collector(), tmp_path, index=i, count=3, episodes=EPISODES, seed=4, max_episode_steps=60)
@@ -55,10 +51,6 @@ def test_shards_merge_to_the_single_run(tmp_path, single):
     assert_same(uail.load_dataset(tmp_path / "merged"), single)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open bug: the shard merge writes per-round progress whose label count disagrees with the merged episodes, which the manifest check of issue 18 now refuses",
-)
 def test_ray_collect_equals_the_single_run(tmp_path, single):
     ray = pytest.importorskip("ray")
     ray.init(

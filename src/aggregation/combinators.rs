@@ -174,57 +174,42 @@ fn pick(a: Decision, b: Decision, decisive: Controller) -> Decision {
     chosen
 }
 
-impl<A: AggregationPolicy, B: AggregationPolicy> AggregationPolicy for Either<A, B> {
-    fn name(&self) -> &str {
-        &self.name
-    }
-    fn uses_uncertainty(&self) -> bool {
-        self.first.uses_uncertainty() || self.second.uses_uncertainty()
-    }
-    fn prepare_round(&mut self, mut context: RoundContext<'_>) -> Result<()> {
-        self.first.prepare_round(context.reborrow())?;
-        self.second.prepare_round(context)
-    }
-    fn begin_episode(&mut self, seed: u64) {
-        self.first.begin_episode(seed);
-        self.second.begin_episode(seed);
-    }
-    fn decide(&mut self, input: &GateInput<'_>, rng: &mut UailRng) -> Result<Decision> {
-        let a = self.first.decide(input, rng)?;
-        let b = self.second.decide(input, rng)?;
-        Ok(pick(a, b, Controller::Expert))
-    }
-    fn observe(&mut self, feedback: &StepFeedback<'_>) {
-        self.first.observe(feedback);
-        self.second.observe(feedback);
-    }
+/// `Either` and `Both` forward every hook to both parts and differ only in
+/// which controller is decisive.
+macro_rules! pair_gate {
+    ($gate:ident, $decisive:expr) => {
+        impl<A: AggregationPolicy, B: AggregationPolicy> AggregationPolicy for $gate<A, B> {
+            fn name(&self) -> &str {
+                &self.name
+            }
+            fn uses_uncertainty(&self) -> bool {
+                self.first.uses_uncertainty() || self.second.uses_uncertainty()
+            }
+            fn prepare_round(&mut self, mut context: RoundContext<'_>) -> Result<()> {
+                self.first.prepare_round(context.reborrow())?;
+                self.second.prepare_round(context)
+            }
+            fn begin_episode(&mut self, seed: u64) {
+                self.first.begin_episode(seed);
+                self.second.begin_episode(seed);
+            }
+            fn decide(&mut self, input: &GateInput<'_>, rng: &mut UailRng) -> Result<Decision> {
+                let a = self.first.decide(input, rng)?;
+                let b = self.second.decide(input, rng)?;
+                Ok(pick(a, b, $decisive))
+            }
+            fn observe(&mut self, feedback: &StepFeedback<'_>) {
+                self.first.observe(feedback);
+                self.second.observe(feedback);
+            }
+        }
+    };
 }
 
-impl<A: AggregationPolicy, B: AggregationPolicy> AggregationPolicy for Both<A, B> {
-    fn name(&self) -> &str {
-        &self.name
-    }
-    fn uses_uncertainty(&self) -> bool {
-        self.first.uses_uncertainty() || self.second.uses_uncertainty()
-    }
-    fn prepare_round(&mut self, mut context: RoundContext<'_>) -> Result<()> {
-        self.first.prepare_round(context.reborrow())?;
-        self.second.prepare_round(context)
-    }
-    fn begin_episode(&mut self, seed: u64) {
-        self.first.begin_episode(seed);
-        self.second.begin_episode(seed);
-    }
-    fn decide(&mut self, input: &GateInput<'_>, rng: &mut UailRng) -> Result<Decision> {
-        let a = self.first.decide(input, rng)?;
-        let b = self.second.decide(input, rng)?;
-        Ok(pick(a, b, Controller::Agent))
-    }
-    fn observe(&mut self, feedback: &StepFeedback<'_>) {
-        self.first.observe(feedback);
-        self.second.observe(feedback);
-    }
-}
+// Either: the expert drives if any part hands over.
+pair_gate!(Either, Controller::Expert);
+// Both: the expert drives only if every part hands over.
+pair_gate!(Both, Controller::Agent);
 
 impl<A: AggregationPolicy, B: AggregationPolicy> AggregationPolicy for FirstThen<A, B> {
     fn name(&self) -> &str {

@@ -121,6 +121,27 @@ impl DatasetWriter {
         self.add(episode, None)
     }
 
+    /// Records a round's statistics without a new episode: for a merge of
+    /// shards, whose totals are known only once all their episodes are in.
+    /// The statistics must agree with the episodes already listed (the check
+    /// [`Manifest::load`] makes), else nothing is written and the error says
+    /// what disagrees.
+    pub fn record_progress(&mut self, progress: &RoundStats) -> Result<()> {
+        let record = JournalRecord {
+            episode: None,
+            progress: Some(progress.clone()),
+        };
+        let mut trial = self.manifest.clone();
+        trial.apply(record.clone());
+        trial.check().map_err(|reason| Error::InvalidFile {
+            path: self.dir.join(MANIFEST),
+            reason,
+        })?;
+        self.append_journal(&record)?;
+        self.commit(record);
+        Ok(())
+    }
+
     /// Folds the journal into `manifest.json`, so the manifest alone lists
     /// everything (what plain `json.load` in Python sees), and releases the
     /// lock.
@@ -456,4 +477,46 @@ fn image_shape_of(episode: &Episode, known: Option<[usize; 3]>) -> Result<Option
         )));
     }
     Ok(shape)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::Frame;
+    use crate::env::Observation;
+
+    fn episode(id: u64, frames: usize) -> Episode {
+        let mut e = Episode::new(id);
+        e.visited = frames;
+        for step in 0..frames {
+            let o = Observation::from_features(vec![step as f32, 1.0]);
+            e.push(Frame::expert(o, vec![0.5], step));
+        }
+        e
+    }
+
+    #[test]
+    fn progress_recorded_after_the_episodes_must_count_them() {
+        let dir = std::env::temp_dir().join(format!("uail-progress-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        let mut writer = DatasetWriter::create(&dir).unwrap();
+        writer.append(&episode(0, 3)).unwrap();
+        writer.append(&episode(1, 4)).unwrap();
+        let mut total = RoundStats {
+            round: 0,
+            episodes: 2,
+            frames: 7,
+            labels: 6,
+            ..RoundStats::default()
+        };
+        let e = writer.record_progress(&total).unwrap_err().to_string();
+        assert!(e.contains("counts 6 labels but the episodes hold 7"), "{e}");
+        total.labels = 7;
+        writer.record_progress(&total).unwrap();
+        drop(writer);
+        let manifest = Manifest::load(&dir).unwrap();
+        assert_eq!(manifest.progress, vec![total]);
+        assert_eq!(manifest.frames(), 7);
+        fs::remove_dir_all(&dir).unwrap();
+    }
 }

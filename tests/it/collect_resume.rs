@@ -6,36 +6,19 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::common::{dagger_collect, fresh_dir};
 use rand::{Rng, SeedableRng};
 use uail::dataset::{Dataset, Manifest};
 
-const FRAMES: &str = "60000";
+const FRAMES: usize = 60_000;
 
 fn dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("uail-resume-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+    fresh_dir("resume", name)
 }
 
 fn collect(out: &Path, resume: bool) -> Command {
-    let mut command = Command::new(env!("CARGO_BIN_EXE_uail"));
-    command
-        .args([
-            "collect",
-            "--algorithm",
-            "dagger",
-            "--frames",
-            FRAMES,
-            "--seed",
-            "11",
-            "--out",
-        ])
-        .arg(out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit());
-    if resume {
-        command.arg("--resume");
-    }
+    let mut command = dagger_collect(out, FRAMES, 11, resume);
+    command.stderr(Stdio::inherit());
     command
 }
 
@@ -87,7 +70,7 @@ fn resume_refuses_different_arguments() {
             "--algorithm",
             "bc",
             "--frames",
-            FRAMES,
+            &FRAMES.to_string(),
             "--seed",
             "11",
             "--resume",

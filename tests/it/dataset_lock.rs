@@ -7,36 +7,19 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::common::{dagger_collect, fresh_dir};
 use uail::dataset::{Dataset, DatasetWriter, Manifest};
 use uail::Error;
 
-const FRAMES: &str = "60000";
+const FRAMES: usize = 60_000;
 
 fn dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("uail-lock-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+    fresh_dir("lock", name)
 }
 
 fn collect(out: &Path, resume: bool) -> Command {
-    let mut command = Command::new(env!("CARGO_BIN_EXE_uail"));
-    command
-        .args([
-            "collect",
-            "--algorithm",
-            "dagger",
-            "--frames",
-            FRAMES,
-            "--seed",
-            "5",
-            "--out",
-        ])
-        .arg(out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped());
-    if resume {
-        command.arg("--resume");
-    }
+    let mut command = dagger_collect(out, FRAMES, 5, resume);
+    command.stderr(Stdio::piped());
     command
 }
 

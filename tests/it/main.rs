@@ -2,6 +2,7 @@
 
 mod cli_errors;
 mod collect_resume;
+mod common;
 mod compose;
 mod config_validate;
 mod conformance;
