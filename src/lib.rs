@@ -38,8 +38,10 @@
 #![warn(missing_docs)]
 
 pub mod aggregation;
+#[cfg(feature = "cli")]
 pub mod cli;
 pub mod dataset;
+#[cfg(feature = "drive")]
 pub mod drive;
 pub mod env;
 pub mod error;
@@ -51,10 +53,12 @@ pub mod human;
 pub mod policy;
 pub mod prelude;
 pub mod report;
+#[cfg(all(feature = "drive", feature = "nn", feature = "plots"))]
 pub mod reproduce;
 pub mod rng;
 pub mod samples;
 pub mod tasks;
+#[cfg(feature = "testing")]
 pub mod testing;
 pub mod uncertainty;
 

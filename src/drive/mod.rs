@@ -35,6 +35,7 @@ pub mod geometry;
 pub mod infraction;
 pub mod map;
 pub mod observation;
+#[cfg(feature = "plots")]
 pub mod render;
 pub mod route;
 mod suite_policy;

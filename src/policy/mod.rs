@@ -24,9 +24,11 @@
 //! ```
 
 mod linear;
+#[cfg(feature = "nn")]
 pub mod network;
 
 pub use linear::{LinearLearner, LinearPolicy};
+#[cfg(feature = "nn")]
 pub use network::{NetworkLearner, NetworkLearnerConfig, NetworkPolicy};
 
 use serde::{Deserialize, Serialize};

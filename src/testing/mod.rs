@@ -28,10 +28,14 @@
 
 mod bed;
 mod conformance;
+#[cfg(all(feature = "drive", feature = "nn"))]
+mod drive_bed;
 mod recording;
 pub mod strategies;
 
-pub use bed::{BedParts, DriveBed, PointLaneBed, TestBed};
+pub use bed::{BedParts, PointLaneBed, TestBed};
+#[cfg(all(feature = "drive", feature = "nn"))]
+pub use drive_bed::DriveBed;
 pub use conformance::{
     check_always_hands_over, check_equivalent, check_gate, check_never_hands_over, check_recording,
     record, ConformanceConfig, ConformanceError, ConformanceReport, Recording,

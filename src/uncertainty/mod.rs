@@ -23,9 +23,12 @@
 //! ```
 
 mod alternatives;
+#[cfg(feature = "nn")]
 pub mod bench;
 mod bootstrap;
+#[cfg(feature = "nn")]
 mod ensemble;
+#[cfg(feature = "nn")]
 mod mc_dropout;
 mod paper_score;
 mod trees;
@@ -35,7 +38,9 @@ mod window;
 pub use crate::samples::{mode_action, BinCount, Binning, Histogram, Samples};
 pub use alternatives::{ControlDeviation, EnsembleDisagreement};
 pub use bootstrap::{Bootstrap, BootstrapEnsemble};
+#[cfg(feature = "nn")]
 pub use ensemble::{DeepEnsemble, DeepEnsembleMembers};
+#[cfg(feature = "nn")]
 pub use mc_dropout::{McDropout, McDropoutBuilder};
 pub use paper_score::{ControlTerms, PaperScore, PaperScoreConfig};
 pub use trees::{bootstrapped_trees, TreeConfig, TreeLearner, TreePolicy};
