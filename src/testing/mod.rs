@@ -34,12 +34,12 @@ mod recording;
 pub mod strategies;
 
 pub use bed::{BedParts, PointLaneBed, TestBed};
-#[cfg(all(feature = "drive", feature = "nn"))]
-pub use drive_bed::DriveBed;
 pub use conformance::{
     check_always_hands_over, check_equivalent, check_gate, check_never_hands_over, check_recording,
     record, ConformanceConfig, ConformanceError, ConformanceReport, Recording,
 };
+#[cfg(all(feature = "drive", feature = "nn"))]
+pub use drive_bed::DriveBed;
 pub use recording::{EpisodeRecord, FrameRecord};
 
 /// The guide `docs/CUSTOM_GATE.md`, compiled here so its examples run as doctests.
