@@ -62,32 +62,16 @@ fn decide(c: &mut Criterion) {
         previous: Some(Controller::Agent),
     };
     let mut group = c.benchmark_group("decide");
-    let gates: Vec<Box<dyn AggregationPolicy>> = vec![
-        Box::new(BehaviorCloning),
-        Box::new(Dagger::stochastic_mixing(0.4).unwrap()),
-        Box::new(Dart::heading(HeadingNoise::default()).unwrap()),
-        Box::new(prepared(
-            Dart::gaussian(GaussianNoise::default(), HeldOut::Training).unwrap(),
-        )),
-        Box::new(prepared(
-            SafeDagger::new(SafeDaggerConfig::default()).unwrap(),
-        )),
-        Box::new(
-            Uail::new(UailConfig {
-                eta: 1e-3,
-                window: 5,
-            })
-            .unwrap(),
-        ),
-        Box::new(HgDagger::new(HgDaggerConfig::default()).unwrap()),
-        Box::new(EnsembleDagger::new(EnsembleDaggerConfig::default()).unwrap()),
-        Box::new(prepared(
-            LazyDagger::new(LazyDaggerConfig::default()).unwrap(),
-        )),
-        Box::new(prepared(
-            ThriftyDagger::new(ThriftyDaggerConfig::default()).unwrap(),
-        )),
-    ];
+    // Every registry gate (UAIL at η = 1e-3), prepared on the calibration
+    // data as a round would.
+    let options = GateOptions {
+        eta: Some(1e-3),
+        ..GateOptions::default()
+    };
+    let gates: Vec<BoxedGate> = BUILTIN_GATES
+        .iter()
+        .map(|spec| prepared(spec.build(&options).unwrap()))
+        .collect();
     for mut gate in gates {
         let name = gate.name().to_string();
         let mut rng = rng_from_seed(0);
@@ -121,25 +105,19 @@ fn collect_round(c: &mut Criterion) {
         train_final: false,
         seed: 0,
     };
-    type Make = fn() -> Box<dyn AggregationPolicy>;
-    let gates: [(&str, Make); 3] = [
-        ("dagger", || {
-            Box::new(Dagger::stochastic_mixing(0.4).unwrap())
-        }),
-        ("uail", || {
-            Box::new(
-                Uail::new(UailConfig {
-                    eta: 2e-4,
-                    window: 5,
-                })
-                .unwrap(),
-            )
-        }),
-        ("thrifty-dagger", || {
-            Box::new(ThriftyDagger::new(ThriftyDaggerConfig::default()).unwrap())
-        }),
-    ];
-    for (name, make) in gates {
+    // Three registry gates: one without uncertainty, UAIL (at an η that
+    // suits PointLane's bootstrap variances), one that calibrates.
+    let options = GateOptions {
+        eta: Some(2e-4),
+        ..GateOptions::default()
+    };
+    let gates = ["dagger", "uail", "thrifty-dagger"].map(|name| {
+        let spec = find_gate(name).unwrap();
+        (name, move || {
+            spec.build(&options).unwrap() as Box<dyn AggregationPolicy>
+        })
+    });
+    for (name, make) in &gates {
         group.bench_function(name, |b| {
             b.iter_batched(
                 || run(make()),

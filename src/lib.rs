@@ -14,7 +14,16 @@
 //! | the data | [`Dataset`](dataset::Dataset) | [`dataset`] |
 //!
 //! [`Aggregator`](aggregation::Aggregator) runs the paper's Algorithm 1 over
-//! any combination of them.
+//! any combination of them. [`prelude`] imports the traits and the types
+//! their methods take; the [`guide`] pages walk through a gate, an
+//! environment and network settings of your own.
+//!
+//! Cargo features (all on by default): `drive` (the driving simulator),
+//! `nn` (burn networks, MC-Dropout, deep ensembles), `plots` (figures),
+//! `testing` (the conformance suite and proptest strategies), `cli` (the
+//! `uail` binary and `reproduce`), `ui` (`uail drive-ui`). With
+//! `default-features = false` the traits, the loop, every gate and the
+//! linear and tree learners remain.
 //!
 //! ```
 //! use uail::aggregation::{AggregationConfig, Aggregator, Budget, Uail, UailConfig};
@@ -48,6 +57,7 @@ pub mod error;
 pub mod eval;
 pub mod expert;
 pub mod files;
+pub mod guide;
 #[cfg(feature = "ui")]
 pub mod human;
 pub mod policy;

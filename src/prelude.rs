@@ -23,7 +23,7 @@ pub use crate::aggregation::{
     Thresholds, Windowed,
 };
 #[doc(no_inline)]
-pub use crate::dataset::{Dataset, Episode, EpisodeSink, Frame, RoundStats};
+pub use crate::dataset::{Dataset, Episode, EpisodeSink, Frame, RoundStats, DEMONSTRATION_ROUND};
 #[doc(no_inline)]
 pub use crate::env::{Action, Environment, Event, Image, InfractionKind, Observation, Step};
 #[doc(no_inline)]

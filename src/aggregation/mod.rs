@@ -61,7 +61,8 @@ pub use ensemble_dagger::{EnsembleDagger, EnsembleDaggerConfig};
 pub use hg_dagger::{hg_doubt, HgDagger, HgDaggerConfig};
 pub use lazy_dagger::{LazyDagger, LazyDaggerConfig, SwitchBackFrame};
 pub use registry::{
-    find_gate, gate_names, BoxedGate, GateOptions, GateSpec, ScoreKind, BUILTIN_GATES,
+    find_gate, gate_names, score_read_by, BoxedGate, GateOptions, GateSpec, ScoreKind,
+    BUILTIN_GATES,
 };
 pub use runner::{AggregationConfig, Aggregator, Outcome};
 pub use safe_dagger::{SafeDagger, SafeDaggerConfig};
@@ -264,6 +265,12 @@ pub trait AggregationPolicy {
     fn observe(&mut self, feedback: &StepFeedback<'_>) {
         let _ = feedback;
     }
+
+    /// The threshold the gate compares its uncertainty score with, as last
+    /// calibrated, for reports (default: `None`, the gate has none).
+    fn threshold(&self) -> Option<f64> {
+        None
+    }
 }
 
 impl<G: AggregationPolicy + ?Sized> AggregationPolicy for Box<G> {
@@ -284,5 +291,8 @@ impl<G: AggregationPolicy + ?Sized> AggregationPolicy for Box<G> {
     }
     fn observe(&mut self, feedback: &StepFeedback<'_>) {
         (**self).observe(feedback)
+    }
+    fn threshold(&self) -> Option<f64> {
+        (**self).threshold()
     }
 }

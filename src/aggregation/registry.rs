@@ -20,8 +20,8 @@
 
 use super::{
     AggregationPolicy, BehaviorCloning, Dagger, Dart, EnsembleDagger, EnsembleDaggerConfig,
-    HeadingNoise, HeldOut, HgDagger, HgDaggerConfig, LazyDagger, LazyDaggerConfig, SafeDagger,
-    SafeDaggerConfig, ThriftyDagger, ThriftyDaggerConfig, Uail, UailConfig,
+    GaussianNoise, HeadingNoise, HeldOut, HgDagger, HgDaggerConfig, LazyDagger, LazyDaggerConfig,
+    SafeDagger, SafeDaggerConfig, ThriftyDagger, ThriftyDaggerConfig, Uail, UailConfig,
 };
 use crate::{Error, Result};
 
@@ -42,6 +42,9 @@ pub struct GateOptions {
     /// Where the gates that calibrate (UAIL with a target rate, SafeDAgger,
     /// LazyDAgger, ThriftyDAgger) measure their learner.
     pub held_out: HeldOut,
+    /// Where LazyDAgger fits its discrepancy classifier when not on
+    /// `held_out` (its reference code reads all offline data).
+    pub offline: Option<HeldOut>,
 }
 
 /// The uncertainty score a gate reads, which decides the estimator the
@@ -118,6 +121,18 @@ pub static BUILTIN_GATES: &[GateSpec] = &[
         build: |_| Ok(Box::new(Dart::heading(HeadingNoise::default())?)),
     },
     GateSpec {
+        name: "dart-gaussian",
+        label: "DART",
+        summary: "DART: the expert drives with Gaussian noise fitted to the learner's errors on held-out data",
+        score: ScoreKind::None,
+        build: |o| {
+            Ok(Box::new(Dart::gaussian(
+                GaussianNoise::default(),
+                o.held_out.clone(),
+            )?))
+        },
+    },
+    GateSpec {
         name: "uail",
         label: "UAIL",
         summary: "UAIL's windowed-uncertainty gate (the paper)",
@@ -160,7 +175,8 @@ pub static BUILTIN_GATES: &[GateSpec] = &[
         score: ScoreKind::None,
         build: |o| {
             Ok(Box::new(
-                LazyDagger::new(LazyDaggerConfig::default())?.with_held_out(o.held_out.clone()),
+                LazyDagger::new(LazyDaggerConfig::default())?
+                    .with_held_out(o.offline.clone().unwrap_or_else(|| o.held_out.clone())),
             ))
         },
     },
@@ -190,6 +206,14 @@ pub fn find_gate(name: &str) -> Result<&'static GateSpec> {
         })
 }
 
+/// The score a gate reads, looked up by the gate's own
+/// [`name`](AggregationPolicy::name) (`None` for names the registry does
+/// not know): how `reproduce` picks the estimator and score a boxed gate
+/// gets.
+pub fn score_read_by(gate: &(impl AggregationPolicy + ?Sized)) -> ScoreKind {
+    find_gate(gate.name()).map_or(ScoreKind::None, |spec| spec.score)
+}
+
 /// The CLI names of the built-in gates.
 pub fn gate_names() -> impl Iterator<Item = &'static str> {
     BUILTIN_GATES.iter().map(|g| g.name)
@@ -203,6 +227,14 @@ mod tests {
     fn every_gate_builds_with_defaults_and_declares_its_uncertainty() {
         for spec in BUILTIN_GATES {
             let gate = spec.build(&GateOptions::default()).unwrap();
+            // `reproduce` picks a boxed gate's estimator by its name.
+            assert_eq!(
+                score_read_by(&*gate),
+                spec.score,
+                "{} builds `{}`",
+                spec.name,
+                gate.name()
+            );
             assert_eq!(
                 gate.uses_uncertainty(),
                 spec.needs_uncertainty(),

@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{AggregationPolicy, Budget, Collector, RoundContext, RoundStats};
-use crate::dataset::{Dataset, EpisodeSink};
+use crate::dataset::{Dataset, EpisodeSink, DEMONSTRATION_ROUND};
 use crate::env::Environment;
 use crate::error::check_positive;
 use crate::expert::Expert;
@@ -153,8 +153,8 @@ where
     }
 
     /// Expert demonstrations (behaviour cloning rollouts) as the initial
-    /// dataset `D_0`. Uses round index `usize::MAX` for its episode seeds so
-    /// they never coincide with a collection round's.
+    /// dataset `D_0`, collected as round [`DEMONSTRATION_ROUND`] (its
+    /// episode seeds never coincide with a collection round's).
     pub fn demonstrations(&mut self, budget: Budget, seed: u64) -> Result<Dataset> {
         let mut dataset = Dataset::new();
         let mut bc = super::BehaviorCloning;
@@ -164,7 +164,7 @@ where
             None,
             &mut bc,
             &budget,
-            usize::MAX,
+            DEMONSTRATION_ROUND,
             seed,
             &mut dataset as &mut dyn EpisodeSink,
         )?;

@@ -117,6 +117,12 @@ impl TargetRate {
         self
     }
 
+    /// The same rate measured on `held_out`.
+    pub fn with_held_out(mut self, held_out: HeldOut) -> Self {
+        self.held_out = held_out;
+        self
+    }
+
     /// The target rate.
     pub fn rate(&self) -> f64 {
         self.rate
@@ -130,6 +136,13 @@ impl TargetRate {
     /// Whether thresholds are derived per command.
     pub fn is_per_command(&self) -> bool {
         self.per_command
+    }
+
+    /// The threshold over `values` that about [`rate`](Self::rate) of them
+    /// reach ([`quantile_threshold`]; `None` for no values) — for values
+    /// gathered online, without a dataset (ThriftyDAgger's re-tuning).
+    pub fn threshold_of(&self, values: &[f64]) -> Result<Option<f64>> {
+        quantile_threshold(values, self.rate)
     }
 
     /// Thresholds from precomputed per-frame `values` of `data`, one per

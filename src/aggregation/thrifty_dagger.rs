@@ -7,11 +7,11 @@ use serde::{Deserialize, Serialize};
 use super::safe_dagger::features;
 use super::{
     discrepancy, quantile_threshold, AggregationPolicy, Controller, Decision, GateInput, HeldOut,
-    LogisticClassifier, RoundContext, StepFeedback, SwitchBackFrame,
+    LogisticClassifier, RoundContext, StepFeedback, SwitchBackFrame, TargetRate,
 };
 use crate::env::{Event, Observation};
 use crate::error::{check_non_negative, check_positive, check_probability};
-use crate::rng::{rng_from_seed, UailRng};
+use crate::rng::UailRng;
 use crate::uncertainty::{SampleVariance, Samples, UncertaintyScore};
 use crate::{Error, Result};
 
@@ -128,7 +128,8 @@ pub struct ThriftyCounters {
 #[derive(Debug, Clone)]
 pub struct ThriftyDagger {
     config: ThriftyDaggerConfig,
-    held_out: HeldOut,
+    /// α_h on the held-out frames: δ_h each round, and β_h when re-tuned.
+    calibration: TargetRate,
     delta_h: f64,
     delta_r: f64,
     beta_h: f64,
@@ -149,12 +150,12 @@ impl ThriftyDagger {
     pub fn new(config: ThriftyDaggerConfig) -> Result<Self> {
         config.validate()?;
         Ok(ThriftyDagger {
+            calibration: TargetRate::new(config.target_rate, HeldOut::Training)?,
             delta_h: f64::INFINITY,
             delta_r: 0.0,
             beta_h: config.beta_h,
             beta_r: config.beta_r,
             config,
-            held_out: HeldOut::Training,
             critic: None,
             novelty_estimates: Vec::new(),
             q_estimates: Vec::new(),
@@ -170,7 +171,7 @@ impl ThriftyDagger {
     /// Calibrates δ_h on `held_out` (the reference code holds out 10% of
     /// the offline demonstrations).
     pub fn with_held_out(mut self, held_out: HeldOut) -> Self {
-        self.held_out = held_out;
+        self.calibration = self.calibration.with_held_out(held_out);
         self
     }
 
@@ -217,16 +218,16 @@ impl ThriftyDagger {
     }
 
     fn retune(&mut self) -> Result<()> {
-        let (alpha, min) = (self.config.target_rate, self.config.min_estimates);
+        let min = self.config.min_estimates;
         if self.novelty_estimates.len() > min {
-            if let Some(d) = quantile_threshold(&self.novelty_estimates, alpha)? {
+            if let Some(d) = self.calibration.threshold_of(&self.novelty_estimates)? {
                 self.delta_h = d;
             }
         }
         if self.q_estimates.len() > min {
             // The α quantile of Q: threshold on −Q at rate α.
             let negated: Vec<f64> = self.q_estimates.iter().map(|q| -q).collect();
-            if let Some(b) = quantile_threshold(&negated, alpha)? {
+            if let Some(b) = self.calibration.threshold_of(&negated)? {
                 self.beta_h = (-b).clamp(0.0, 1.0);
             }
             if let Some(m) = quantile_threshold(&self.q_estimates, 0.5)? {
@@ -250,28 +251,25 @@ impl AggregationPolicy for ThriftyDagger {
         true
     }
 
-    fn prepare_round(&mut self, context: RoundContext<'_>) -> Result<()> {
+    fn prepare_round(&mut self, mut context: RoundContext<'_>) -> Result<()> {
         self.flush_episode();
-        let Some(estimator) = context.estimator else {
+        if context.estimator.is_none() {
             return Err(Error::MissingUncertainty {
                 gate: self.name().into(),
             });
-        };
-        let data = self.held_out.pick(context.dataset);
-        if data.is_empty() || context.dataset.is_empty() {
+        }
+        if self.calibration.held_out().pick(context.dataset).is_empty()
+            || context.dataset.is_empty()
+        {
             return Err(Error::EmptyDataset {
                 what: "ThriftyDagger calibration (dataset)",
             });
         }
-        let mut rng = rng_from_seed(context.seed);
-        let observations: Vec<Observation> = data.frames().map(|f| f.observation.clone()).collect();
-        let novelties = estimator
-            .sample_batch(&observations, &mut rng)?
-            .iter()
-            .map(novelty)
-            .collect::<Result<Vec<f64>>>()?;
-        self.delta_h =
-            quantile_threshold(&novelties, self.config.target_rate)?.unwrap_or(f64::INFINITY);
+        // δ_h: the α_h quantile of the novelty on the held-out frames.
+        self.delta_h = self
+            .calibration
+            .calibrate_samples(&mut context, novelty, "thrifty-dagger")?
+            .overall();
         let mut total = 0.0;
         for frame in context.dataset.frames() {
             total += discrepancy(&context.policy.act(&frame.observation)?, &frame.label);

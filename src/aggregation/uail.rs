@@ -147,6 +147,10 @@ impl AggregationPolicy for Uail {
         "uail"
     }
 
+    fn threshold(&self) -> Option<f64> {
+        Some(self.eta())
+    }
+
     fn uses_uncertainty(&self) -> bool {
         true
     }

@@ -250,7 +250,7 @@ fn collect_drive(
                 None,
                 &mut BehaviorCloning,
                 &Budget::frames(args.demonstrations),
-                usize::MAX,
+                crate::dataset::DEMONSTRATION_ROUND,
                 derive_seed(args.seed, 99),
                 &mut demonstrations,
             )?;

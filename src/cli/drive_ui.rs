@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use clap::Args;
 
 use crate::drive::Weather;
-use crate::human::{gate_by_name, Mode, ServerConfig, SessionConfig};
+use crate::human::{Mode, ServerConfig, SessionConfig};
 use crate::Result;
 
 /// Arguments of `uail drive-ui`.
@@ -76,9 +76,10 @@ pub struct DriveUiArgs {
     pub train_epochs: usize,
 }
 
+/// A registry gate's CLI name (labels are accepted and normalised).
 fn parse_gate(name: &str) -> std::result::Result<String, String> {
-    gate_by_name(name, 1.0, 5)
-        .map(|_| name.to_string())
+    crate::aggregation::find_gate(name)
+        .map(|spec| spec.name.to_string())
         .map_err(|e| e.to_string())
 }
 

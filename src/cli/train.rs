@@ -7,7 +7,9 @@ use serde::Serialize;
 
 use crate::dataset::Dataset;
 use crate::drive::ObservationMode;
-use crate::policy::network::{EpochLoss, NetworkLearner, NetworkLearnerConfig, NetworkPolicy};
+use crate::policy::network::{
+    EarlyStop, EpochLoss, NetworkLearner, NetworkLearnerConfig, NetworkPolicy,
+};
 use crate::policy::Learner;
 use crate::{Error, Result};
 
@@ -49,6 +51,10 @@ struct TrainReport {
     frames: usize,
     episodes: usize,
     epochs: Vec<EpochLoss>,
+    /// Where early stopping ended training, if it did.
+    early_stop: Option<EarlyStop>,
+    /// Set when early stopping fired in the first few epochs.
+    warning: Option<String>,
     model: PathBuf,
 }
 
@@ -104,8 +110,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         frames: dataset.len(),
         episodes: dataset.episodes().len(),
         epochs: learner.history().to_vec(),
+        early_stop: learner.early_stop(),
+        warning: learner.early_stop_warning(),
         model: args.out.clone(),
     };
+    if let Some(warning) = &report.warning {
+        eprintln!("warning: {warning}");
+    }
     if args.json {
         return super::print_json(&report);
     }

@@ -39,12 +39,19 @@ impl Frame {
     }
 }
 
+/// The round index of the initial expert demonstrations `D_0`
+/// ([`Aggregator::demonstrations`](crate::aggregation::Aggregator::demonstrations)):
+/// stored in [`Episode::round`] and mixed into their episode seeds, so they
+/// never coincide with a collection round's (collection rounds count from 0).
+pub const DEMONSTRATION_ROUND: usize = usize::MAX;
+
 /// An episode's labelled frames plus where it came from.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Episode {
     /// Unique within a dataset.
     pub id: u64,
-    /// The aggregation round that collected it (0 for initial demonstrations).
+    /// The aggregation round that collected it, from 0
+    /// ([`DEMONSTRATION_ROUND`] for the initial demonstrations).
     pub round: usize,
     /// The seed its environment was reset with.
     pub seed: u64,

@@ -38,7 +38,7 @@ mod writer;
 
 pub use codec::decode_episode;
 pub use controller::Controller;
-pub use episode::{Episode, Frame};
+pub use episode::{Episode, Frame, DEMONSTRATION_ROUND};
 pub use lock::LOCK_FILE;
 pub use manifest::{
     EpisodeEntry, Manifest, JOURNAL, MANIFEST, MAX_DIM, MAX_IMAGE_PIXELS, MAX_JOURNAL_BYTES,

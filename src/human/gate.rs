@@ -2,50 +2,25 @@
 //! human) and every gate of [`crate::aggregation`], by name.
 
 use crate::aggregation::{
-    AggregationPolicy, BehaviorCloning, Controller, Dagger, Dart, Decision, EnsembleDagger,
-    EnsembleDaggerConfig, GateInput, HeadingNoise, HgDagger, HgDaggerConfig, LazyDagger,
-    LazyDaggerConfig, SafeDagger, SafeDaggerConfig, ThriftyDagger, ThriftyDaggerConfig, Uail,
-    UailConfig,
+    find_gate, AggregationPolicy, Controller, Decision, GateInput, GateOptions,
 };
 use crate::rng::UailRng;
-use crate::{Error, Result};
+use crate::Result;
 
-/// Names accepted by [`gate_by_name`].
-pub const GATE_NAMES: [&str; 9] = [
-    "bc",
-    "dagger",
-    "dart",
-    "uail",
-    "hg-dagger",
-    "safe-dagger",
-    "lazy-dagger",
-    "ensemble-dagger",
-    "thrifty-dagger",
-];
-
-/// A library gate with its default parameters (UAIL with `eta` and `window`).
+/// A library gate from the registry ([`BUILTIN_GATES`](crate::aggregation::BUILTIN_GATES),
+/// by CLI name or label) with its default parameters, UAIL with `eta` and
+/// `window`.
 ///
 /// With a person as the expert the gate's expert action is what the person's
 /// controls say, so gates that compare the learner with the expert
 /// (`hg-dagger`, `ensemble-dagger`, ...) compare it with the person.
 pub fn gate_by_name(name: &str, eta: f64, window: usize) -> Result<Box<dyn AggregationPolicy>> {
-    Ok(match name {
-        "bc" => Box::new(BehaviorCloning),
-        "dagger" => Box::new(Dagger::stochastic_mixing(0.4)?),
-        "dart" => Box::new(Dart::heading(HeadingNoise::default())?),
-        "uail" => Box::new(Uail::new(UailConfig { eta, window })?),
-        "hg-dagger" => Box::new(HgDagger::new(HgDaggerConfig::default())?),
-        "safe-dagger" => Box::new(SafeDagger::new(SafeDaggerConfig::default())?),
-        "lazy-dagger" => Box::new(LazyDagger::new(LazyDaggerConfig::default())?),
-        "ensemble-dagger" => Box::new(EnsembleDagger::new(EnsembleDaggerConfig::default())?),
-        "thrifty-dagger" => Box::new(ThriftyDagger::new(ThriftyDaggerConfig::default())?),
-        other => {
-            return Err(Error::User(format!(
-                "unknown gate `{other}`; known: {}",
-                GATE_NAMES.join(", ")
-            )))
-        }
-    })
+    let options = GateOptions {
+        eta: Some(eta),
+        window: Some(window),
+        ..GateOptions::default()
+    };
+    Ok(find_gate(name)?.build(&options)?)
 }
 
 /// HG-DAgger with a real person: any input takes over. The person keeps
@@ -108,7 +83,7 @@ mod tests {
 
     #[test]
     fn every_name_builds_and_unknown_names_are_refused() {
-        for name in GATE_NAMES {
+        for name in crate::aggregation::gate_names() {
             assert!(gate_by_name(name, 0.1, 5).is_ok(), "{name}");
         }
         let err = gate_by_name("../etc", 0.1, 5).err().unwrap().to_string();

@@ -48,7 +48,7 @@ pub mod server;
 mod session;
 mod train;
 
-pub use gate::{gate_by_name, HumanGate, GATE_NAMES};
+pub use gate::{gate_by_name, HumanGate};
 pub use input::{HumanExpert, HumanInput, InputCell};
 pub use record::{
     load_logs, EpisodeLog, FrameRecord, Initiator, TakeoverEvent, LOG_DIR, MODEL_DIR,

@@ -46,7 +46,7 @@ pub enum ClientMessage {
     Mode {
         /// The mode.
         mode: Mode,
-        /// The gate of mode `gate` (a name from `GATE_NAMES`).
+        /// The gate of mode `gate` (a name from [`gate_names`](crate::aggregation::gate_names)).
         #[serde(default)]
         gate: Option<String>,
         /// A new η.

@@ -18,7 +18,6 @@ use axum::routing::get;
 use axum::Router;
 use tokio::sync::broadcast;
 
-use super::gate::GATE_NAMES;
 use super::input::InputCell;
 use super::protocol::{ClientMessage, ServerMessage, MAX_MESSAGE_BYTES};
 use super::session::{Mode, Session, SessionConfig};
@@ -408,7 +407,7 @@ fn session_thread(
         ServerMessage::Status {
             status: session.status(),
             running,
-            gates: GATE_NAMES.to_vec(),
+            gates: crate::aggregation::gate_names().collect(),
             dt,
             speed: cfg.speed,
         }

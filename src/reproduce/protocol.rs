@@ -12,10 +12,8 @@ use super::{
     RocResult, SeedResults, Table2Row,
 };
 use crate::aggregation::{
-    AggregationPolicy, BehaviorCloning, Budget, Collector, Dagger, Dart, EnsembleDagger,
-    EnsembleDaggerConfig, HeadingNoise, HeldOut, HgDagger, HgDaggerConfig, LazyDagger,
-    LazyDaggerConfig, RoundContext, RoundStats, SafeDagger, SafeDaggerConfig, ThriftyDagger,
-    ThriftyDaggerConfig, Uail, UailConfig,
+    find_gate, score_read_by, AggregationPolicy, BehaviorCloning, Budget, Collector, GateOptions,
+    HeldOut, RoundContext, RoundStats, ScoreKind,
 };
 use crate::dataset::{Dataset, Episode};
 use crate::drive::benchmark::{run_suite_with, Suite, SuiteConfig};
@@ -229,31 +227,20 @@ impl Context<'_> {
                 &format!("collecting {} new labels with {name}", config.extra_frames),
             );
             let collect_seed = derive_seed(seed, 4);
-            let (collected, stats) = if *name == "UAIL" {
-                let mut uail = make_uail(config, &held_out)?;
-                let result = self.collect(
-                    &mut uail,
-                    &initial,
-                    None,
-                    &starter,
-                    config.extra_frames,
-                    0,
-                    collect_seed,
-                )?;
-                uail_eta = uail.eta();
-                result
-            } else {
-                let mut gate = make_gate(name, config, &held_out, &offline)?;
-                self.collect(
-                    &mut *gate,
-                    &initial,
-                    Some(&ensemble),
-                    &starter,
-                    config.extra_frames,
-                    0,
-                    collect_seed,
-                )?
-            };
+            let mut gate = make_gate(name, config, &held_out, &offline)?;
+            let (collected, stats) = self.collect(
+                &mut *gate,
+                &initial,
+                Some(&ensemble),
+                &starter,
+                config.extra_frames,
+                0,
+                collect_seed,
+            )?;
+            // The map views mark the first seed's UAIL η.
+            if *name == "UAIL" {
+                uail_eta = gate.threshold().unwrap_or(f64::NAN);
+            }
             let mut dataset = starter.clone();
             append_renumbered(&mut dataset, collected.episodes().iter().cloned())?;
             named.push((name.to_string(), dataset, Some(effort(&stats))));
@@ -353,13 +340,13 @@ impl Context<'_> {
         let mut env = self.town1_world(NPCS_TOWN1)?;
         let mut expert = CycleExpert::new(ExpertConfig::default())?;
         let mut model = policy.clone();
-        let mut estimator = gate_estimator(gate.name(), policy, ensemble)?;
+        let reads = score_read_by(gate);
+        let mut estimator = gate_estimator(reads, gate.name(), policy, ensemble)?;
         // UAIL reads the paper's score; the ensemble-style gates a variance.
         let paper = PaperScore::default();
-        let score: &dyn UncertaintyScore = if gate.name() == "uail" {
-            &paper
-        } else {
-            &SampleVariance
+        let score: &dyn UncertaintyScore = match reads {
+            ScoreKind::Paper => &paper,
+            ScoreKind::Variance | ScoreKind::None => &SampleVariance,
         };
         gate.prepare_round(RoundContext {
             round,
@@ -496,15 +483,17 @@ pub(super) fn train_ensemble(
 }
 
 /// The estimator a gate reads during collection: MC-Dropout samples of the
-/// acting network for UAIL (the paper's), the deep ensemble's members for
-/// the ensemble-based gates (EnsembleDAgger, ThriftyDAgger, HG-DAgger).
+/// acting network for UAIL (the paper's score), the deep ensemble's members
+/// for the gates that read a variance (EnsembleDAgger, ThriftyDAgger,
+/// HG-DAgger).
 fn gate_estimator(
+    reads: ScoreKind,
     gate: &str,
     policy: &NetworkPolicy,
     ensemble: Option<&DeepEnsembleMembers>,
 ) -> Result<Box<dyn UncertaintyEstimator>> {
-    match gate {
-        "ensemble-dagger" | "thrifty-dagger" | "hg-dagger" => {
+    match reads {
+        ScoreKind::Variance => {
             let members = ensemble.ok_or(Error::MissingUncertainty {
                 gate: format!("{gate} (reproduce: no deep ensemble trained)"),
             })?;
@@ -514,43 +503,25 @@ fn gate_estimator(
     }
 }
 
-/// `offline`: all offline (passive) data of the collection, which
-/// LazyDAgger's classifier is fitted on.
+/// The built-in gate labelled (or named) `name`, from the registry
+/// ([`find_gate`]): UAIL with the reproduction's window and η set in
+/// `prepare_round` from its target expert-control rate, the calibrating
+/// gates on `held_out` passive data, LazyDAgger's classifier on `offline`,
+/// all offline (passive) data of the collection, as its reference code.
 pub(super) fn make_gate(
     name: &str,
     config: &ReproduceConfig,
     held_out: &Dataset,
     offline: &Dataset,
 ) -> Result<Box<dyn AggregationPolicy>> {
-    let held = || HeldOut::Given(held_out.clone());
-    Ok(match name {
-        "Stochastic mix" => Box::new(Dagger::stochastic_mixing(0.4)?),
-        "Random noise" => Box::new(Dart::heading(HeadingNoise::default())?),
-        "UAIL" => Box::new(make_uail(config, held_out)?),
-        "SafeDAgger" => {
-            Box::new(SafeDagger::new(SafeDaggerConfig::default())?.with_held_out(held()))
-        }
-        "HG-DAgger" => Box::new(HgDagger::new(HgDaggerConfig::default())?),
-        "EnsembleDAgger" => Box::new(EnsembleDagger::new(EnsembleDaggerConfig::default())?),
-        "LazyDAgger" => Box::new(
-            LazyDagger::new(LazyDaggerConfig::default())?
-                .with_held_out(HeldOut::Given(offline.clone())),
-        ),
-        "ThriftyDAgger" => {
-            Box::new(ThriftyDagger::new(ThriftyDaggerConfig::default())?.with_held_out(held()))
-        }
-        other => return Err(Error::invalid("algorithm", other, "unknown algorithm")),
-    })
-}
-
-/// UAIL with η set in `prepare_round` from the target expert-control rate
-/// on held-out passive data.
-fn make_uail(config: &ReproduceConfig, held_out: &Dataset) -> Result<Uail> {
-    Uail::new(UailConfig {
-        eta: 0.0,
-        window: config.uail_window,
-    })?
-    .with_target_rate(config.uail_target_rate, HeldOut::Given(held_out.clone()))
+    let options = GateOptions {
+        eta: None,
+        window: Some(config.uail_window),
+        target_rate: Some(config.uail_target_rate),
+        held_out: HeldOut::Given(held_out.clone()),
+        offline: Some(HeldOut::Given(offline.clone())),
+    };
+    Ok(find_gate(name)?.build(&options)?)
 }
 
 fn effort(stats: &RoundStats) -> CollectionEffort {
@@ -740,7 +711,8 @@ mod tests {
         let ensemble = train_ensemble(&config, &data, 0).unwrap();
         let obs = Observation::from_features(vec![0.3, 0.09]);
         for gate in ["ensemble-dagger", "thrifty-dagger", "hg-dagger"] {
-            let mut estimator = gate_estimator(gate, &policy, Some(&ensemble)).unwrap();
+            let reads = find_gate(gate).unwrap().score;
+            let mut estimator = gate_estimator(reads, gate, &policy, Some(&ensemble)).unwrap();
             const { assert!(ENSEMBLE_MEMBERS >= 5) };
             assert_eq!(estimator.num_samples(), ENSEMBLE_MEMBERS, "{gate}");
             let a = estimator.sample(&obs, &mut rng_from_seed(1)).unwrap();
@@ -753,8 +725,8 @@ mod tests {
                 }
             }
         }
-        let mc = gate_estimator("uail", &policy, Some(&ensemble)).unwrap();
+        let mc = gate_estimator(ScoreKind::Paper, "uail", &policy, Some(&ensemble)).unwrap();
         assert_eq!(mc.num_samples(), SAMPLES);
-        assert!(gate_estimator("thrifty-dagger", &policy, None).is_err());
+        assert!(gate_estimator(ScoreKind::Variance, "thrifty-dagger", &policy, None).is_err());
     }
 }

@@ -330,7 +330,7 @@ pub fn check_recording(
         let wanted: Vec<usize> = (0..n).filter(|&s| ep.frames[s].decision.label).collect();
         let stored = collected
             .iter()
-            .filter(|e| e.seed == ep.seed && e.round != usize::MAX);
+            .filter(|e| e.seed == ep.seed && e.round != crate::dataset::DEMONSTRATION_ROUND);
         let mut stored_steps = Vec::new();
         for e in stored {
             for frame in &e.frames {

@@ -24,7 +24,7 @@
 //! # Ok::<(), String>(())
 //! ```
 //!
-//! See `docs/CUSTOM_GATE.md` for a walk-through with a gate of your own.
+//! See the guide [`custom_gate`](crate::guide::custom_gate) for a walk-through with a gate of your own.
 
 mod bed;
 mod conformance;
@@ -41,8 +41,3 @@ pub use conformance::{
 #[cfg(all(feature = "drive", feature = "nn"))]
 pub use drive_bed::DriveBed;
 pub use recording::{EpisodeRecord, FrameRecord};
-
-/// The guide `docs/CUSTOM_GATE.md`, compiled here so its examples run as doctests.
-#[cfg(doctest)]
-#[doc = include_str!("../../docs/CUSTOM_GATE.md")]
-pub struct CustomGateGuide;

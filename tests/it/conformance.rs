@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use proptest::prelude::*;
 use uail::aggregation::{
     AggregationPolicy, BehaviorCloning, BetaSchedule, Controller, Dagger, Dart, Decision,
-    GateInput, GateOptions, GaussianNoise, HeadingNoise, HeldOut, SafeDagger, SafeDaggerConfig,
-    Uail, UailConfig, BUILTIN_GATES,
+    GateInput, GateOptions, HeadingNoise, HeldOut, SafeDagger, SafeDaggerConfig, Uail, UailConfig,
+    BUILTIN_GATES,
 };
 use uail::rng::UailRng;
 use uail::testing::strategies::{conformance_configs, point_lane_beds, uail_configs};
@@ -48,12 +48,6 @@ pub fn builtin_gates() -> Vec<(&'static str, GateFactory)> {
                         })
                         .unwrap(),
                     )
-                }),
-            ),
-            (
-                "dart-gaussian",
-                Box::new(|| {
-                    Box::new(Dart::gaussian(GaussianNoise::default(), HeldOut::Training).unwrap())
                 }),
             ),
             (

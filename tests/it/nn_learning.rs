@@ -188,3 +188,30 @@ fn bad_configs_and_data_are_errors() {
     let json = r#"{"epochs": 3, "bogus": 1}"#;
     assert!(serde_json::from_str::<NetworkLearnerConfig>(json).is_err());
 }
+
+#[test]
+fn early_stopping_in_the_first_epochs_is_reported_with_a_warning() {
+    let data = demonstrations(0..3);
+    // A step too small to move any f32 weight: the validation loss never
+    // improves after epoch 1, so patience 1 stops at epoch 2.
+    let mut stalled = config(Loss::Mse);
+    stalled.lr = 1e-15;
+    stalled.patience = Some(1);
+    let mut learner = NetworkLearner::new(stalled.clone()).unwrap();
+    learner.fit(&data, 0).unwrap();
+    let stop = learner.early_stop().expect("early stopping fired");
+    assert_eq!((stop.epochs_run, stop.best_epoch), (2, 1), "{stop:?}");
+    assert_eq!(stop.max_epochs, stalled.epochs);
+    let warning = learner.early_stop_warning().expect("a warning");
+    assert!(
+        warning.contains("after 2 of 40 epochs") && warning.contains("patience"),
+        "{warning}"
+    );
+    // Without patience every epoch runs and nothing is reported.
+    stalled.patience = None;
+    stalled.epochs = 3;
+    let mut learner = NetworkLearner::new(stalled).unwrap();
+    learner.fit(&data, 0).unwrap();
+    assert_eq!(learner.history().len(), 3);
+    assert!(learner.early_stop().is_none() && learner.early_stop_warning().is_none());
+}

@@ -137,6 +137,23 @@ pub struct NetworkLearner {
     config: NetworkLearnerConfig,
     previous: Option<(InputShape, Normalizer, BranchedNet<TrainingBackend>)>,
     history: Vec<EpochLoss>,
+    early_stop: Option<EarlyStop>,
+}
+
+/// Early stopping that ends a fit within this many epochs draws a warning
+/// ([`NetworkLearner::early_stop_warning`]): on a small task a network
+/// stopped that soon is often far from trained.
+pub const EARLY_STOP_WARNING_EPOCHS: usize = 10;
+
+/// Where early stopping ended a fit ([`NetworkLearnerConfig::patience`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EarlyStop {
+    /// Epochs run before it stopped.
+    pub epochs_run: usize,
+    /// The configured maximum ([`NetworkLearnerConfig::epochs`]).
+    pub max_epochs: usize,
+    /// The epoch (from 1) whose weights were kept: the best validation loss.
+    pub best_epoch: usize,
 }
 
 /// Training and validation loss of one epoch.
@@ -164,6 +181,7 @@ impl NetworkLearner {
             config,
             previous: None,
             history: Vec::new(),
+            early_stop: None,
         })
     }
 
@@ -175,6 +193,27 @@ impl NetworkLearner {
     /// Per-epoch losses of the last fit.
     pub fn history(&self) -> &[EpochLoss] {
         &self.history
+    }
+
+    /// Where early stopping ended the last fit (`None`: it ran every epoch).
+    pub fn early_stop(&self) -> Option<EarlyStop> {
+        self.early_stop
+    }
+
+    /// A warning when early stopping ended the last fit within
+    /// [`EARLY_STOP_WARNING_EPOCHS`] epochs, naming the settings to change
+    /// (the CLI prints it; see the guide
+    /// [`network_settings`](crate::guide::network_settings)).
+    pub fn early_stop_warning(&self) -> Option<String> {
+        let stop = self.early_stop?;
+        (stop.epochs_run <= EARLY_STOP_WARNING_EPOCHS).then(|| {
+            format!(
+                "early stopping ended training after {} of {} epochs (the best validation loss was at epoch {}); \
+                 a network stopped this soon is often far from trained on a small task: raise `patience` \
+                 or set it to null, or lower `validation_fraction`, and compare with the linear learner",
+                stop.epochs_run, stop.max_epochs, stop.best_epoch
+            )
+        })
     }
 
     fn shape_of(&self, dataset: &Dataset) -> Result<InputShape> {
@@ -398,8 +437,10 @@ impl Learner for NetworkLearner {
         let batches = train_idx.len().div_ceil(cfg.batch_size);
         let mut best: Option<(f64, BranchedNet<TrainingBackend>)> = None;
         let mut since_best = 0;
+        let mut best_epoch = 0;
         self.history.clear();
-        for _epoch in 0..cfg.epochs {
+        self.early_stop = None;
+        for epoch in 0..cfg.epochs {
             let mut epoch_order: Vec<usize> = train_idx.to_vec();
             epoch_order.shuffle(&mut rng);
             let mut train_loss = 0.0;
@@ -473,10 +514,18 @@ impl Learner for NetworkLearner {
                         net = trainer.write_into(net, &device);
                     }
                     best = Some((v, net.clone()));
+                    best_epoch = epoch + 1;
                     since_best = 0;
                 } else {
                     since_best += 1;
                     if cfg.patience.is_some_and(|p| since_best >= p) {
+                        if epoch + 1 < cfg.epochs {
+                            self.early_stop = Some(EarlyStop {
+                                epochs_run: epoch + 1,
+                                max_epochs: cfg.epochs,
+                                best_epoch,
+                            });
+                        }
                         break;
                     }
                 }

@@ -70,7 +70,10 @@ pub use dropout::{DropoutPlan, Masks};
 pub use fast::FastMlp;
 pub use fast_cnn::FastCnn;
 pub use io::{file_sha256, MAX_MODEL_BYTES, MODEL_FORMAT};
-pub use learner::{EpochLoss, Loss, NetworkLearner, NetworkLearnerConfig, TrainingPath};
+pub use learner::{
+    EarlyStop, EpochLoss, Loss, NetworkLearner, NetworkLearnerConfig, TrainingPath,
+    EARLY_STOP_WARNING_EPOCHS,
+};
 pub use model::{BranchedNet, Head};
 pub use policy::{ActionConfig, ActionMode, NetworkPolicy, Normalizer};
 

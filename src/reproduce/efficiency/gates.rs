@@ -139,7 +139,6 @@ impl Entrant<'_> {
         let held = || HeldOut::Given(setup.held_out.clone());
         Ok(Some(match self {
             Entrant::Passive => return Ok(None),
-            Entrant::BuiltIn("DART") => Box::new(Dart::gaussian(GaussianNoise::default(), held())?),
             Entrant::BuiltIn(name) => make_gate(name, setup.config, setup.held_out, setup.offline)?,
             Entrant::Custom(custom) => (custom.make)(setup)?,
             Entrant::Spec(spec) => match &spec.gate {

@@ -38,7 +38,7 @@ use super::protocol::{
     append_renumbered, split_starter, train_ensemble, truncate_frames, with_frames, Context,
 };
 use super::{study, Progress, ReproduceConfig};
-use crate::aggregation::RoundStats;
+use crate::aggregation::{score_read_by, RoundStats, ScoreKind};
 use crate::drive::benchmark::{run_suite_with, Suite, SuiteConfig};
 use crate::drive::{DriveConfig, Town, WeatherSet};
 use crate::eval::{Agent, PolicyAgent};
@@ -402,15 +402,13 @@ pub fn run(
                     Some(mut gate) => {
                         // The ensemble-based gates read a deep ensemble
                         // trained, like the policy, on this round's data.
-                        let ensemble = match gate.name() {
-                            "ensemble-dagger" | "thrifty-dagger" | "hg-dagger" => {
-                                Some(train_ensemble(
-                                    config,
-                                    &dataset,
-                                    derive_seed(root, 0xE0 + round as u64),
-                                )?)
-                            }
-                            _ => None,
+                        let ensemble = match score_read_by(&*gate) {
+                            ScoreKind::Variance => Some(train_ensemble(
+                                config,
+                                &dataset,
+                                derive_seed(root, 0xE0 + round as u64),
+                            )?),
+                            ScoreKind::Paper | ScoreKind::None => None,
                         };
                         let (collected, stats) = ctx.collect(
                             &mut *gate,
