@@ -111,16 +111,11 @@ fn collect_round(c: &mut Criterion) {
         eta: Some(2e-4),
         ..GateOptions::default()
     };
-    let gates = ["dagger", "uail", "thrifty-dagger"].map(|name| {
+    for name in ["dagger", "uail", "thrifty-dagger"] {
         let spec = find_gate(name).unwrap();
-        (name, move || {
-            spec.build(&options).unwrap() as Box<dyn AggregationPolicy>
-        })
-    });
-    for (name, make) in &gates {
         group.bench_function(name, |b| {
             b.iter_batched(
-                || run(make()),
+                || run(spec.build(&options).unwrap()),
                 |(mut a, mut data)| a.run(&mut data, &config).unwrap(),
                 BatchSize::SmallInput,
             )
