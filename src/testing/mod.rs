@@ -24,21 +24,20 @@
 //! # Ok::<(), String>(())
 //! ```
 //!
-//! See `docs/CUSTOM_GATE.md` for a walk-through with a gate of your own.
+//! See the guide [`custom_gate`](crate::guide::custom_gate) for a walk-through with a gate of your own.
 
 mod bed;
 mod conformance;
+#[cfg(all(feature = "drive", feature = "nn"))]
+mod drive_bed;
 mod recording;
 pub mod strategies;
 
-pub use bed::{BedParts, DriveBed, PointLaneBed, TestBed};
+pub use bed::{BedParts, PointLaneBed, TestBed};
 pub use conformance::{
     check_always_hands_over, check_equivalent, check_gate, check_never_hands_over, check_recording,
     record, ConformanceConfig, ConformanceError, ConformanceReport, Recording,
 };
+#[cfg(all(feature = "drive", feature = "nn"))]
+pub use drive_bed::DriveBed;
 pub use recording::{EpisodeRecord, FrameRecord};
-
-/// The guide `docs/CUSTOM_GATE.md`, compiled here so its examples run as doctests.
-#[cfg(doctest)]
-#[doc = include_str!("../../docs/CUSTOM_GATE.md")]
-pub struct CustomGateGuide;
