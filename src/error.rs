@@ -9,6 +9,10 @@ use std::path::PathBuf;
 /// Result alias used throughout the crate.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
+/// Any error, boxed: what [`Error::User`] carries and the source of the
+/// variants whose cause comes from another library.
+pub type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
 /// Everything that can go wrong in `uail`.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -89,9 +93,63 @@ pub enum Error {
         known: String,
     },
 
-    /// An error raised by a user's environment, expert or policy.
+    /// An error raised by user code (an environment, expert, policy or gate
+    /// of yours), boxed with its sources: `Error::User(your_error.into())`,
+    /// or [`Error::user`]. `uail` itself never raises it.
+    #[error(transparent)]
+    User(BoxError),
+
+    /// Inputs that are each valid but do not fit together (arguments that
+    /// contradict each other, a dataset that does not suit the request); the
+    /// message names them and what to change.
     #[error("{0}")]
-    User(String),
+    Inconsistent(String),
+
+    /// A call that is not valid in the current state (an episode not
+    /// started, a training run already in progress).
+    #[error("{0}")]
+    State(String),
+
+    /// A fault inside `uail` itself — a broken invariant, not bad input;
+    /// please report it.
+    #[error("internal error in {what}: {reason}")]
+    Internal {
+        /// Where it happened.
+        what: &'static str,
+        /// What went wrong.
+        reason: String,
+    },
+
+    /// A JSON document could not be parsed or written.
+    #[error("{what}: {source}")]
+    Json {
+        /// What was being read or written.
+        what: String,
+        /// serde_json's error.
+        #[source]
+        source: serde_json::Error,
+    },
+
+    /// A solver of another library (linfa, smartcore, burn) failed.
+    #[error("{what} failed: {source}")]
+    Solver {
+        /// The model or solver.
+        what: &'static str,
+        /// The library's error.
+        #[source]
+        source: BoxError,
+    },
+
+    /// The operating system refused something that has no path (a thread,
+    /// the async runtime, randomness, a listening socket).
+    #[error("{what}: {source}")]
+    System {
+        /// What was attempted.
+        what: &'static str,
+        /// The underlying error.
+        #[source]
+        source: BoxError,
+    },
 
     /// A dataset directory is locked by another writer.
     #[error("{} is in use by {}; wait for it to finish or stop it", .path.display(), holder(*.pid))]
@@ -114,6 +172,19 @@ pub enum Error {
 }
 
 impl Error {
+    /// [`Error::User`] from any error of user code, or a message.
+    pub fn user(error: impl Into<BoxError>) -> Self {
+        Error::User(error.into())
+    }
+
+    /// [`Error::Json`] about `what`.
+    pub fn json(what: impl Into<String>, source: serde_json::Error) -> Self {
+        Error::Json {
+            what: what.into(),
+            source,
+        }
+    }
+
     /// Shorthand for [`Error::InvalidParameter`].
     pub fn invalid(
         name: &'static str,
@@ -215,5 +286,27 @@ mod tests {
         assert!(matches!(e, Error::NonFinite { index: 1, .. }));
         let e = check_len(|| "action".into(), 2, 3).unwrap_err();
         assert!(e.to_string().contains("expected 2, got 3"));
+    }
+
+    #[test]
+    fn user_errors_and_library_errors_keep_their_sources() {
+        use std::error::Error as _;
+        #[derive(Debug, thiserror::Error)]
+        #[error("sensor offline")]
+        struct Sensor(#[source] std::io::Error);
+        let inner = std::io::Error::other("cable");
+        let e = Error::user(Sensor(inner));
+        assert_eq!(e.to_string(), "sensor offline");
+        // Transparent: the user's own error's source comes through.
+        assert_eq!(e.source().unwrap().to_string(), "cable");
+        assert!(matches!(&e, Error::User(b) if b.downcast_ref::<Sensor>().is_some()));
+        let bad = serde_json::from_str::<u8>("x").unwrap_err();
+        let e = Error::json("config.json", bad);
+        assert!(e.to_string().starts_with("config.json: "));
+        assert!(e
+            .source()
+            .unwrap()
+            .downcast_ref::<serde_json::Error>()
+            .is_some());
     }
 }

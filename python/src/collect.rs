@@ -36,7 +36,7 @@ impl CallbackError {
         if slot.is_none() {
             *slot = Some(e);
         }
-        Error::User(message)
+        Error::user(message)
     }
 
     /// The callback's exception if one was raised, else `result` converted.
@@ -186,7 +186,7 @@ impl UncertaintyEstimator for PyEstimator {
                 None => self.ask_policy(observation)?,
             }
             .ok_or_else(|| {
-                Error::User(
+                Error::Inconsistent(
                     "the gate uses uncertainty: pass sampler=, or let the policy return (action, samples)"
                         .into(),
                 )
@@ -296,7 +296,7 @@ impl EpisodeSink for ShardSink<'_> {
         self.writer.accept(episode, progress)?;
         if self.end.is_some_and(|e| progress.episodes >= e) {
             self.reached = true;
-            return Err(Error::User("episode budget reached".into()));
+            return Err(Error::State("episode budget reached".into()));
         }
         Ok(())
     }
@@ -448,7 +448,7 @@ fn merge(
         let mut writer = DatasetWriter::create(&out)?;
         if let Some(c) = collection {
             let value: serde_json::Value = serde_json::from_str(c)
-                .map_err(|e| Error::User(format!("collection metadata: {e}")))?;
+                .map_err(|e| Error::json("collection metadata", e))?;
             writer.set_collection(value)?;
         }
         for dataset in &all {
@@ -461,7 +461,7 @@ fn merge(
                 writer.accept(episode.clone(), &stats)?;
             }
         }
-        serde_json::to_string(&totals).map_err(|e| Error::User(e.to_string()))
+        serde_json::to_string(&totals).map_err(|e| Error::json("the round totals", e))
     })
     .py_err()
 }

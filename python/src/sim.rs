@@ -253,7 +253,7 @@ impl Sim {
     ) -> Result<()> {
         let case = match case {
             Some(c) if c >= self.cases.len() => {
-                return Err(Error::User(format!(
+                return Err(Error::Inconsistent(format!(
                     "invalid parameter `case` = {c}: must be below the number of suite cases ({})",
                     self.cases.len()
                 )))

@@ -109,9 +109,9 @@ impl LogisticClassifier {
             .alpha(alpha.max(1e-8))
             .max_iterations(200)
             .fit(&dataset)
-            .map_err(|e| Error::Model {
+            .map_err(|e| Error::Solver {
                 what,
-                reason: e.to_string(),
+                source: Box::new(e),
             })?;
         let positive_is_true = fitted.labels().pos.class;
         Ok(LogisticClassifier {

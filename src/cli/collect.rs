@@ -96,7 +96,7 @@ fn default_task() -> Task {
 /// Runs `uail collect`.
 pub fn run(args: &CollectArgs) -> Result<()> {
     if args.env == Task::PointLane && args.obs == ObservationMode::Camera {
-        return Err(Error::User(
+        return Err(Error::Inconsistent(
             "--obs camera needs --env drive (point-lane has no camera)".into(),
         ));
     }
@@ -123,7 +123,7 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         if !same_run(&saved, args) {
             let model_changed =
                 saved.model_sha256 != args.model_sha256 && saved.model == args.model;
-            return Err(Error::User(if model_changed {
+            return Err(Error::Inconsistent(if model_changed {
                 format!(
                     "--resume: the model file {} changed since the collection started (its SHA-256 differs); \
                      resuming would mix two policies",
@@ -140,7 +140,8 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         (writer, progress)
     } else {
         // The arguments go into the very first manifest written.
-        let recorded = serde_json::to_value(args).map_err(|e| Error::User(e.to_string()))?;
+        let recorded =
+            serde_json::to_value(args).map_err(|e| Error::json("the collection arguments", e))?;
         let commands = match args.env {
             Task::PointLane => 1,
             Task::Drive => 4,
@@ -162,7 +163,8 @@ pub fn run(args: &CollectArgs) -> Result<()> {
     if args.json {
         println!(
             "{}",
-            serde_json::to_string_pretty(&stats).map_err(|e| Error::User(e.to_string()))?
+            serde_json::to_string_pretty(&stats)
+                .map_err(|e| Error::json("the round statistics", e))?
         );
     } else {
         println!(

@@ -96,7 +96,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     }
     if args.json {
         let json = serde_json::to_string_pretty(&reports)
-            .map_err(|e| crate::Error::User(format!("cannot serialise the report: {e}")))?;
+            .map_err(|e| crate::Error::json("the report", e))?;
         println!("{json}");
     } else {
         print_tables(&reports);

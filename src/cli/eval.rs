@@ -115,7 +115,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             let policy = NetworkPolicy::load(stem)?;
             let camera = policy.shape().image.is_some();
             if camera != (args.obs == ObservationMode::Camera) {
-                return Err(crate::Error::User(format!(
+                return Err(crate::Error::Inconsistent(format!(
                     "{} was trained on {} observations: pass --obs {}",
                     stem.display(),
                     if camera { "camera" } else { "feature" },

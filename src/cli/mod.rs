@@ -104,8 +104,8 @@ pub fn main() -> i32 {
 
 /// Prints `value` as pretty JSON on stdout.
 fn print_json(value: &impl serde::Serialize) -> crate::Result<()> {
-    let json = serde_json::to_string_pretty(value)
-        .map_err(|e| crate::Error::User(format!("cannot serialise the report: {e}")))?;
+    let json =
+        serde_json::to_string_pretty(value).map_err(|e| crate::Error::json("the report", e))?;
     println!("{json}");
     Ok(())
 }
@@ -116,8 +116,5 @@ fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> crate::R
         path: path.to_path_buf(),
         source,
     })?;
-    serde_json::from_str(&text).map_err(|e| crate::Error::InvalidFile {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    })
+    serde_json::from_str(&text).map_err(|e| crate::Error::json(path.display().to_string(), e))
 }

@@ -94,7 +94,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         let has_images = dataset.frames().any(|f| f.observation.image.is_some());
         let wanted = obs == ObservationMode::Camera;
         if has_images != wanted {
-            return Err(Error::User(format!(
+            return Err(Error::Inconsistent(format!(
                 "--obs {}: the dataset in {} holds {} observations (collect with `--obs {}`)",
                 if wanted { "camera" } else { "features" },
                 args.data.display(),

@@ -142,7 +142,7 @@ impl DatasetWriter {
             probe.push_episode(episode.clone())?;
             let image_shape = image_shape_of(episode, self.manifest.image_shape)?;
             if self.ids.contains(&episode.id) {
-                return Err(Error::User(format!(
+                return Err(Error::Inconsistent(format!(
                     "episode id {} is already in {}",
                     episode.id,
                     self.dir.display()
@@ -161,7 +161,7 @@ impl DatasetWriter {
                     .iter()
                     .find(|f| u32::from(f.observation.command) >= limit)
                 {
-                    return Err(Error::User(format!(
+                    return Err(Error::Inconsistent(format!(
                         "command {} at episode {}, step {} is outside the task's 0..{limit}",
                         f.observation.command, episode.id, f.step
                     )));
@@ -171,7 +171,7 @@ impl DatasetWriter {
             header.feature_dim = probe.feature_dim;
             header.action_dim = probe.action_dim;
             header.image_shape = image_shape;
-            header.check_dims().map_err(Error::User)?;
+            header.check_dims().map_err(Error::Inconsistent)?;
             let file = format!("{EPISODES_DIR}/{:06}.npz", episode.id);
             write_episode(&self.dir.join(&file), episode, image_shape)?;
             dims_changed = (probe.feature_dim, probe.action_dim, image_shape)
@@ -438,7 +438,7 @@ fn image_shape_of(episode: &Episode, known: Option<[usize; 3]>) -> Result<Option
                     });
                 }
                 if *shape.get_or_insert(s) != s {
-                    return Err(Error::User(format!(
+                    return Err(Error::Inconsistent(format!(
                         "image shape {s:?} at episode {}, step {} differs from the dataset's {:?}",
                         episode.id,
                         frame.step,
@@ -450,7 +450,7 @@ fn image_shape_of(episode: &Episode, known: Option<[usize; 3]>) -> Result<Option
         }
     }
     if shape.is_some() && any_without {
-        return Err(Error::User(format!(
+        return Err(Error::Inconsistent(format!(
             "episode {} mixes frames with and without camera images",
             episode.id
         )));

@@ -120,10 +120,8 @@ impl EpisodeLog {
             source,
         })?;
         let path = Self::path(dir, self.episode);
-        let json = serde_json::to_vec_pretty(self).map_err(|e| Error::InvalidFile {
-            path: path.clone(),
-            reason: format!("cannot serialise the episode log: {e}"),
-        })?;
+        let json = serde_json::to_vec_pretty(self)
+            .map_err(|e| Error::json(format!("{}: the episode log", path.display()), e))?;
         let tmp = logs.join(format!(".{:06}.json.tmp", self.episode));
         let io = |path: &Path| {
             let path = path.to_path_buf();
@@ -147,10 +145,7 @@ impl EpisodeLog {
             path: path.to_path_buf(),
             source,
         })?;
-        serde_json::from_str(&text).map_err(|e| Error::InvalidFile {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })
+        serde_json::from_str(&text).map_err(|e| Error::json(path.display().to_string(), e))
     }
 }
 

@@ -62,8 +62,10 @@ impl Default for ServerConfig {
 /// (Security, not simulation: it must not be reproducible from a seed.)
 pub fn random_token() -> Result<String> {
     let mut bytes = [0u8; 16];
-    getrandom::fill(&mut bytes)
-        .map_err(|e| Error::User(format!("no randomness for the access token: {e}")))?;
+    getrandom::fill(&mut bytes).map_err(|e| Error::System {
+        what: "no randomness for the access token",
+        source: Box::new(e),
+    })?;
     Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
 }
 
@@ -129,7 +131,10 @@ pub fn run(cfg: ServerConfig) -> Result<()> {
         .worker_threads(2)
         .enable_all()
         .build()
-        .map_err(|e| Error::User(format!("cannot start the async runtime: {e}")))?;
+        .map_err(|e| Error::System {
+            what: "cannot start the async runtime",
+            source: Box::new(e),
+        })?;
     runtime.block_on(serve(cfg))
 }
 
@@ -150,7 +155,10 @@ async fn serve(cfg: ServerConfig) -> Result<()> {
         std::thread::Builder::new()
             .name("uail-session".into())
             .spawn(move || session_thread(cfg, input, rx, events, ready_tx, stop))
-            .map_err(|e| Error::User(format!("cannot start the session thread: {e}")))?
+            .map_err(|e| Error::System {
+                what: "cannot start the session thread",
+                source: Box::new(e),
+            })?
     };
     let (map, status) = match ready_rx.recv() {
         Ok(Ok(ready)) => ready,
@@ -160,9 +168,10 @@ async fn serve(cfg: ServerConfig) -> Result<()> {
         }
         Err(_) => {
             let _ = thread.join();
-            return Err(Error::User(
-                "the session thread stopped while starting".into(),
-            ));
+            return Err(Error::Internal {
+                what: "drive-ui",
+                reason: "the session thread stopped while starting".into(),
+            });
         }
     };
     let shared = Arc::new(Shared {
@@ -264,7 +273,10 @@ async fn serve(cfg: ServerConfig) -> Result<()> {
             path: local.to_string().into(),
             source,
         }),
-        Err(e) => Err(Error::User(format!("the web server stopped: {e}"))),
+        Err(e) => Err(Error::System {
+            what: "the web server stopped",
+            source: Box::new(e),
+        }),
     }
 }
 
@@ -450,7 +462,7 @@ fn session_thread(
                     Command::Mode(mode, gate, eta) => session.set_mode(mode, gate, eta),
                     Command::Train(epochs, then) => {
                         if training.is_some() {
-                            Err(Error::User("a training run is already in progress".into()))
+                            Err(Error::State("a training run is already in progress".into()))
                         } else {
                             let epochs = epochs.unwrap_or(cfg.train_epochs);
                             // End the episode in flight so it is trained on.

@@ -140,7 +140,7 @@ impl SessionConfig {
         crate::error::check_non_negative("min_hold_s", self.min_hold_s)?;
         crate::error::check_non_negative("release_s", self.release_s)?;
         if self.mode == Mode::Gate && self.gate.is_none() {
-            return Err(Error::User("mode `gate` needs a gate name".into()));
+            return Err(Error::Inconsistent("mode `gate` needs a gate name".into()));
         }
         Ok(())
     }
@@ -458,14 +458,14 @@ impl Session {
             // An unknown name is the first thing to report.
             let name = gate
                 .as_deref()
-                .ok_or_else(|| Error::User("mode `gate` needs a gate name".into()))?;
+                .ok_or_else(|| Error::Inconsistent("mode `gate` needs a gate name".into()))?;
             gate_by_name(name, eta, self.cfg.window)?;
         }
         let without_model =
             mode == Mode::Demonstrate || (mode == Mode::Gate && gate.as_deref() == Some("bc"));
         let needs_model = !without_model;
         if needs_model && self.model.is_none() {
-            return Err(Error::User(format!(
+            return Err(Error::State(format!(
                 "mode `{}` needs a model that drives: start with --model STEM or train on what you drove first",
                 mode.name()
             )));
@@ -481,7 +481,7 @@ impl Session {
             Mode::Gate => {
                 let name = gate
                     .as_deref()
-                    .ok_or_else(|| Error::User("mode `gate` needs a gate name".into()))?;
+                    .ok_or_else(|| Error::Inconsistent("mode `gate` needs a gate name".into()))?;
                 Gate::Library(gate_by_name(name, eta, self.cfg.window)?)
             }
         };
@@ -668,7 +668,7 @@ impl Session {
 
     fn step_frame(&mut self, now_ms: f64) -> Result<FrameReport> {
         let Some(live) = self.live.as_mut() else {
-            return Err(Error::User("no episode in flight".into()));
+            return Err(Error::State("no episode in flight".into()));
         };
         let step = live.step;
         let at = |what: &str| format!("{what} at step {step}");

@@ -81,7 +81,10 @@ impl Training {
                 }
                 let _ = tx.send(outcome);
             })
-            .map_err(|e| Error::User(format!("cannot start the training thread: {e}")))?;
+            .map_err(|e| Error::System {
+                what: "cannot start the training thread",
+                source: Box::new(e),
+            })?;
         Ok(Training {
             progress,
             result,
@@ -104,9 +107,10 @@ impl Training {
                 Some(outcome)
             }
             Err(TryRecvError::Empty) => None,
-            Err(TryRecvError::Disconnected) => Some(Err(Error::User(
-                "the training thread stopped without a result".into(),
-            ))),
+            Err(TryRecvError::Disconnected) => Some(Err(Error::Internal {
+                what: "drive-ui training",
+                reason: "the training thread stopped without a result".into(),
+            })),
         }
     }
 }

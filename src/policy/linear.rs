@@ -125,9 +125,9 @@ fn is_constant(column: impl Iterator<Item = f64> + Clone) -> bool {
 }
 
 fn model_error(e: smartcore::error::Failed) -> Error {
-    Error::Model {
+    Error::Solver {
         what: "ridge regression",
-        reason: e.to_string(),
+        source: Box::new(e),
     }
 }
 

@@ -119,7 +119,7 @@ impl Bootstrap {
                 continue;
             }
             if !value.is_finite() {
-                return Err(Error::User(format!(
+                return Err(Error::Inconsistent(format!(
                     "a bootstrap statistic came out {value} on a resample; it must be finite"
                 )));
             }
@@ -127,13 +127,13 @@ impl Bootstrap {
         }
         let undefined = self.resamples - values.len();
         if undefined * 20 > self.resamples {
-            return Err(Error::User(format!(
+            return Err(Error::Inconsistent(format!(
                 "the bootstrap statistic was undefined on {undefined} of {} resamples (more than 5 %); the sample is too small for an interval",
                 self.resamples
             )));
         }
         if !estimate.is_finite() {
-            return Err(Error::User(format!(
+            return Err(Error::Inconsistent(format!(
                 "a bootstrap statistic came out {estimate} on the full sample"
             )));
         }
@@ -174,7 +174,7 @@ impl Bootstrap {
         let sizes: Vec<usize> = a.iter().map(Vec::len).collect();
         let other: Vec<usize> = b.iter().map(Vec::len).collect();
         if sizes != other {
-            return Err(Error::User(format!(
+            return Err(Error::Inconsistent(format!(
                 "a paired difference needs both samples measured on the same units (group sizes {sizes:?} against {other:?})"
             )));
         }

@@ -56,7 +56,7 @@ impl Roc {
         let positives = labels.iter().filter(|&&l| l).count();
         let negatives = labels.len() - positives;
         if positives == 0 || negatives == 0 {
-            return Err(Error::User(format!(
+            return Err(Error::Inconsistent(format!(
                 "a ROC curve needs both classes (got {positives} positive and {negatives} negative frames)"
             )));
         }

@@ -62,7 +62,7 @@ pub fn run_with_gates_resumable(
 ) -> Result<Run> {
     config.validate()?;
     if config.efficiency.is_none() && !custom.is_empty() {
-        return Err(Error::User(
+        return Err(Error::Inconsistent(
             "gates from code join the label-efficiency comparison, which this configuration skips (efficiency: null)".into(),
         ));
     }

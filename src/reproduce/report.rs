@@ -57,8 +57,8 @@ pub fn write_outputs(run: &Run, dir: &Path) -> Result<()> {
     let write = |name: &str, bytes: &[u8]| {
         crate::files::write_atomic(dir.join(name), |w| std::io::Write::write_all(w, bytes))
     };
-    let mut json = serde_json::to_string_pretty(&run.results)
-        .map_err(|e| Error::User(format!("cannot serialise results: {e}")))?;
+    let mut json =
+        serde_json::to_string_pretty(&run.results).map_err(|e| Error::json("results.json", e))?;
     json.push('\n');
     write(OUTPUTS[0], json.as_bytes())?;
     write(OUTPUTS[1], markdown(&run.results).as_bytes())?;

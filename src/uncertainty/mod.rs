@@ -151,13 +151,19 @@ impl UncertaintyEstimator for NoUncertainty {
         0
     }
     fn sample(&mut self, _: &Observation, _: &mut UailRng) -> Result<Samples> {
-        Err(Error::User("no uncertainty estimator configured".into()))
+        Err(Error::Internal {
+            what: "NoUncertainty",
+            reason: "sampled, but no uncertainty estimator is configured".into(),
+        })
     }
 }
 
 impl UncertaintyScore for NoUncertainty {
     fn score(&self, _: &Samples, _: Option<&Samples>) -> Result<f64> {
-        Err(Error::User("no uncertainty score configured".into()))
+        Err(Error::Internal {
+            what: "NoUncertainty",
+            reason: "scored, but no uncertainty score is configured".into(),
+        })
     }
 }
 

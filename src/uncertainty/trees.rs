@@ -105,9 +105,9 @@ fn row(observation: &Observation) -> Vec<f64> {
 }
 
 fn failed(e: smartcore::error::Failed) -> Error {
-    Error::Model {
+    Error::Solver {
         what: "decision tree",
-        reason: e.to_string(),
+        source: Box::new(e),
     }
 }
 

@@ -327,7 +327,10 @@ impl FastTrainer {
             )?;
         }
         if n == 0 {
-            return Err(Error::User("FastTrainer: an empty batch".into()));
+            return Err(Error::Internal {
+                what: "FastTrainer",
+                reason: "an empty batch".into(),
+            });
         }
         Ok(n)
     }

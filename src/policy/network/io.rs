@@ -195,7 +195,8 @@ impl NetworkPolicy {
                 sha256: sha256_hex(&record),
             },
         };
-        let header = serde_json::to_string(&saved).map_err(|e| invalid(path, e.to_string()))?;
+        let header = serde_json::to_string(&saved)
+            .map_err(|e| Error::json(format!("{}: the model header", path.display()), e))?;
         let mut bytes = Vec::with_capacity(MAGIC.len() + header.len() + record.len() + 2);
         bytes.extend_from_slice(MAGIC.as_bytes());
         bytes.push(b'\n');

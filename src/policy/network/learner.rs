@@ -237,7 +237,7 @@ impl NetworkLearner {
                 .as_ref()
                 .map(|i| [i.channels, i.height, i.width]);
             if this != shape.image {
-                return Err(Error::User(format!(
+                return Err(Error::Inconsistent(format!(
                     "episode {}, step {}: camera image shape {this:?} differs from the first frame's {:?}",
                     f.episode, f.step, shape.image
                 )));

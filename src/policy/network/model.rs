@@ -205,7 +205,7 @@ impl<B: Backend> BranchedNet<B> {
             input.features
         } else {
             let Some(mut z) = input.image else {
-                return Err(Error::User(
+                return Err(Error::Inconsistent(
                     "a camera network needs observations with an image".into(),
                 ));
             };
@@ -269,6 +269,9 @@ impl<B: Backend> BranchedNet<B> {
                 Some(o) => o + y,
             });
         }
-        out.ok_or_else(|| Error::User("no head matches the observations' commands".into()))
+        out.ok_or_else(|| Error::Internal {
+            what: "BranchedNet::forward",
+            reason: "no head matches the observations' commands".into(),
+        })
     }
 }

@@ -275,7 +275,7 @@ impl NetworkPolicy {
         }
         match (self.shape.image, &o.image) {
             (None, _) => Ok(()),
-            (Some(_), None) => Err(Error::User(
+            (Some(_), None) => Err(Error::Inconsistent(
                 "this network needs observations with a camera image".into(),
             )),
             (Some([c, h, w]), Some(img)) => {

@@ -183,7 +183,7 @@ pub(super) fn entrants<'a>(
     let mut out = Vec::new();
     for name in algorithms {
         let Some(&known) = BUILT_IN.iter().find(|b| **b == name.as_str()) else {
-            return Err(Error::User(format!(
+            return Err(Error::Inconsistent(format!(
                 "efficiency.algorithms: unknown algorithm `{name}` (built-in: {}); configure your own gate under `extra_gates`",
                 BUILT_IN.join(", ")
             )));
@@ -199,12 +199,12 @@ pub(super) fn entrants<'a>(
     let mut seen = std::collections::BTreeSet::new();
     for e in &out {
         if e.name().trim().is_empty() {
-            return Err(Error::User(
+            return Err(Error::Inconsistent(
                 "efficiency: a gate needs a non-empty name".into(),
             ));
         }
         if !seen.insert(e.name().to_string()) {
-            return Err(Error::User(format!(
+            return Err(Error::Inconsistent(format!(
                 "efficiency: two entrants are named `{}`; names must be unique",
                 e.name()
             )));

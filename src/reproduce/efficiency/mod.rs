@@ -350,7 +350,7 @@ pub fn run(
         let (starter, pool) = split_starter(&passive, fraction, derive_seed(root, 1))?;
         let largest = efficiency.budgets[efficiency.budgets.len() - 1];
         if pool.len() < largest {
-            return Err(Error::User(format!(
+            return Err(Error::Inconsistent(format!(
                 "efficiency: the passive pool holds {} frames after the starter set, fewer than the largest budget {largest}; raise efficiency.passive_frames",
                 pool.len()
             )));

@@ -171,7 +171,7 @@ pub fn summarise(
                     .filter(|c| &c.algorithm == name)
                     .and_then(|c| c.points.get(b))
                     .ok_or_else(|| {
-                        Error::User(format!(
+                        Error::Inconsistent(format!(
                             "efficiency: seed {} lacks `{name}` at budget {budget}",
                             s.seed
                         ))
@@ -257,7 +257,7 @@ pub fn summarise(
                 Some(r) if r != a => {
                     let (v, w) = (town_values(a, town), town_values(r, town));
                     if sizes(&v[0]) != sizes(&w[0]) {
-                        return Err(Error::User(
+                        return Err(Error::Inconsistent(
                             "efficiency: entrants were evaluated on different episode counts"
                                 .into(),
                         ));
