@@ -447,8 +447,8 @@ fn merge(
         }
         let mut writer = DatasetWriter::create(&out)?;
         if let Some(c) = collection {
-            let value: serde_json::Value = serde_json::from_str(c)
-                .map_err(|e| Error::json("collection metadata", e))?;
+            let value: serde_json::Value =
+                serde_json::from_str(c).map_err(|e| Error::json("collection metadata", e))?;
             writer.set_collection(value)?;
         }
         for dataset in &all {
