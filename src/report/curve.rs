@@ -17,7 +17,8 @@
 use crate::{Error, Result};
 
 /// The normalised area of the piecewise-linear curve through
-/// `(log2(labels[i]), values[i])`; see the [module docs](self).
+/// `(log2(labels[i]), values[i])`: trapezoids over log2 of the labels, divided
+/// by `log2(labels[last] / labels[0])`.
 pub fn log_label_auc(labels: &[usize], values: &[f64]) -> Result<f64> {
     if labels.len() != values.len() {
         return Err(Error::DimensionMismatch {

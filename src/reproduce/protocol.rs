@@ -43,7 +43,7 @@ pub(crate) const ENSEMBLE_MEMBERS: usize = 5;
 /// The drivers behind the passive dataset (the paper's came from several people).
 const STYLES: [Style; 3] = [Style::Cautious, Style::Normal, Style::Sporty];
 
-/// What [`run`] returns: the results, plus the per-frame trajectories the
+/// What [`run`](crate::reproduce::run) returns: the results, plus the per-frame trajectories the
 /// map views are drawn from (not part of `results.json`).
 #[derive(Debug, Clone)]
 pub struct Run {
