@@ -29,6 +29,9 @@ pub enum BenchWhat {
         /// Timed frames per observation mode.
         #[arg(long, default_value_t = 200_000, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
         frames: usize,
+        /// The simulator's difficulty preset: easy, paper or hard.
+        #[arg(long, default_value = "easy", value_parser = super::bounds::parse_difficulty)]
+        difficulty: crate::drive::Difficulty,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -106,12 +109,14 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             town,
             npcs,
             frames,
+            difficulty,
             json,
         } => {
             let report = throughput(&ThroughputConfig {
                 town: town.clone(),
                 npcs: *npcs,
                 frames: *frames,
+                difficulty: *difficulty,
                 ..ThroughputConfig::default()
             })?;
             if *json {

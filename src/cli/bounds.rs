@@ -99,3 +99,10 @@ mod tests {
         assert!(err.to_string().contains("--eta"), "{err}");
     }
 }
+
+/// Parses a difficulty preset name (`easy`, `paper`, `hard`).
+pub(super) fn parse_difficulty(
+    name: &str,
+) -> std::result::Result<crate::drive::Difficulty, String> {
+    crate::drive::Difficulty::from_name(name).map_err(|e| e.to_string())
+}

@@ -10,7 +10,7 @@ use crate::aggregation::{
     RoundStats, ScoreKind,
 };
 use crate::dataset::{Dataset, DatasetWriter};
-use crate::drive::{DriveConfig, ExpertConfig, ObservationMode, Town, Weather};
+use crate::drive::{Difficulty, DriveConfig, ExpertConfig, ObservationMode, Town, Weather};
 use crate::env::Environment;
 use crate::expert::Expert;
 use crate::policy::network::{NetworkLearner, NetworkLearnerConfig, NetworkPolicy};
@@ -60,6 +60,11 @@ pub struct CollectArgs {
     #[arg(long, default_value = "features", value_parser = super::reproduce::parse_obs)]
     #[serde(default)]
     pub obs: ObservationMode,
+    /// The simulator's difficulty preset with `--env drive`: easy, paper or
+    /// hard (docs/DRIVE.md).
+    #[arg(long, default_value = "easy", value_parser = super::bounds::parse_difficulty)]
+    #[serde(default)]
+    pub difficulty: Difficulty,
     /// The gate: any built-in gate by name (see `uail::aggregation::BUILTIN_GATES`).
     #[arg(long, default_value = "dagger", value_parser = clap::builder::PossibleValuesParser::new(gate_names()))]
     pub algorithm: String,
@@ -234,6 +239,7 @@ fn collect_drive(
     let town = Town::named_or_file("town1")?;
     let drive = DriveConfig {
         observation: args.obs,
+        difficulty: args.difficulty,
         ..DriveConfig::default()
     };
     let world = || WeatherCycle::new(&town, &drive, 20, &Weather::TRAIN);

@@ -46,6 +46,9 @@ pub struct DriveUiArgs {
     /// NPC cars.
     #[arg(long, default_value_t = 20)]
     pub npcs: usize,
+    /// The simulator's difficulty preset: easy, paper or hard (docs/DRIVE.md).
+    #[arg(long, default_value = "easy", value_parser = super::bounds::parse_difficulty)]
+    pub difficulty: crate::drive::Difficulty,
     /// Weather (clear_noon, wet_noon, hard_rain_noon, clear_sunset, ...).
     #[arg(long, default_value = "clear_noon", value_parser = parse_weather)]
     pub weather: Weather,
@@ -106,6 +109,7 @@ impl DriveUiArgs {
                 samples: self.samples,
                 min_hold_s: self.min_hold,
                 release_s: self.release,
+                difficulty: self.difficulty,
             },
             bind: self.bind,
             port: self.port,

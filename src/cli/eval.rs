@@ -3,6 +3,7 @@
 use clap::{Args, ValueEnum};
 
 use crate::drive::benchmark::{run_suite, Driver, Suite, SuiteConfig, SuiteReport};
+use crate::drive::Difficulty;
 use crate::drive::{run_suite_policy, ExpertConfig, ObservationMode, Style, WeatherSet};
 use crate::policy::network::NetworkPolicy;
 use crate::Result;
@@ -61,6 +62,9 @@ pub struct EvalArgs {
     /// trained on camera frames).
     #[arg(long, default_value = "features", value_parser = super::reproduce::parse_obs)]
     pub obs: ObservationMode,
+    /// The simulator's difficulty preset: easy, paper or hard (docs/DRIVE.md).
+    #[arg(long, default_value = "easy", value_parser = super::bounds::parse_difficulty)]
+    pub difficulty: Difficulty,
     /// Master seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -107,6 +111,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         npcs: args.npcs,
         seed: args.seed,
         observation: args.obs,
+        difficulty: args.difficulty,
         ..SuiteConfig::default()
     };
     let report = match &args.model {

@@ -47,6 +47,10 @@ pub enum Command {
     /// Reproduces the paper: Tables I-II, Fig. 3's ROC curves, map views and
     /// learning curves, written to --out as results.json, REPORT.md and PNGs.
     Reproduce(reproduce::ReproduceArgs),
+    /// Behaviour cloning on the reproduction's starter set and the expert
+    /// on town2's `intersections` suite at a difficulty preset (the
+    /// difficulty criterion of docs/DRIVE.md).
+    StarterCheck(reproduce::StarterCheckArgs),
     /// Serves a browser page where a person drives: demonstrate, UAIL
     /// takeover requests, HG-DAgger, any gate; episodes go to --data.
     #[cfg(feature = "ui")]
@@ -87,6 +91,7 @@ pub fn main() -> i32 {
         Command::Eval(args) => eval::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Reproduce(args) => reproduce::run_command(&args),
+        Command::StarterCheck(args) => reproduce::starter_check(&args),
         Command::Train(args) => train::run(&args),
         Command::Roc(args) => study::roc(&args),
         Command::UncertaintyTable(args) => study::uncertainty_table(&args),

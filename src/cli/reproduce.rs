@@ -25,10 +25,14 @@ pub struct ReproduceArgs {
     /// Learner observations: `features` (MLP) or `camera` (raster + CNN).
     #[arg(long, default_value = "features", value_parser = parse_obs)]
     pub obs: ObservationMode,
+    /// The simulator's difficulty preset: easy, paper or hard (docs/DRIVE.md).
+    #[arg(long, default_value = "paper", value_parser = super::bounds::parse_difficulty)]
+    pub difficulty: crate::drive::Difficulty,
     /// Seeds to repeat Table II over (default: 0 with --quick, 0 1 2 otherwise).
     #[arg(long, num_args = 1..)]
     pub seeds: Option<Vec<u64>>,
-    /// A JSON file with a full ReproduceConfig (overrides --quick and --seeds).
+    /// A JSON file with a full ReproduceConfig (overrides --quick, --obs,
+    /// --difficulty and --seeds).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Print results.json to stdout as well.
@@ -55,6 +59,7 @@ pub fn run_command(args: &ReproduceArgs) -> Result<()> {
     };
     if args.config.is_none() {
         config.observation = args.obs;
+        config.difficulty = args.difficulty;
         if let Some(seeds) = &args.seeds {
             config.seeds = seeds.clone();
         }
@@ -118,5 +123,59 @@ pub fn run_command(args: &ReproduceArgs) -> Result<()> {
         }
     }
     eprintln!("wrote {}", args.out.join("REPORT.md").display());
+    Ok(())
+}
+
+/// Arguments of `uail starter-check`.
+#[derive(Debug, Args)]
+pub struct StarterCheckArgs {
+    /// The simulator's difficulty preset: easy, paper or hard (docs/DRIVE.md).
+    #[arg(long, default_value = "paper", value_parser = super::bounds::parse_difficulty)]
+    pub difficulty: crate::drive::Difficulty,
+    /// The quick protocol's sizes (12,000 passive frames, 6 epochs) instead
+    /// of the full one's (40,000, 15 epochs).
+    #[arg(long)]
+    pub quick: bool,
+    /// The Table II seed whose starter set is used.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Episodes on town2's `intersections` suite (default: the protocol's).
+    #[arg(long, value_parser = super::bounds::count(super::bounds::MAX_EPISODES))]
+    pub episodes: Option<usize>,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `uail starter-check`: behaviour cloning on the reproduction's
+/// starter set and the expert, on town2's `intersections` suite.
+pub fn starter_check(args: &StarterCheckArgs) -> Result<()> {
+    let mut config = if args.quick {
+        ReproduceConfig::quick()
+    } else {
+        ReproduceConfig::full()
+    };
+    config.difficulty = args.difficulty;
+    if let Some(n) = args.episodes {
+        config.eval_episodes = n;
+    }
+    let started = std::time::Instant::now();
+    let progress = |message: &str| {
+        eprintln!("[{:7.1} s] {message}", started.elapsed().as_secs_f64());
+    };
+    let check = crate::reproduce::starter_check(&config, args.seed, &progress)?;
+    if args.json {
+        return super::print_json(&check);
+    }
+    println!(
+        "difficulty {}, seed {}: starter set {} frames (of {} passive); town2 intersections, {} episodes",
+        check.difficulty, check.seed, check.starter_frames, check.passive_frames, check.episodes
+    );
+    for (who, d) in [("behaviour cloning", &check.bc), ("expert", &check.expert)] {
+        println!(
+            "  {who}: success {:.3}, {} infractions in {:.2} km",
+            d.success_rate, d.infractions, d.km
+        );
+    }
     Ok(())
 }

@@ -21,9 +21,12 @@ pub struct RocArgs {
     /// Episodes.
     #[arg(long, default_value_t = 60, value_parser = super::bounds::count(super::bounds::MAX_EPISODES))]
     pub episodes: usize,
-    /// NPC cars.
+    /// NPC cars (before the difficulty's traffic factor).
     #[arg(long, default_value_t = 15, value_parser = super::bounds::count0(super::bounds::MAX_NPCS))]
     pub npcs: usize,
+    /// The simulator's difficulty preset: easy, paper or hard.
+    #[arg(long, default_value = "easy", value_parser = super::bounds::parse_difficulty)]
+    pub difficulty: crate::drive::Difficulty,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -40,7 +43,10 @@ pub fn roc(args: &RocArgs) -> Result<()> {
     let episodes = drive_with_signals(
         &policy,
         &town,
-        &DriveConfig::default(),
+        &DriveConfig {
+            difficulty: args.difficulty,
+            ..DriveConfig::default()
+        },
         args.npcs,
         args.episodes,
         args.seed,
@@ -76,6 +82,9 @@ pub struct TableArgs {
     /// Frames per scenario (the paper used 9,600).
     #[arg(long, default_value_t = 9_600, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
     pub frames: usize,
+    /// The simulator's difficulty preset: easy, paper or hard.
+    #[arg(long, default_value = "easy", value_parser = super::bounds::parse_difficulty)]
+    pub difficulty: crate::drive::Difficulty,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -92,7 +101,10 @@ pub fn uncertainty_table(args: &TableArgs) -> Result<()> {
     let table = table1(
         &policy,
         (&towns.0, &towns.1),
-        &DriveConfig::default(),
+        &DriveConfig {
+            difficulty: args.difficulty,
+            ..DriveConfig::default()
+        },
         args.frames,
         args.seed,
     )?;

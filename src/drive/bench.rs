@@ -37,6 +37,8 @@ pub struct ThroughputConfig {
     pub seed: u64,
     /// Modes to measure.
     pub modes: Vec<ObservationMode>,
+    /// The difficulty preset (its traffic factor applies to `npcs`).
+    pub difficulty: crate::drive::Difficulty,
 }
 
 impl Default for ThroughputConfig {
@@ -47,6 +49,7 @@ impl Default for ThroughputConfig {
             frames: 200_000,
             seed: 0,
             modes: vec![ObservationMode::Features, ObservationMode::Camera],
+            difficulty: crate::drive::Difficulty::Easy,
         }
     }
 }
@@ -93,8 +96,11 @@ pub struct ModeThroughput {
 pub struct ThroughputReport {
     /// Town.
     pub town: String,
-    /// NPC cars.
+    /// NPC cars (after the difficulty's traffic factor).
     pub npcs: usize,
+    /// The difficulty preset.
+    #[serde(default)]
+    pub difficulty: crate::drive::Difficulty,
     /// Per mode.
     pub modes: Vec<ModeThroughput>,
 }
@@ -167,6 +173,7 @@ pub fn throughput(cfg: &ThroughputConfig) -> Result<ThroughputReport> {
             town: cfg.town.clone(),
             npcs: cfg.npcs,
             observation: mode,
+            difficulty: cfg.difficulty,
             ..Default::default()
         };
         let recorded = record_expert(&env_cfg, cfg.seed, cfg.frames.min(20_000))?;
@@ -184,7 +191,8 @@ pub fn throughput(cfg: &ThroughputConfig) -> Result<ThroughputReport> {
     }
     Ok(ThroughputReport {
         town: cfg.town.clone(),
-        npcs: cfg.npcs,
+        npcs: cfg.difficulty.preset().npcs(cfg.npcs),
+        difficulty: cfg.difficulty,
         modes,
     })
 }

@@ -34,6 +34,7 @@ use rand::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::difficulty::Difficulty;
 use super::env::{Disturbance, DriveConfig, DriveEnv, RouteCase};
 use super::expert::{DriveExpert, ExpertConfig, Style};
 use super::observation::ObservationMode;
@@ -359,6 +360,8 @@ pub struct SuiteConfig {
     /// Lateral disturbances; `None` uses the suite's
     /// ([`Disturbance::lane_keeping`] for `lane_keeping`, none otherwise).
     pub disturbance: Option<Disturbance>,
+    /// The difficulty preset (its traffic factor applies to `npcs`).
+    pub difficulty: Difficulty,
 }
 
 impl Default for SuiteConfig {
@@ -374,6 +377,7 @@ impl Default for SuiteConfig {
             seed: 0,
             parallel: true,
             disturbance: None,
+            difficulty: Difficulty::Easy,
         }
     }
 }
@@ -403,8 +407,11 @@ pub struct SuiteReport {
     pub suite: String,
     /// Driver description.
     pub driver: String,
-    /// NPC count.
+    /// NPC count (after the difficulty's traffic factor).
     pub npcs: usize,
+    /// The difficulty preset.
+    #[serde(default)]
+    pub difficulty: Difficulty,
     /// Weathers used.
     pub weathers: Vec<Weather>,
     /// Number of distinct cases.
@@ -469,6 +476,7 @@ where
         npcs,
         observation: cfg.observation,
         disturbance,
+        difficulty: cfg.difficulty,
         ..Default::default()
     };
     base.validate()?;
@@ -520,7 +528,8 @@ where
         town: town.name.clone(),
         suite: cfg.suite.name().to_string(),
         driver: driver_name.to_string(),
-        npcs,
+        npcs: cfg.difficulty.preset().npcs(npcs),
+        difficulty: cfg.difficulty,
         weathers: weathers.to_vec(),
         cases: all_cases.len(),
         report: eval::report(episodes, &INFRACTION_KINDS),

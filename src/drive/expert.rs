@@ -212,13 +212,51 @@ impl DriveExpert {
     }
 
     /// The ideal (instant, noise-free) action in `env`'s current state.
+    ///
+    /// Under an actuation delay (a difficulty preset) the expert knows the
+    /// actions still pending: it predicts the car's state once they have
+    /// run (the car's own model, no disturbance) and acts for that state.
     pub fn ideal_action(&self, env: &DriveEnv) -> [f64; 2] {
         let town = env.town();
-        let ego = env.ego();
         let route = env.route();
-        let sc = env.scene();
-        let p = &self.params;
+        let mut sc = *env.scene();
         let vp = &env.config().vehicle;
+        let preset = env.preset();
+        let mut p = self.params;
+        p.target_speed *= preset.speed_factor();
+        let p = &p;
+        let predicted;
+        let ego = if env.pending_actions().len() == 0 {
+            env.ego()
+        } else {
+            let mut e = *env.ego();
+            let dt = env.dt() / env.config().physics_substeps as f64;
+            let mut horizon = 0.0;
+            for a in env.pending_actions() {
+                for _ in 0..env.config().physics_substeps {
+                    e.step(vp, f64::from(a[0]), f64::from(a[1]), dt);
+                }
+                horizon += env.dt();
+            }
+            let (idx, s, r) = route.track(town, e.pos, sc.route_index);
+            let lane = &town.lanes[route.lanes[idx]];
+            let u = route.u(idx, s);
+            let travelled = u - sc.u;
+            sc.route_index = idx;
+            sc.u = u;
+            sc.lateral = r;
+            sc.heading_error =
+                wrap_angle(e.heading - lane.seg.heading(s.clamp(0.0, lane.length())));
+            if let Some((gap, lead)) = sc.leader.as_mut() {
+                *gap -= travelled - *lead * horizon;
+            }
+            if let Some(j) = sc.junction.as_mut() {
+                j.distance = (j.distance - travelled).max(0.0);
+            }
+            predicted = e;
+            &predicted
+        };
+        let sc = &sc;
         let v = ego.speed;
         let lr = 0.5 * vp.wheelbase;
 

@@ -29,6 +29,7 @@ pub mod bench;
 pub mod benchmark;
 pub mod camera;
 pub mod centreline;
+pub mod difficulty;
 pub mod env;
 pub mod expert;
 pub mod geometry;
@@ -43,6 +44,7 @@ pub mod traffic;
 pub mod vehicle;
 pub mod weather;
 
+pub use difficulty::{Difficulty, DifficultyPreset};
 pub use env::{DriveConfig, DriveEnv, RouteCase};
 pub use expert::{DriveExpert, ExpertConfig, HumanResponse, Style, StyleParams};
 pub use observation::ObservationMode;

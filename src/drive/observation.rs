@@ -113,6 +113,7 @@ pub fn features(
     route: &Route,
     scene: &Scene,
     weather: &WeatherEffect,
+    sensor_noise_std: f32,
     rng: &mut UailRng,
     out: &mut Vec<f32>,
 ) {
@@ -170,6 +171,19 @@ pub fn features(
     }
     push_command(scene.command, out);
     perturb(weather, rng, out);
+    sensor_noise(sensor_noise_std, rng, out);
+}
+
+/// Adds the difficulty preset's Gaussian sensor noise (standard deviation
+/// `std`) to the measured features, not the trailing command one-hot.
+pub fn sensor_noise(std: f32, rng: &mut UailRng, out: &mut [f32]) {
+    if std <= 0.0 {
+        return;
+    }
+    let n = out.len().saturating_sub(4);
+    for v in &mut out[..n] {
+        *v += rng.sample::<f32, _>(StandardNormal) * std;
+    }
 }
 
 /// Appends the command one-hot.

@@ -21,7 +21,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::geometry::{wrap_angle, Vec2};
-use super::town::{must_stop, LaneId, LaneKind, Town};
+use super::town::{LaneId, LaneKind, Town};
 use crate::rng::UailRng;
 
 /// Intelligent Driver Model and NPC behaviour parameters.
@@ -310,10 +310,7 @@ impl Traffic {
                 continue;
             }
             if let Some((conn, dist)) = approaching_junction(town, &car) {
-                let stop = dist > 0.0
-                    && town
-                        .light_state(conn, time_s)
-                        .is_some_and(|l| must_stop(l, dist, car.speed));
+                let stop = dist > 0.0 && town.stops_for_light(conn, time_s, dist, car.speed);
                 if stop {
                     self.set_waiting(town, bit, None);
                 } else if dist <= claim_distance(car.speed) {
@@ -386,10 +383,7 @@ impl Traffic {
             if k > 0 {
                 if let LaneKind::Connector { node, .. } = town.lanes[lane].kind {
                     let entry = offset - 0.5 * CAR_LENGTH;
-                    let red = entry > 0.0
-                        && town
-                            .light_state(lane, time_s)
-                            .is_some_and(|l| must_stop(l, entry, car.speed));
+                    let red = entry > 0.0 && town.stops_for_light(lane, time_s, entry, car.speed);
                     if town.nodes[node].is_junction() && (car.holds != Some(lane) || red) {
                         let d = offset - 1.0 - 0.5 * CAR_LENGTH;
                         if d < gap {

@@ -108,6 +108,9 @@ pub struct SessionConfig {
     pub min_hold_s: f64,
     /// HG-DAgger: control returns this long after the person lets go (s).
     pub release_s: f64,
+    /// The simulator's difficulty preset.
+    #[serde(default)]
+    pub difficulty: crate::drive::Difficulty,
 }
 
 impl Default for SessionConfig {
@@ -127,6 +130,7 @@ impl Default for SessionConfig {
             samples: 20,
             min_hold_s: 1.5,
             release_s: 1.0,
+            difficulty: crate::drive::Difficulty::Easy,
         }
     }
 }
@@ -345,6 +349,7 @@ impl Session {
                 "source": "uail drive-ui",
                 "town": cfg.town,
                 "npcs": cfg.npcs,
+                "difficulty": cfg.difficulty,
                 "seed": cfg.seed,
                 "logs": LOG_DIR,
             }))?;
@@ -354,6 +359,7 @@ impl Session {
             town: cfg.town.clone(),
             npcs: cfg.npcs,
             weather: cfg.weather,
+            difficulty: cfg.difficulty,
             ..Default::default()
         })?;
         let expert = if cfg.simulated_expert {

@@ -18,7 +18,7 @@ mod world;
 
 pub use efficiency::{CustomGate, EfficiencyConfig, EfficiencyResults, GateKind, GateSpec};
 pub use pipeline::{run, run_resumable, run_with_gates, run_with_gates_resumable};
-pub use protocol::{Progress, Run};
+pub use protocol::{starter_check, Progress, Run, StarterCheck};
 pub use report::write_outputs;
 pub use stages::Stages;
 pub use study::{drive_with_signals, roc_results, table1, FrameSignals, Table1, Table1Row};
@@ -26,7 +26,7 @@ pub use world::{CycleExpert, WeatherCycle};
 
 use serde::{Deserialize, Serialize};
 
-use crate::drive::ObservationMode;
+use crate::drive::{Difficulty, ObservationMode};
 use crate::error::{check_positive, check_probability};
 use crate::policy::network::NetworkLearnerConfig;
 use crate::report::{MeanStd, Roc};
@@ -41,6 +41,11 @@ pub struct ReproduceConfig {
     pub seeds: Vec<u64>,
     /// Feature vector or camera raster for the learner.
     pub observation: ObservationMode,
+    /// The simulator's difficulty preset for every stage (`paper` unless
+    /// given; the published town1/town2 figures of before the presets were
+    /// measured at what is now `easy`).
+    #[serde(default = "paper")]
+    pub difficulty: Difficulty,
     /// Frames of expert demonstrations collected for the passive dataset
     /// (before episodes with an infraction are dropped).
     pub passive_frames: usize,
@@ -81,6 +86,7 @@ impl ReproduceConfig {
         ReproduceConfig {
             seeds: vec![0],
             observation: ObservationMode::Features,
+            difficulty: Difficulty::Paper,
             passive_frames: 12_000,
             starter_fraction: 0.3,
             extra_frames: 2_000,
@@ -106,6 +112,7 @@ impl ReproduceConfig {
         ReproduceConfig {
             seeds: vec![0, 1, 2],
             observation: ObservationMode::Features,
+            difficulty: Difficulty::Paper,
             passive_frames: 40_000,
             starter_fraction: 0.3,
             extra_frames: 8_000,
@@ -158,6 +165,10 @@ impl ReproduceConfig {
         }
         self.training.validate()
     }
+}
+
+fn paper() -> Difficulty {
+    Difficulty::Paper
 }
 
 /// Most frames a `reproduce` config may ask for in one place.

@@ -70,6 +70,7 @@ pub fn run_resumable(
     let towns = (Town::named_or_file("town1")?, Town::named_or_file("town2")?);
     let base = DriveConfig {
         observation: config.observation,
+        difficulty: config.difficulty,
         ..DriveConfig::default()
     };
     let ctx = Context {
@@ -151,6 +152,86 @@ pub fn run_resumable(
         },
         town2_episodes: roc_episodes,
         map_eta,
+    })
+}
+
+/// What [`starter_check`] measured: the difficulty acceptance figure.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StarterCheck {
+    /// The difficulty preset.
+    pub difficulty: crate::drive::Difficulty,
+    /// The seed (as a Table II seed of the reproduction).
+    pub seed: u64,
+    /// Passive frames kept and the starter set's frames.
+    pub passive_frames: usize,
+    /// Frames of the starter set.
+    pub starter_frames: usize,
+    /// Episodes on town2's `intersections` suite per driver.
+    pub episodes: usize,
+    /// Behaviour cloning on the starter set, on town2's `intersections`.
+    pub bc: Driving,
+    /// The expert (normal style) on the same routes.
+    pub expert: Driving,
+}
+
+/// Builds the reproduction's passive data and starter set for `seed`
+/// exactly as [`run`](super::run) does, trains behaviour cloning on the
+/// starter set and drives town2's `intersections` suite with it and with
+/// the expert: the difficulty criterion of docs/DRIVE.md.
+pub fn starter_check(
+    config: &ReproduceConfig,
+    seed: u64,
+    progress: Progress<'_>,
+) -> Result<StarterCheck> {
+    config.validate()?;
+    let towns = (Town::named_or_file("town1")?, Town::named_or_file("town2")?);
+    let base = DriveConfig {
+        observation: config.observation,
+        difficulty: config.difficulty,
+        ..DriveConfig::default()
+    };
+    let ctx = Context {
+        config,
+        towns: &towns,
+        base: &base,
+        progress,
+    };
+    ctx.say(seed, "passive demonstrations from three driving styles");
+    let (passive, _) = ctx.passive(seed)?;
+    let (starter, _) = split_starter(&passive, config.starter_fraction, derive_seed(seed, 1))?;
+    ctx.say(
+        seed,
+        &format!("training the starter model on {} frames", starter.len()),
+    );
+    let model = ctx.train(&starter, seed)?;
+    ctx.say(seed, "the starter model drives town2");
+    let bc = ctx.evaluate(&model, &towns.1, derive_seed(seed, 6))?;
+    ctx.say(seed, "the expert drives town2");
+    let report = crate::drive::benchmark::run_suite(&SuiteConfig {
+        town: towns.1.name.clone(),
+        suite: Suite::Intersections,
+        episodes: config.eval_episodes,
+        weathers: WeatherSet::All,
+        observation: config.observation,
+        difficulty: config.difficulty,
+        seed: derive_seed(seed, 6),
+        ..SuiteConfig::default()
+    })?;
+    let s = &report.report.summary;
+    Ok(StarterCheck {
+        difficulty: config.difficulty,
+        seed,
+        passive_frames: passive.len(),
+        starter_frames: starter.len(),
+        episodes: config.eval_episodes,
+        bc,
+        expert: Driving {
+            success_rate: s.success_rate,
+            km: s.distance_km,
+            infractions: s.total_infractions,
+            km_per_infraction: s.km_per_infraction.km,
+            km_per_infraction_lower_bound: s.km_per_infraction.lower_bound,
+        },
     })
 }
 
@@ -396,6 +477,7 @@ impl Context<'_> {
                 weathers: WeatherSet::All,
                 npcs: None,
                 observation: self.config.observation,
+                difficulty: self.config.difficulty,
                 seed,
                 parallel: true,
                 ..SuiteConfig::default()

@@ -1,12 +1,20 @@
 //! The expert on every suite that a town allows (the junction suites need
 //! junctions, which the lane-keeping track has none of), in every bundled
-//! town: success at least 0.98 and no infraction at all.
+//! town, under every difficulty preset: success at least 0.98 and no
+//! infraction at all. Under `easy` every case of every suite runs once;
+//! under `paper` and `hard` (lights, 1.5–2× traffic, sensor noise, 2–3
+//! frames of actuation delay, faster cruise) the first
+//! [`HARD_EPISODES`] episodes of each suite, which cycle through its cases
+//! and the six weathers.
 
 use uail::drive::benchmark::{applicable, cases, run_suite, Suite, SuiteConfig};
-use uail::drive::Town;
+use uail::drive::{Difficulty, Town};
 
-#[test]
-fn expert_succeeds_cleanly_on_every_suite_in_every_town() {
+/// Episodes per suite under `paper` and `hard`.
+const HARD_EPISODES: usize = 24;
+
+fn expert_on_every_suite(difficulty: Difficulty) {
+    let mut failures = Vec::new();
     for town_name in ["town1", "town2", "town3", "track"] {
         let town = Town::bundled(town_name).unwrap();
         for suite in Suite::ALL {
@@ -19,32 +27,56 @@ fn expert_succeeds_cleanly_on_every_suite_in_every_town() {
                 );
                 continue;
             }
-            if town_name == "town3" && suite == Suite::NavigationDynamic {
-                // Known open (issue 11): the expert collided once in 50
-                // episodes with NPC traffic at town3's skewed junctions in the
-                // last run; this pair is left out until that is fixed.
-                continue;
-            }
             let n = cases(&town, suite).unwrap().len();
+            let episodes = if difficulty == Difficulty::Easy {
+                n
+            } else {
+                n.min(HARD_EPISODES)
+            };
             let report = run_suite(&SuiteConfig {
                 town: town_name.into(),
                 suite,
-                episodes: n,
+                episodes,
                 seed: 11,
+                difficulty,
                 ..Default::default()
             })
             .unwrap();
             let s = &report.report.summary;
             let total: u64 = s.infractions.values().map(|&v| v as u64).sum();
-            assert!(
-                s.success_rate >= 0.98 && total == 0,
-                "{town_name} {}: success {} infractions {:?}",
+            println!(
+                "{difficulty} {town_name} {}: {} episodes, success {:.3}, infractions {:?}",
                 suite.name(),
+                episodes,
                 s.success_rate,
                 s.infractions
             );
+            if !(s.success_rate >= 0.98 && total == 0) {
+                failures.push(format!(
+                    "{town_name} {}: success {} infractions {:?}",
+                    suite.name(),
+                    s.success_rate,
+                    s.infractions
+                ));
+            }
         }
     }
+    assert!(failures.is_empty(), "{difficulty}: {failures:#?}");
+}
+
+#[test]
+fn expert_succeeds_cleanly_on_every_suite_in_every_town_easy() {
+    expert_on_every_suite(Difficulty::Easy);
+}
+
+#[test]
+fn expert_succeeds_cleanly_on_every_suite_in_every_town_paper() {
+    expert_on_every_suite(Difficulty::Paper);
+}
+
+#[test]
+fn expert_succeeds_cleanly_on_every_suite_in_every_town_hard() {
+    expert_on_every_suite(Difficulty::Hard);
 }
 
 #[test]

@@ -7,6 +7,7 @@ mod config_validate;
 mod conformance;
 mod dataset_lock;
 mod dataset_store;
+mod drive_difficulty;
 mod drive_env;
 mod drive_expert;
 mod drive_learning;

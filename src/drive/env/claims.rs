@@ -3,7 +3,7 @@
 use super::{DriveEnv, EGO_BIT};
 use crate::drive::geometry::wrap_angle;
 use crate::drive::route::Route;
-use crate::drive::town::{must_stop, LaneKind, LanePoint};
+use crate::drive::town::{LaneKind, LanePoint};
 use crate::drive::traffic::claim_distance;
 
 impl DriveEnv {
@@ -51,9 +51,7 @@ impl DriveEnv {
                 let conn = self.route.lanes[k];
                 if let LaneKind::Connector { node, .. } = town.lanes[conn].kind {
                     let dist = self.route.offsets[k] - u - half_len;
-                    let stop = town
-                        .light_state(conn, self.time_s())
-                        .is_some_and(|l| must_stop(l, dist, self.ego.speed));
+                    let stop = town.stops_for_light(conn, self.time_s(), dist, self.ego.speed);
                     if k == idx
                         || (dist <= claim_distance(self.ego.speed)
                             && !stop

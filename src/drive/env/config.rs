@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::disturbance::Disturbance;
+use crate::drive::difficulty::Difficulty;
 use crate::drive::infraction::InfractionThresholds;
 use crate::drive::observation::ObservationMode;
 use crate::drive::town::LanePoint;
@@ -60,6 +61,9 @@ pub struct DriveConfig {
     pub replan_distance_m: f64,
     /// Lateral disturbances of the ego (gusts, road crown); none by default.
     pub disturbance: Disturbance,
+    /// The difficulty preset (traffic factor on `npcs`, lights, sensor
+    /// noise, actuation delay, speed limit); `easy` by default.
+    pub difficulty: Difficulty,
 }
 
 impl Default for DriveConfig {
@@ -82,6 +86,7 @@ impl Default for DriveConfig {
             goal_radius_m: 2.0,
             replan_distance_m: 5.0,
             disturbance: Disturbance::default(),
+            difficulty: Difficulty::Easy,
         }
     }
 }

@@ -10,6 +10,7 @@
 //! `collision_terminates`), and is truncated at the CoRL2017 timeout
 //! (route length at 10 km/h plus 10 s).
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 
 use super::camera::Camera;
@@ -62,6 +63,8 @@ pub struct DriveEnv {
     disturb: DisturbanceState,
     disturb_rng: UailRng,
     red_lights: u32,
+    /// Actions given but not yet executed (the preset's actuation delay).
+    pending: VecDeque<[f32; 2]>,
 }
 
 impl DriveEnv {
@@ -76,6 +79,14 @@ impl DriveEnv {
     /// must match `config.town` only by convention).
     pub fn with_town(config: DriveConfig, town: Arc<Town>) -> Result<Self> {
         config.validate()?;
+        // Lights off: the env runs on a copy of the town without them.
+        let town = if !config.difficulty.preset().lights && !town.lights.is_empty() {
+            let mut dark = (*town).clone();
+            dark.lights.clear();
+            Arc::new(dark)
+        } else {
+            town
+        };
         if let Some(case) = &config.case {
             Route::plan(&town, case.start, case.goal)?;
         }
@@ -103,6 +114,7 @@ impl DriveEnv {
             disturb: DisturbanceState::default(),
             disturb_rng: rng_from_seed(0),
             red_lights: 0,
+            pending: VecDeque::new(),
         };
         env.reset(0)?;
         Ok(env)
@@ -164,6 +176,15 @@ impl DriveEnv {
     pub fn red_light_count(&self) -> u32 {
         self.red_lights
     }
+    /// The actions given but not yet executed, oldest first (as many as the
+    /// difficulty preset's actuation delay).
+    pub fn pending_actions(&self) -> impl ExactSizeIterator<Item = [f32; 2]> + '_ {
+        self.pending.iter().copied()
+    }
+    /// The difficulty preset in force.
+    pub fn preset(&self) -> crate::drive::difficulty::DifficultyPreset {
+        self.cfg.difficulty.preset()
+    }
 
     /// Sets the weather from the next reset on.
     pub fn set_weather(&mut self, weather: Weather) {
@@ -215,6 +236,14 @@ impl DriveEnv {
     pub fn is_done(&self) -> bool {
         self.done
     }
+
+    /// The NPCs' parameters with the preset's speed limit applied.
+    fn idm(&self) -> super::traffic::IdmParams {
+        let f = self.cfg.difficulty.preset().speed_factor();
+        let mut idm = self.cfg.idm;
+        idm.speed_range = (idm.speed_range.0 * f, idm.speed_range.1 * f);
+        idm
+    }
 }
 
 impl Environment for DriveEnv {
@@ -241,10 +270,15 @@ impl Environment for DriveEnv {
             ..Default::default()
         };
         let mut traffic_rng = rng_from_seed(derive_seed(seed, 1));
+        let preset = self.cfg.difficulty.preset();
+        self.pending.clear();
+        self.pending
+            .extend(std::iter::repeat_n([0.0; 2], preset.action_delay));
+        let idm = self.idm();
         self.traffic = Traffic::spawn(
             &self.town,
-            self.cfg.npcs,
-            &self.cfg.idm,
+            preset.npcs(self.cfg.npcs),
+            &idm,
             self.ego.pos,
             &mut traffic_rng,
         );
@@ -282,11 +316,19 @@ impl Environment for DriveEnv {
         let sub = dt / self.cfg.physics_substeps as f64;
         let prev = self.ego.pos;
         let u_prev = self.scene.u;
+        // The actuation delay: the car executes the oldest pending action.
+        let applied = match self.pending.pop_front() {
+            Some(old) => {
+                self.pending.push_back([action[0], action[1]]);
+                old
+            }
+            None => [action[0], action[1]],
+        };
         for _ in 0..self.cfg.physics_substeps {
             self.ego.step(
                 &self.cfg.vehicle,
-                f64::from(action[0]),
-                f64::from(action[1]),
+                f64::from(applied[0]),
+                f64::from(applied[1]),
                 sub,
             );
         }
@@ -320,14 +362,9 @@ impl Environment for DriveEnv {
             heading: self.ego.heading,
             speed: self.ego.speed,
         };
-        self.traffic.step(
-            &self.town,
-            &self.cfg.idm,
-            view,
-            dt,
-            self.time_s(),
-            &mut self.rng,
-        );
+        let idm = self.idm();
+        self.traffic
+            .step(&self.town, &idm, view, dt, self.time_s(), &mut self.rng);
         self.perceive();
 
         let v = &self.cfg.vehicle;

@@ -3,7 +3,7 @@
 
 use super::{DriveEnv, EGO_BIT};
 use crate::drive::observation::{self, JunctionAhead, ObservationMode, CAMERA_FEATURES};
-use crate::drive::town::{must_stop, LaneKind};
+use crate::drive::town::LaneKind;
 use crate::env::{Image, Observation};
 use crate::rng::derive_seed;
 
@@ -53,9 +53,10 @@ impl DriveEnv {
                         (self.route.offsets[k] - u - half_len).max(0.0)
                     };
                     let light = town.light_state(conn, self.time_s());
+                    // Until the car is on the connector (its centre over the
+                    // entry line, when an entry on red is counted).
                     let red = k != idx
-                        && distance > 0.5
-                        && light.is_some_and(|l| must_stop(l, distance, self.ego.speed));
+                        && town.stops_for_light(conn, self.time_s(), distance, self.ego.speed);
                     Some(JunctionAhead {
                         node,
                         distance,
@@ -81,6 +82,7 @@ impl DriveEnv {
                     &self.route,
                     &self.scene,
                     &effect,
+                    self.cfg.difficulty.preset().feature_noise,
                     &mut self.noise,
                     &mut features,
                 );
@@ -104,6 +106,11 @@ impl DriveEnv {
                 let mut features = Vec::with_capacity(CAMERA_FEATURES);
                 features.push((self.ego.speed / 10.0) as f32);
                 observation::push_command(self.scene.command, &mut features);
+                observation::sensor_noise(
+                    self.cfg.difficulty.preset().feature_noise,
+                    &mut self.noise,
+                    &mut features,
+                );
                 Observation {
                     features,
                     image: Some(image),

@@ -68,16 +68,40 @@ impl TrafficLight {
     }
 }
 
-/// Whether a car `distance` metres before the entry line at `speed` must
-/// stop for `state`: always on red, on amber when it can still stop
-/// comfortably (the expert brakes at 2.5 m/s² to 1.5 m before the line, so
-/// amber stops when `distance > v²/4 + 2`); otherwise it clears the
-/// junction within the 3 s amber, which is legal.
-pub fn must_stop(state: LightState, distance: f64, speed: f64) -> bool {
+/// The lateral acceleration (m/s²) at which [`must_stop`] assumes a car
+/// takes the turn after the entry line: the slowest a driver takes it (the
+/// cautious style accepts 1.6 m/s², NPCs 2).
+pub const AMBER_TURN_ACCEL: f64 = 1.5;
+
+/// Seconds of margin [`must_stop`] keeps between reaching the entry line
+/// and the light turning red (covers up to 3 frames of actuation delay).
+pub const AMBER_MARGIN_S: f64 = 0.6;
+
+/// Whether a car `distance` metres before the entry line at `speed` m/s
+/// must stop for a light showing `state` for `remaining` more seconds, the
+/// turn after the line having curvature `kappa` (1/m). Red: always. Amber:
+/// the car stops when it can stop comfortably (the expert brakes at
+/// 2.5 m/s² to 1.5 m before the line: `distance > v²/4 + 2`) and also when
+/// it could not reach the line before red, at the lower of its speed and
+/// the turn's speed (`√(AMBER_TURN_ACCEL / κ)`), with the body's centre
+/// over the line (the moment the entry is counted) [`AMBER_MARGIN_S`]
+/// before the change; otherwise (too close to stop, sure to clear) it
+/// goes, which is legal on amber.
+pub fn must_stop(state: LightState, remaining: f64, distance: f64, speed: f64, kappa: f64) -> bool {
     match state {
         LightState::Green => false,
         LightState::Red => true,
-        LightState::Amber => distance > speed * speed / 4.0 + 2.0,
+        LightState::Amber => {
+            let comfortable = distance > speed * speed / 4.0 + 2.0;
+            let turn = if kappa.abs() > 1e-9 {
+                (AMBER_TURN_ACCEL / kappa.abs()).sqrt()
+            } else {
+                f64::INFINITY
+            };
+            let v = speed.min(turn).max(0.1);
+            let clears = (distance + 3.0) / v < remaining - AMBER_MARGIN_S;
+            comfortable || !clears
+        }
     }
 }
 
@@ -100,5 +124,24 @@ mod tests {
         assert_eq!(l.state(3, 45.0).0, LightState::Green);
         assert!((l.state(3, 23.0).1 - 22.0).abs() < 1e-9);
         assert_eq!(l.state(7, 0.0).0, LightState::Green);
+    }
+
+    #[test]
+    fn amber_stops_when_it_can_and_goes_only_when_it_clears() {
+        use LightState::*;
+        assert!(!must_stop(Green, 1.0, 5.0, 7.0, 0.0));
+        assert!(must_stop(Red, 10.0, 50.0, 0.0, 0.0));
+        // Far away: a comfortable stop.
+        assert!(must_stop(Amber, 3.0, 30.0, 7.5, 0.0));
+        // Close and fast on a straight: it clears in time.
+        assert!(!must_stop(Amber, 3.0, 6.0, 7.5, 0.0));
+        // The same but only 0.5 s of amber left: it would enter on red.
+        assert!(must_stop(Amber, 0.5, 6.0, 7.5, 0.0));
+        // Waiting at the line when amber starts: it stays.
+        assert!(must_stop(Amber, 3.0, 1.5, 0.0, 0.0));
+        // A tight right turn is taken slowly: 8 m before it at 7 m/s cannot
+        // clear in 2 s at the turn's 3.5 m/s, so it stops.
+        assert!(must_stop(Amber, 2.0, 8.0, 7.0, 1.0 / 8.0));
+        assert!(!must_stop(Amber, 2.9, 4.0, 7.0, 1.0 / 8.0));
     }
 }

@@ -28,7 +28,7 @@ mod raster;
 pub use conflicts::{CONFLICT_DISTANCE, EGO_CONFLICT_DISTANCE};
 pub use lane::{Lane, LaneId, LaneKind, LanePoint, Turn};
 use lane_grid::LaneGrid;
-pub use light::{must_stop, LightState, TrafficLight};
+pub use light::{must_stop, LightState, TrafficLight, AMBER_MARGIN_S, AMBER_TURN_ACCEL};
 pub use node::{Node, DIRS};
 use raster::build_raster;
 pub use raster::Raster;
@@ -440,6 +440,28 @@ impl Town {
     pub fn light_state(&self, lane: LaneId, t: f64) -> Option<LightState> {
         self.light_for(lane)
             .map(|(li, road)| self.lights[li].state(road, t).0)
+    }
+
+    /// The light state for junction connector `lane` at time `t` and the
+    /// seconds until it changes, if its junction has a light.
+    pub fn light(&self, lane: LaneId, t: f64) -> Option<(LightState, f64)> {
+        self.light_for(lane)
+            .map(|(li, road)| self.lights[li].state(road, t))
+    }
+
+    /// Whether a car `distance` m before the entry line of junction
+    /// connector `lane`, at `speed`, must stop for its light at time `t`
+    /// ([`must_stop`]); `false` where there is no light.
+    pub fn stops_for_light(&self, lane: LaneId, t: f64, distance: f64, speed: f64) -> bool {
+        self.light(lane, t).is_some_and(|(state, remaining)| {
+            must_stop(
+                state,
+                remaining,
+                distance,
+                speed,
+                self.lanes[lane].seg.curvature(),
+            )
+        })
     }
 
     /// Whether lane `id` is a connector inside a junction (T or 4-way).

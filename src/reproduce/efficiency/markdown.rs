@@ -49,10 +49,10 @@ pub(crate) fn markdown(
         results.seeds.first().map_or(0, |s| s.starter_frames),
         config.budgets,
         s.eval_episodes,
-        config
-            .difficulty
-            .as_deref()
-            .unwrap_or("the simulator's defaults (no presets in this build)"),
+        config.difficulty.map_or(
+            "the reproduction's (`difficulty`, `paper` unless set)",
+            |d| d.name()
+        ),
         config.bootstrap.resamples,
         config.bootstrap.seed,
     );

@@ -40,7 +40,7 @@ use super::protocol::{
 use super::{study, Progress, ReproduceConfig};
 use crate::aggregation::RoundStats;
 use crate::drive::benchmark::{run_suite_with, Suite, SuiteConfig};
-use crate::drive::{DriveConfig, Town, WeatherSet};
+use crate::drive::{Difficulty, DriveConfig, Town, WeatherSet};
 use crate::eval::{Agent, PolicyAgent};
 use crate::policy::network::NetworkPolicy;
 use crate::report::Bootstrap;
@@ -54,10 +54,9 @@ pub struct EfficiencyConfig {
     /// Paired seeds (at least 5 for the full run).
     pub seeds: Vec<u64>,
     /// The simulator's difficulty preset, fixed for every entrant. `None`:
-    /// the simulator's defaults (this build has no presets yet; when they
-    /// land, the `paper` preset becomes the default).
+    /// the reproduction's (`ReproduceConfig::difficulty`, `paper` by default).
     #[serde(default)]
-    pub difficulty: Option<String>,
+    pub difficulty: Option<Difficulty>,
     /// Passive frames collected per seed (starter set + pool; the pool must
     /// hold at least the largest budget for behaviour cloning).
     pub passive_frames: usize,
@@ -137,13 +136,6 @@ impl EfficiencyConfig {
                 "efficiency.seeds",
                 format!("{:?}", self.seeds),
                 "seeds must not repeat (paired seeds are distinct repetitions)",
-            ));
-        }
-        if let Some(name) = &self.difficulty {
-            return Err(Error::invalid(
-                "efficiency.difficulty",
-                name,
-                "this build of the simulator has no difficulty presets; leave it out (null)",
             ));
         }
         crate::error::check_positive("efficiency.starter_frames", self.starter_frames)?;
@@ -317,12 +309,15 @@ pub fn run(
     efficiency.validate()?;
     let entrants = gates::entrants(&efficiency.algorithms, &efficiency.extra_gates, custom)?;
     let towns = (Town::named_or_file("town1")?, Town::named_or_file("town2")?);
+    let difficulty = efficiency.difficulty.unwrap_or(config.difficulty);
     let base = DriveConfig {
         observation: config.observation,
+        difficulty,
         ..DriveConfig::default()
     };
     let inner = ReproduceConfig {
         passive_frames: efficiency.passive_frames,
+        difficulty,
         ..config.clone()
     };
     let ctx = Context {
@@ -548,9 +543,22 @@ mod tests {
             "unknown algorithm `Nope`",
         );
         bad(&|c| c.algorithms.push("UAIL".into()), "named `UAIL`");
-        bad(&|c| c.difficulty = Some("hard".into()), "difficulty");
         bad(&|c| c.fig3_seeds = 9, "fig3_seeds");
         bad(&|c| c.bootstrap.resamples = 5, "resamples");
+    }
+
+    #[test]
+    fn difficulty_names_the_presets_and_refuses_others() {
+        let mut json = serde_json::to_value(EfficiencyConfig::quick()).unwrap();
+        json["difficulty"] = "hard".into();
+        let c: EfficiencyConfig = serde_json::from_value(json.clone()).unwrap();
+        assert_eq!(c.difficulty, Some(Difficulty::Hard));
+        c.validate().unwrap();
+        json["difficulty"] = "medium".into();
+        let e = serde_json::from_value::<EfficiencyConfig>(json)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("medium"), "{e}");
     }
 
     #[test]

@@ -1,0 +1,147 @@
+//! Difficulty presets: `easy` is the simulator as it was before presets
+//! existed (a golden fingerprint recorded from that build), presets are
+//! seeded from the episode seed, and `paper`/`hard` change what the learner
+//! sees and how its actions land.
+
+use uail::drive::{Difficulty, DriveConfig, DriveEnv, DriveExpert, ExpertConfig, Weather};
+use uail::env::Environment;
+use uail::expert::Expert;
+
+/// Drives the expert for up to `frames` frames and sums everything that
+/// could differ: frames, final pose, odometer, infractions and every feature
+/// of every observation.
+fn fingerprint(cfg: DriveConfig, seed: u64, frames: usize) -> (u64, f64, f64, f64, [u32; 3], f64) {
+    let mut env = DriveEnv::new(cfg).unwrap();
+    let mut expert = DriveExpert::new(ExpertConfig::default()).unwrap();
+    let mut obs = env.reset(seed).unwrap();
+    expert.reset(seed);
+    let mut feature_sum = 0.0f64;
+    for _ in 0..frames {
+        feature_sum += obs.features.iter().map(|&v| f64::from(v)).sum::<f64>();
+        let a = expert.act(&env).unwrap();
+        let step = env.step(&a).unwrap();
+        let done = step.done();
+        obs = step.observation;
+        if done {
+            break;
+        }
+    }
+    let p = env.ego().pos;
+    (
+        env.frame(),
+        p.x,
+        p.y,
+        env.odometer(),
+        env.infraction_counts(),
+        feature_sum,
+    )
+}
+
+fn cases() -> Vec<(DriveConfig, u64)> {
+    vec![
+        (
+            DriveConfig {
+                town: "town1".into(),
+                npcs: 20,
+                weather: Weather::HeavyRainNoon,
+                ..Default::default()
+            },
+            3,
+        ),
+        (
+            DriveConfig {
+                town: "town2".into(),
+                npcs: 15,
+                weather: Weather::SoftRainSunset,
+                ..Default::default()
+            },
+            8,
+        ),
+    ]
+}
+
+/// Recorded from the build before difficulty presets existed (commit
+/// 354b1e8, `cargo test --release --test it print_fingerprints`).
+const GOLDEN: [(u64, f64, f64, f64, [u32; 3], f64); 2] = [
+    (
+        599,
+        151.83311727011989,
+        2.0008402169932467,
+        401.5454331745226,
+        [0, 0, 0],
+        2801.112859130997,
+    ),
+    (
+        586,
+        78.0313739517894,
+        114.80815927094466,
+        331.3418138918802,
+        [0, 0, 0],
+        -489.1234892080247,
+    ),
+];
+
+#[test]
+fn easy_is_the_simulator_of_before_the_presets() {
+    for ((mut cfg, seed), golden) in cases().into_iter().zip(GOLDEN) {
+        for difficulty in [None, Some(Difficulty::Easy)] {
+            if let Some(d) = difficulty {
+                cfg.difficulty = d;
+            }
+            let f = fingerprint(cfg.clone(), seed, 600);
+            assert_eq!((f.0, f.4), (golden.0, golden.4), "{difficulty:?}");
+            for (a, b) in [
+                (f.1, golden.1),
+                (f.2, golden.2),
+                (f.3, golden.3),
+                (f.5, golden.5),
+            ] {
+                assert!((a - b).abs() <= 1e-9 * b.abs().max(1.0), "{a} vs {b}");
+            }
+        }
+    }
+}
+
+#[test]
+fn harder_presets_change_the_episode_and_are_seeded() {
+    for d in [Difficulty::Paper, Difficulty::Hard] {
+        let (cfg, seed) = cases().remove(1);
+        let cfg = DriveConfig {
+            difficulty: d,
+            ..cfg
+        };
+        let easy = fingerprint(cases().remove(1).0, seed, 300);
+        let a = fingerprint(cfg.clone(), seed, 300);
+        assert_ne!(a, easy, "{d:?}");
+        assert_eq!(a, fingerprint(cfg.clone(), seed, 300), "{d:?}");
+        assert_ne!(a, fingerprint(cfg, seed + 1, 300), "{d:?}");
+    }
+}
+
+#[test]
+fn the_delay_holds_actions_back_and_the_noise_touches_only_measured_features() {
+    let cfg = DriveConfig {
+        town: "town2".into(),
+        npcs: 0,
+        difficulty: Difficulty::Hard,
+        ..Default::default()
+    };
+    let delay = Difficulty::Hard.preset().action_delay;
+    let mut env = DriveEnv::new(cfg).unwrap();
+    let obs = env.reset(4).unwrap();
+    assert_eq!(env.pending_actions().len(), delay);
+    // The command one-hot is not noised.
+    let n = obs.features.len();
+    assert_eq!(obs.features[n - 4..].iter().sum::<f32>(), 1.0);
+    // Full throttle: nothing moves for `delay` frames, then the car does.
+    for _ in 0..delay {
+        env.step(&[0.0, 1.0]).unwrap();
+        assert_eq!(env.ego().speed, 0.0);
+    }
+    env.step(&[0.0, 1.0]).unwrap();
+    assert!(env.ego().speed > 0.0);
+    assert!(env.pending_actions().all(|a| a == [0.0, 1.0]));
+    // A reset clears the queue.
+    env.reset(5).unwrap();
+    assert!(env.pending_actions().all(|a| a == [0.0, 0.0]));
+}
