@@ -232,10 +232,12 @@ impl DriveExpert {
             let mut e = *env.ego();
             let dt = env.dt() / env.config().physics_substeps as f64;
             let mut horizon = 0.0;
+            let drift = env.lateral_drift();
             for a in env.pending_actions() {
                 for _ in 0..env.config().physics_substeps {
                     e.step(vp, f64::from(a[0]), f64::from(a[1]), dt);
                 }
+                e.pos = e.pos + e.forward().perp() * (drift * env.dt());
                 horizon += env.dt();
             }
             let (idx, s, r) = route.track(town, e.pos, sc.route_index);
@@ -276,7 +278,15 @@ impl DriveExpert {
         let target = lane.seg.position(s, r_t);
         let rear = ego.pos - ego.forward() * lr;
         let to = target - rear;
-        let alpha = wrap_angle(to.y.atan2(to.x) - ego.heading);
+        // Crab into a lateral drift (gust, crown) so that the car's track,
+        // not its nose, points at the target.
+        let drift = env.lateral_drift();
+        let crab = if drift != 0.0 {
+            drift.atan2(v.max(1.0))
+        } else {
+            0.0
+        };
+        let alpha = wrap_angle(to.y.atan2(to.x) - ego.heading - crab);
         let max = vp.max_steer();
         let delta = if alpha.abs() < std::f64::consts::FRAC_PI_2 {
             (2.0 * vp.wheelbase * alpha.sin() / to.norm().max(0.5)).atan()
@@ -311,6 +321,10 @@ impl DriveExpert {
                 vt = 0.0;
             }
         }
+        // At a light the stop line matters: brake with the constant
+        // deceleration that stops the car there (more than the profile's
+        // proportional tracking would give).
+        let mut stop_decel: f64 = 0.0;
         if let Some(j) = sc.junction {
             if j.blocked {
                 let d = j.distance - 1.5;
@@ -319,10 +333,17 @@ impl DriveExpert {
                 } else {
                     vt.min((2.0 * 2.5 * d).sqrt())
                 };
+                if j.light.is_some() {
+                    stop_decel = v * v / (2.0 * d.max(0.3));
+                }
             }
         }
         // Invert the longitudinal model: a = throttle * a_max (or brake) - drag v.
-        let a_des = (1.5 * (vt - v)).clamp(-vp.max_brake, vp.max_accel);
+        let mut a_des = 1.5 * (vt - v);
+        if stop_decel > 0.5 {
+            a_des = a_des.min(-stop_decel);
+        }
+        let a_des = a_des.clamp(-vp.max_brake, vp.max_accel);
         let throttle = if vt < 0.05 && v < 0.5 {
             -1.0
         } else {

@@ -100,6 +100,9 @@ pub struct Traffic {
     /// Steps since the spawn.
     clock: u64,
     accel: Vec<f64>,
+    /// Cars (claim bits) held at their junction's entry by a light: they
+    /// keep their place in the queue but yield to nobody until it turns.
+    at_red: u64,
 }
 
 /// Most NPCs an episode can have (one bit each in a junction claim mask).
@@ -139,6 +142,7 @@ impl Traffic {
             since: vec![0; MAX_NPCS + 1],
             clock: 0,
             accel: Vec::new(),
+            at_red: 0,
         }
     }
 
@@ -211,7 +215,7 @@ impl Traffic {
         } else {
             (self.clock + 1, me)
         };
-        let mut w = self.waiting[node] & !bit;
+        let mut w = self.waiting[node] & !bit & !self.at_red;
         while w != 0 {
             let k = w.trailing_zeros() as usize;
             let theirs = if k == 0 {
@@ -302,17 +306,47 @@ impl Traffic {
         let n = self.cars.len();
         self.accel.resize(n, 0.0);
         self.clock += 1;
-        // 1. Junction reservations, in index order.
+        // 0. Cars stopped for a light at the head of their queue wait there:
+        // they keep their arrival time (first come, first served when it
+        // turns green) without blocking the green cross traffic meanwhile.
         for i in 0..n {
             let car = self.cars[i];
             let bit = 1u64 << (i + 1);
+            self.at_red &= !bit;
             if car.holds.is_some() {
                 continue;
             }
             if let Some((conn, dist)) = approaching_junction(town, &car) {
-                let stop = dist > 0.0 && town.stops_for_light(conn, time_s, dist, car.speed);
-                if stop {
-                    self.set_waiting(town, bit, None);
+                if dist > 0.0 && town.stops_for_light(conn, time_s, dist, car.speed) {
+                    self.at_red |= bit;
+                    let queue_head = dist <= claim_distance(car.speed);
+                    self.set_waiting(town, bit, queue_head.then_some(conn));
+                }
+            }
+        }
+        // 1. Junction reservations, in index order.
+        for i in 0..n {
+            let car = self.cars[i];
+            let bit = 1u64 << (i + 1);
+            if let Some(held) = car.holds {
+                // A car that must stop for its light before entering gives
+                // its reservation back (it would block the cross traffic's
+                // green).
+                if let Some((conn, dist)) = approaching_junction(town, &car) {
+                    if conn == held
+                        && dist > 0.0
+                        && town.stops_for_light(conn, time_s, dist, car.speed)
+                    {
+                        self.held[conn] &= !bit;
+                        self.cars[i].holds = None;
+                        self.set_waiting(town, bit, None);
+                    }
+                }
+                continue;
+            }
+            if let Some((conn, dist)) = approaching_junction(town, &car) {
+                if self.at_red & bit != 0 {
+                    // Waiting for the light (step 0).
                 } else if dist <= claim_distance(car.speed) {
                     if self.can_claim(town, conn, bit) {
                         self.claim(town, conn, bit);

@@ -45,6 +45,17 @@ impl DriveEnv {
                 }
             }
         }
+        // Held, not entered, and now the light says stop: give it back.
+        if let (Some(node), Some(k)) = (self.ego_holds, self.route.next_junction(idx)) {
+            let conn = self.route.lanes[k];
+            if k != idx && town.junction_turn(conn).map(|t| t.0) == Some(node) {
+                let dist = self.route.offsets[k] - u - half_len;
+                if dist > 0.0 && town.stops_for_light(conn, self.time_s(), dist, self.ego.speed) {
+                    self.traffic.release_node(town, node, EGO_BIT);
+                    self.ego_holds = None;
+                }
+            }
+        }
         let mut waits_for = None;
         if self.ego_holds.is_none() {
             if let Some(k) = self.route.next_junction(idx) {
@@ -59,7 +70,8 @@ impl DriveEnv {
                     {
                         self.traffic.claim(town, conn, EGO_BIT);
                         self.ego_holds = Some(node);
-                    } else if dist <= claim_distance(self.ego.speed) {
+                    } else if dist <= claim_distance(self.ego.speed) && !stop {
+                        // Waiting at a red light is no claim to go first.
                         waits_for = Some(conn);
                     }
                 }

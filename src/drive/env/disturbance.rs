@@ -85,6 +85,10 @@ impl Disturbance {
     }
 }
 
+/// The speed (m/s) from which a gust acts in full; below it the gust fades
+/// linearly to nothing at standstill.
+pub const GUST_FULL_SPEED: f64 = 1.0;
+
 /// The running state: the current gust, if any.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct DisturbanceState {
@@ -119,6 +123,8 @@ impl DisturbanceState {
         let gust = self.gust.map_or(0.0, |(t0, tau, peak)| {
             peak * (1.0 - (2.0 * (t - t0) / tau - 1.0).abs()).max(0.0)
         });
+        // A gust moves a rolling car; a stopped one (brakes on) stays put.
+        let gust = gust * (speed / GUST_FULL_SPEED).clamp(0.0, 1.0);
         let crown = -d.crown_mps * (speed / 10.0).clamp(0.0, 1.0);
         gust + crown
     }

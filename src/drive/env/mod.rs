@@ -65,6 +65,8 @@ pub struct DriveEnv {
     red_lights: u32,
     /// Actions given but not yet executed (the preset's actuation delay).
     pending: VecDeque<[f32; 2]>,
+    /// The lateral disturbance velocity of the last step (m/s, left +).
+    drift: f64,
 }
 
 impl DriveEnv {
@@ -115,6 +117,7 @@ impl DriveEnv {
             disturb_rng: rng_from_seed(0),
             red_lights: 0,
             pending: VecDeque::new(),
+            drift: 0.0,
         };
         env.reset(0)?;
         Ok(env)
@@ -180,6 +183,11 @@ impl DriveEnv {
     /// difficulty preset's actuation delay).
     pub fn pending_actions(&self) -> impl ExactSizeIterator<Item = [f32; 2]> + '_ {
         self.pending.iter().copied()
+    }
+    /// The lateral disturbance velocity (gust plus road crown) of the last
+    /// step, m/s, positive to the left (privileged: the expert reads it).
+    pub fn lateral_drift(&self) -> f64 {
+        self.drift
     }
     /// The difficulty preset in force.
     pub fn preset(&self) -> crate::drive::difficulty::DifficultyPreset {
@@ -257,6 +265,7 @@ impl Environment for DriveEnv {
         self.noise = rng_from_seed(derive_seed(seed, 2));
         self.disturb_rng = rng_from_seed(derive_seed(seed, 3));
         self.disturb = DisturbanceState::default();
+        self.drift = 0.0;
         self.red_lights = 0;
         self.route = match self.cfg.case {
             Some(case) => Route::plan(&self.town, case.start, case.goal)?,
@@ -289,8 +298,19 @@ impl Environment for DriveEnv {
         self.ego_holds = None;
         self.done = false;
         self.scene = Scene::default();
-        let timeout_s =
-            self.route.length / 1000.0 / self.cfg.timeout_kmh * 3600.0 + self.cfg.timeout_extra_s;
+        // Two light cycles more per traffic light on the route (none when
+        // the preset turns lights off): waiting at reds, and for a queue to
+        // clear a short green, is not slowness.
+        let lights_s: f64 = self
+            .route
+            .lanes
+            .iter()
+            .filter_map(|&l| self.town.light_for(l))
+            .map(|(li, _)| 2.0 * self.town.lights[li].cycle_s)
+            .sum();
+        let timeout_s = self.route.length / 1000.0 / self.cfg.timeout_kmh * 3600.0
+            + self.cfg.timeout_extra_s
+            + lights_s;
         self.max_frames = (timeout_s * self.cfg.control_hz).ceil() as u64;
         self.track_and_claim();
         self.perceive();
@@ -340,6 +360,7 @@ impl Environment for DriveEnv {
             self.ego.speed,
             &mut self.disturb_rng,
         );
+        self.drift = v_lat;
         if v_lat != 0.0 {
             self.ego.pos = self.ego.pos + self.ego.forward().perp() * (v_lat * dt);
         }
