@@ -78,20 +78,23 @@ impl Difficulty {
                 feature_noise: 0.0,
                 action_delay: 0,
                 speed_limit_kmh: EASY_SPEED_LIMIT_KMH,
+                collision_terminates: false,
             },
             Difficulty::Paper => DifficultyPreset {
-                traffic: 1.5,
+                traffic: 2.5,
                 lights: true,
-                feature_noise: 0.05,
-                action_delay: 2,
-                speed_limit_kmh: 30.0,
+                feature_noise: 0.15,
+                action_delay: 3,
+                speed_limit_kmh: 36.0,
+                collision_terminates: true,
             },
             Difficulty::Hard => DifficultyPreset {
-                traffic: 2.0,
+                traffic: 3.0,
                 lights: true,
-                feature_noise: 0.1,
+                feature_noise: 0.2,
                 action_delay: 3,
-                speed_limit_kmh: 33.0,
+                speed_limit_kmh: 40.0,
+                collision_terminates: true,
             },
         }
     }
@@ -129,6 +132,9 @@ pub struct DifficultyPreset {
     /// The speed limit (km/h): the normal driving style cruises at it, the
     /// other styles and the NPCs' desired speeds scale with it.
     pub speed_limit_kmh: f64,
+    /// A collision ends the episode as a failure (CARLA's NoCrash rule), on
+    /// top of `DriveConfig::collision_terminates`.
+    pub collision_terminates: bool,
 }
 
 impl DifficultyPreset {

@@ -443,7 +443,9 @@ impl Environment for DriveEnv {
         }
         let severe = !self.town.raster.contains(self.ego.pos)
             || self.town.ground(self.ego.pos) == ground::BUILDING
-            || (collided && self.cfg.collision_terminates);
+            || (collided
+                && (self.cfg.collision_terminates
+                    || self.cfg.difficulty.preset().collision_terminates));
         if severe {
             terminated = true;
         }
