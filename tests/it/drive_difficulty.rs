@@ -145,3 +145,91 @@ fn the_delay_holds_actions_back_and_the_noise_touches_only_measured_features() {
     env.reset(5).unwrap();
     assert!(env.pending_actions().all(|a| a == [0.0, 0.0]));
 }
+
+/// A driver that steers like the expert and holds 6 m/s whatever the light.
+fn run_reds(difficulty: Difficulty) -> (u32, usize) {
+    use uail::drive::benchmark::{cases, Suite};
+    use uail::drive::town::LightState;
+    use uail::drive::Town;
+    use uail::env::{Event, InfractionKind};
+    let town = Town::bundled("town3").unwrap();
+    let straight: Vec<_> = cases(&town, Suite::Intersections)
+        .unwrap()
+        .into_iter()
+        .filter(|c| c.label == "straight")
+        .collect();
+    assert!(!straight.is_empty());
+    let expert = DriveExpert::new(ExpertConfig::default()).unwrap();
+    let mut counted = 0;
+    let mut by_env = 0;
+    for case in &straight {
+        let mut env = DriveEnv::new(DriveConfig {
+            town: "town3".into(),
+            npcs: 0,
+            case: Some(case.route),
+            difficulty,
+            ..Default::default()
+        })
+        .unwrap();
+        env.reset(1).unwrap();
+        loop {
+            let lane_before = env.route().lanes[env.scene().route_index];
+            let t_before = env.time_s();
+            let steer = expert.ideal_action(&env)[0] as f32;
+            let throttle = (0.5 * (6.0 - env.ego().speed)).clamp(-1.0, 1.0) as f32;
+            let step = env.step(&[steer, throttle]).unwrap();
+            let lane_now = env.route().lanes[env.scene().route_index];
+            for e in &step.events {
+                if *e == Event::Infraction(InfractionKind::RedLight) {
+                    // Counted exactly when the centre crossed onto a
+                    // junction connector whose light showed red.
+                    assert_ne!(lane_before, lane_now);
+                    assert_eq!(
+                        env.town().light_state(lane_now, t_before),
+                        Some(LightState::Red)
+                    );
+                    counted += 1;
+                }
+            }
+            if step.done() {
+                break;
+            }
+        }
+        by_env += env.red_light_count();
+    }
+    assert_eq!(by_env, counted);
+    (counted, straight.len())
+}
+
+#[test]
+fn entering_on_red_is_an_infraction_and_only_with_lights_on() {
+    let (reds, cases) = run_reds(Difficulty::Paper);
+    assert!(reds >= 1, "no red run in {cases} straight cases");
+    let (dark, _) = run_reds(Difficulty::Easy);
+    assert_eq!(dark, 0);
+}
+
+#[test]
+fn the_expert_never_enters_on_red() {
+    use uail::drive::benchmark::{run_suite, Suite, SuiteConfig};
+    for town in ["town1", "town2", "town3"] {
+        for difficulty in [Difficulty::Paper, Difficulty::Hard] {
+            let r = run_suite(&SuiteConfig {
+                town: town.into(),
+                suite: Suite::Intersections,
+                episodes: 48,
+                seed: 5,
+                difficulty,
+                ..Default::default()
+            })
+            .unwrap();
+            let s = &r.report.summary;
+            assert_eq!(s.infractions["red_light"], 0, "{town} {difficulty}");
+            assert!(
+                s.success_rate >= 0.98,
+                "{town} {difficulty}: {}",
+                s.success_rate
+            );
+        }
+    }
+}
