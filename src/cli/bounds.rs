@@ -42,6 +42,13 @@ pub fn finite_non_negative() -> impl TypedValueParser<Value = f64> {
     })
 }
 
+/// Parses a difficulty preset name (`easy`, `paper`, `hard`).
+pub(super) fn parse_difficulty(
+    name: &str,
+) -> std::result::Result<crate::drive::Difficulty, String> {
+    crate::drive::Difficulty::from_name(name).map_err(|e| e.to_string())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -98,11 +105,4 @@ mod tests {
         let err = Flags::try_parse_from(["x", "--episodes", "1", "--eta", "NaN"]).unwrap_err();
         assert!(err.to_string().contains("--eta"), "{err}");
     }
-}
-
-/// Parses a difficulty preset name (`easy`, `paper`, `hard`).
-pub(super) fn parse_difficulty(
-    name: &str,
-) -> std::result::Result<crate::drive::Difficulty, String> {
-    crate::drive::Difficulty::from_name(name).map_err(|e| e.to_string())
 }
