@@ -212,13 +212,53 @@ impl DriveExpert {
     }
 
     /// The ideal (instant, noise-free) action in `env`'s current state.
+    ///
+    /// Under an actuation delay (a difficulty preset) the expert knows the
+    /// actions still pending: it predicts the car's state once they have
+    /// run (the car's own model, no disturbance) and acts for that state.
     pub fn ideal_action(&self, env: &DriveEnv) -> [f64; 2] {
         let town = env.town();
-        let ego = env.ego();
         let route = env.route();
-        let sc = env.scene();
-        let p = &self.params;
+        let mut sc = *env.scene();
         let vp = &env.config().vehicle;
+        let preset = env.preset();
+        let mut p = self.params;
+        p.target_speed *= preset.speed_factor();
+        let p = &p;
+        let predicted;
+        let ego = if env.pending_actions().len() == 0 {
+            env.ego()
+        } else {
+            let mut e = *env.ego();
+            let dt = env.dt() / env.config().physics_substeps as f64;
+            let mut horizon = 0.0;
+            let drift = env.lateral_drift();
+            for a in env.pending_actions() {
+                for _ in 0..env.config().physics_substeps {
+                    e.step(vp, f64::from(a[0]), f64::from(a[1]), dt);
+                }
+                e.pos = e.pos + e.forward().perp() * (drift * env.dt());
+                horizon += env.dt();
+            }
+            let (idx, s, r) = route.track(town, e.pos, sc.route_index);
+            let lane = &town.lanes[route.lanes[idx]];
+            let u = route.u(idx, s);
+            let travelled = u - sc.u;
+            sc.route_index = idx;
+            sc.u = u;
+            sc.lateral = r;
+            sc.heading_error =
+                wrap_angle(e.heading - lane.seg.heading(s.clamp(0.0, lane.length())));
+            if let Some((gap, lead)) = sc.leader.as_mut() {
+                *gap -= travelled - *lead * horizon;
+            }
+            if let Some(j) = sc.junction.as_mut() {
+                j.distance = (j.distance - travelled).max(0.0);
+            }
+            predicted = e;
+            &predicted
+        };
+        let sc = &sc;
         let v = ego.speed;
         let lr = 0.5 * vp.wheelbase;
 
@@ -238,7 +278,15 @@ impl DriveExpert {
         let target = lane.seg.position(s, r_t);
         let rear = ego.pos - ego.forward() * lr;
         let to = target - rear;
-        let alpha = wrap_angle(to.y.atan2(to.x) - ego.heading);
+        // Crab into a lateral drift (gust, crown) so that the car's track,
+        // not its nose, points at the target.
+        let drift = env.lateral_drift();
+        let crab = if drift != 0.0 {
+            drift.atan2(v.max(1.0))
+        } else {
+            0.0
+        };
+        let alpha = wrap_angle(to.y.atan2(to.x) - ego.heading - crab);
         let max = vp.max_steer();
         let delta = if alpha.abs() < std::f64::consts::FRAC_PI_2 {
             (2.0 * vp.wheelbase * alpha.sin() / to.norm().max(0.5)).atan()
@@ -273,6 +321,10 @@ impl DriveExpert {
                 vt = 0.0;
             }
         }
+        // At a light the stop line matters: brake with the constant
+        // deceleration that stops the car there (more than the profile's
+        // proportional tracking would give).
+        let mut stop_decel: f64 = 0.0;
         if let Some(j) = sc.junction {
             if j.blocked {
                 let d = j.distance - 1.5;
@@ -281,10 +333,17 @@ impl DriveExpert {
                 } else {
                     vt.min((2.0 * 2.5 * d).sqrt())
                 };
+                if j.light.is_some() {
+                    stop_decel = v * v / (2.0 * d.max(0.3));
+                }
             }
         }
         // Invert the longitudinal model: a = throttle * a_max (or brake) - drag v.
-        let a_des = (1.5 * (vt - v)).clamp(-vp.max_brake, vp.max_accel);
+        let mut a_des = 1.5 * (vt - v);
+        if stop_decel > 0.5 {
+            a_des = a_des.min(-stop_decel);
+        }
+        let a_des = a_des.clamp(-vp.max_brake, vp.max_accel);
         let throttle = if vt < 0.05 && v < 0.5 {
             -1.0
         } else {

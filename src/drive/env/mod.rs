@@ -10,6 +10,7 @@
 //! `collision_terminates`), and is truncated at the CoRL2017 timeout
 //! (route length at 10 km/h plus 10 s).
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 
 use super::camera::Camera;
@@ -62,6 +63,10 @@ pub struct DriveEnv {
     disturb: DisturbanceState,
     disturb_rng: UailRng,
     red_lights: u32,
+    /// Actions given but not yet executed (the preset's actuation delay).
+    pending: VecDeque<[f32; 2]>,
+    /// The lateral disturbance velocity of the last step (m/s, left +).
+    drift: f64,
 }
 
 impl DriveEnv {
@@ -76,6 +81,14 @@ impl DriveEnv {
     /// must match `config.town` only by convention).
     pub fn with_town(config: DriveConfig, town: Arc<Town>) -> Result<Self> {
         config.validate()?;
+        // Lights off: the env runs on a copy of the town without them.
+        let town = if !config.difficulty.preset().lights && !town.lights.is_empty() {
+            let mut dark = (*town).clone();
+            dark.lights.clear();
+            Arc::new(dark)
+        } else {
+            town
+        };
         if let Some(case) = &config.case {
             Route::plan(&town, case.start, case.goal)?;
         }
@@ -103,6 +116,8 @@ impl DriveEnv {
             disturb: DisturbanceState::default(),
             disturb_rng: rng_from_seed(0),
             red_lights: 0,
+            pending: VecDeque::new(),
+            drift: 0.0,
         };
         env.reset(0)?;
         Ok(env)
@@ -164,6 +179,20 @@ impl DriveEnv {
     pub fn red_light_count(&self) -> u32 {
         self.red_lights
     }
+    /// The actions given but not yet executed, oldest first (as many as the
+    /// difficulty preset's actuation delay).
+    pub fn pending_actions(&self) -> impl ExactSizeIterator<Item = [f32; 2]> + '_ {
+        self.pending.iter().copied()
+    }
+    /// The lateral disturbance velocity (gust plus road crown) of the last
+    /// step, m/s, positive to the left (privileged: the expert reads it).
+    pub fn lateral_drift(&self) -> f64 {
+        self.drift
+    }
+    /// The difficulty preset in force.
+    pub fn preset(&self) -> crate::drive::difficulty::DifficultyPreset {
+        self.cfg.difficulty.preset()
+    }
 
     /// Sets the weather from the next reset on.
     pub fn set_weather(&mut self, weather: Weather) {
@@ -215,6 +244,14 @@ impl DriveEnv {
     pub fn is_done(&self) -> bool {
         self.done
     }
+
+    /// The NPCs' parameters with the preset's speed limit applied.
+    fn idm(&self) -> super::traffic::IdmParams {
+        let f = self.cfg.difficulty.preset().speed_factor();
+        let mut idm = self.cfg.idm;
+        idm.speed_range = (idm.speed_range.0 * f, idm.speed_range.1 * f);
+        idm
+    }
 }
 
 impl Environment for DriveEnv {
@@ -228,6 +265,7 @@ impl Environment for DriveEnv {
         self.noise = rng_from_seed(derive_seed(seed, 2));
         self.disturb_rng = rng_from_seed(derive_seed(seed, 3));
         self.disturb = DisturbanceState::default();
+        self.drift = 0.0;
         self.red_lights = 0;
         self.route = match self.cfg.case {
             Some(case) => Route::plan(&self.town, case.start, case.goal)?,
@@ -241,10 +279,15 @@ impl Environment for DriveEnv {
             ..Default::default()
         };
         let mut traffic_rng = rng_from_seed(derive_seed(seed, 1));
+        let preset = self.cfg.difficulty.preset();
+        self.pending.clear();
+        self.pending
+            .extend(std::iter::repeat_n([0.0; 2], preset.action_delay));
+        let idm = self.idm();
         self.traffic = Traffic::spawn(
             &self.town,
-            self.cfg.npcs,
-            &self.cfg.idm,
+            preset.npcs(self.cfg.npcs),
+            &idm,
             self.ego.pos,
             &mut traffic_rng,
         );
@@ -255,8 +298,19 @@ impl Environment for DriveEnv {
         self.ego_holds = None;
         self.done = false;
         self.scene = Scene::default();
-        let timeout_s =
-            self.route.length / 1000.0 / self.cfg.timeout_kmh * 3600.0 + self.cfg.timeout_extra_s;
+        // Two light cycles more per traffic light on the route (none when
+        // the preset turns lights off): waiting at reds, and for a queue to
+        // clear a short green, is not slowness.
+        let lights_s: f64 = self
+            .route
+            .lanes
+            .iter()
+            .filter_map(|&l| self.town.light_for(l))
+            .map(|(li, _)| 2.0 * self.town.lights[li].cycle_s)
+            .sum();
+        let timeout_s = self.route.length / 1000.0 / self.cfg.timeout_kmh * 3600.0
+            + self.cfg.timeout_extra_s
+            + lights_s;
         self.max_frames = (timeout_s * self.cfg.control_hz).ceil() as u64;
         self.track_and_claim();
         self.perceive();
@@ -282,11 +336,19 @@ impl Environment for DriveEnv {
         let sub = dt / self.cfg.physics_substeps as f64;
         let prev = self.ego.pos;
         let u_prev = self.scene.u;
+        // The actuation delay: the car executes the oldest pending action.
+        let applied = match self.pending.pop_front() {
+            Some(old) => {
+                self.pending.push_back([action[0], action[1]]);
+                old
+            }
+            None => [action[0], action[1]],
+        };
         for _ in 0..self.cfg.physics_substeps {
             self.ego.step(
                 &self.cfg.vehicle,
-                f64::from(action[0]),
-                f64::from(action[1]),
+                f64::from(applied[0]),
+                f64::from(applied[1]),
                 sub,
             );
         }
@@ -298,6 +360,7 @@ impl Environment for DriveEnv {
             self.ego.speed,
             &mut self.disturb_rng,
         );
+        self.drift = v_lat;
         if v_lat != 0.0 {
             self.ego.pos = self.ego.pos + self.ego.forward().perp() * (v_lat * dt);
         }
@@ -320,14 +383,9 @@ impl Environment for DriveEnv {
             heading: self.ego.heading,
             speed: self.ego.speed,
         };
-        self.traffic.step(
-            &self.town,
-            &self.cfg.idm,
-            view,
-            dt,
-            self.time_s(),
-            &mut self.rng,
-        );
+        let idm = self.idm();
+        self.traffic
+            .step(&self.town, &idm, view, dt, self.time_s(), &mut self.rng);
         self.perceive();
 
         let v = &self.cfg.vehicle;
@@ -385,7 +443,9 @@ impl Environment for DriveEnv {
         }
         let severe = !self.town.raster.contains(self.ego.pos)
             || self.town.ground(self.ego.pos) == ground::BUILDING
-            || (collided && self.cfg.collision_terminates);
+            || (collided
+                && (self.cfg.collision_terminates
+                    || self.cfg.difficulty.preset().collision_terminates));
         if severe {
             terminated = true;
         }
