@@ -134,10 +134,7 @@ impl DatasetWriter {
         let mut trial = self.manifest.clone();
         trial.apply(record.clone());
         trial.check().map_err(|reason| {
-            Error::Inconsistent(format!(
-                "statistics for {}: {reason}",
-                self.dir.display()
-            ))
+            Error::Inconsistent(format!("statistics for {}: {reason}", self.dir.display()))
         })?;
         self.append_journal(&record)?;
         self.commit(record);

@@ -159,7 +159,7 @@ fn train(
         .map(|k| models.join(format!("model-{k:03}.uail")))
         .find(|p| !p.exists())
         .ok_or_else(|| {
-            Error::User(format!(
+            Error::State(format!(
                 "{} already holds {MAX_MODELS} models; move some away",
                 models.display()
             ))
