@@ -108,6 +108,7 @@ fn a_trained_network_evaluates_on_a_suite_in_parallel() {
     );
     let data = aggregator.demonstrations(Budget::frames(1500), 3).unwrap();
     let policy = learner.fit(&data, 4).unwrap();
+    assert_eq!(learner.history().len(), 3, "every epoch ran");
     let suite = |parallel| SuiteConfig {
         town: "town2".into(),
         suite: Suite::Intersections,
@@ -120,6 +121,10 @@ fn a_trained_network_evaluates_on_a_suite_in_parallel() {
     let serial = run_suite_policy(&suite(false), "outside", &policy).unwrap();
     assert_eq!(parallel.report.summary.episodes, 4);
     assert_eq!(parallel.driver, "outside");
+    assert!(
+        parallel.report.summary.distance_km > 0.0,
+        "the network drove"
+    );
     // Each worker drives its own clone: the results do not depend on the
     // threads.
     assert_eq!(parallel.report, serial.report);
