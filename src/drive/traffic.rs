@@ -231,6 +231,20 @@ impl Traffic {
         true
     }
 
+    /// Whether the lane after a junction has room for car `me` to leave
+    /// the junction (no slow car in its first stretch). Only where lights
+    /// run: their queues would otherwise spill back into the junction and
+    /// stall a car in it; without lights the check is skipped (the
+    /// simulator of before the lights, unchanged).
+    fn exit_clear(&self, town: &Town, exit: LaneId, me: usize) -> bool {
+        if town.lights.is_empty() {
+            return true;
+        }
+        !self.cars.iter().enumerate().any(|(k, c)| {
+            k != me && c.lane == exit && c.s < 2.0 * CAR_LENGTH + 8.0 && c.speed < 3.0
+        })
+    }
+
     /// Reserves connector `c` for `bit` (for the ego, also its zone).
     pub fn claim(&mut self, town: &Town, c: LaneId, bit: u64) {
         self.held[c] |= bit;
@@ -329,12 +343,13 @@ impl Traffic {
             let car = self.cars[i];
             let bit = 1u64 << (i + 1);
             if let Some(held) = car.holds {
-                // A car that must stop for its light before entering gives
-                // its reservation back (it would block the cross traffic's
-                // green).
+                // A car that must stop for its light before entering, and
+                // surely can (at its comfortable deceleration), gives its
+                // reservation back (it would block the cross traffic's green).
                 if let Some((conn, dist)) = approaching_junction(town, &car) {
+                    let can_stop = dist > car.speed * car.speed / (2.0 * params.decel) + 1.0;
                     if conn == held
-                        && dist > 0.0
+                        && can_stop
                         && town.stops_for_light(conn, time_s, dist, car.speed)
                     {
                         self.held[conn] &= !bit;
@@ -348,7 +363,7 @@ impl Traffic {
                 if self.at_red & bit != 0 {
                     // Waiting for the light (step 0).
                 } else if dist <= claim_distance(car.speed) {
-                    if self.can_claim(town, conn, bit) {
+                    if self.can_claim(town, conn, bit) && self.exit_clear(town, car.plan[1], i) {
                         self.claim(town, conn, bit);
                         self.cars[i].holds = Some(conn);
                     } else {

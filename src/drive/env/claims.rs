@@ -45,12 +45,14 @@ impl DriveEnv {
                 }
             }
         }
-        // Held, not entered, and now the light says stop: give it back.
+        // Held, not entered, and now the light says stop (and the car surely
+        // can, braking at 4 m/s²): give it back.
         if let (Some(node), Some(k)) = (self.ego_holds, self.route.next_junction(idx)) {
             let conn = self.route.lanes[k];
             if k != idx && town.junction_turn(conn).map(|t| t.0) == Some(node) {
                 let dist = self.route.offsets[k] - u - half_len;
-                if dist > 0.0 && town.stops_for_light(conn, self.time_s(), dist, self.ego.speed) {
+                let can_stop = dist > self.ego.speed * self.ego.speed / 8.0 + 1.0;
+                if can_stop && town.stops_for_light(conn, self.time_s(), dist, self.ego.speed) {
                     self.traffic.release_node(town, node, EGO_BIT);
                     self.ego_holds = None;
                 }
