@@ -328,7 +328,7 @@ impl Environment for DriveEnv {
         check_len(|| "drive action [steer, throttle]".into(), 2, action.len())?;
         check_finite(|| "drive action".into(), action)?;
         if self.done {
-            return Err(Error::User(
+            return Err(Error::State(
                 "DriveEnv::step called after the episode ended; call reset".into(),
             ));
         }
