@@ -56,6 +56,22 @@ pub struct Run {
     pub map_eta: f64,
 }
 
+/// The protocol's two towns: town1 (training) and town2 (unseen).
+pub(super) type Towns = (Arc<Town>, Arc<Town>);
+
+/// The checked config's two towns and the driving config every stage
+/// starts from.
+fn setup(config: &ReproduceConfig) -> Result<(Towns, DriveConfig)> {
+    config.validate()?;
+    let towns = (Town::named_or_file("town1")?, Town::named_or_file("town2")?);
+    let base = DriveConfig {
+        observation: config.observation,
+        difficulty: config.difficulty,
+        ..DriveConfig::default()
+    };
+    Ok((towns, base))
+}
+
 /// Runs the whole protocol, saving each finished stage in `stages` and
 /// reusing the stages already there (a rerun continues where a killed run
 /// stopped, with the same results).
@@ -64,13 +80,7 @@ pub fn run_resumable(
     progress: Progress<'_>,
     stages: &Stages,
 ) -> Result<Run> {
-    config.validate()?;
-    let towns = (Town::named_or_file("town1")?, Town::named_or_file("town2")?);
-    let base = DriveConfig {
-        observation: config.observation,
-        difficulty: config.difficulty,
-        ..DriveConfig::default()
-    };
+    let (towns, base) = setup(config)?;
     let ctx = Context {
         config,
         towns: &towns,
@@ -181,13 +191,7 @@ pub fn starter_check(
     seed: u64,
     progress: Progress<'_>,
 ) -> Result<StarterCheck> {
-    config.validate()?;
-    let towns = (Town::named_or_file("town1")?, Town::named_or_file("town2")?);
-    let base = DriveConfig {
-        observation: config.observation,
-        difficulty: config.difficulty,
-        ..DriveConfig::default()
-    };
+    let (towns, base) = setup(config)?;
     let ctx = Context {
         config,
         towns: &towns,
@@ -238,7 +242,7 @@ type FirstSeed = FirstState;
 
 pub(super) struct Context<'a> {
     pub(super) config: &'a ReproduceConfig,
-    pub(super) towns: &'a (Arc<Town>, Arc<Town>),
+    pub(super) towns: &'a Towns,
     pub(super) base: &'a DriveConfig,
     pub(super) progress: Progress<'a>,
 }
