@@ -254,8 +254,9 @@ impl Dart {
 impl AggregationPolicy for Dart {
     fn name(&self) -> &str {
         match self.noise {
-            DartNoise::Heading(_) => "dart-heading",
-            DartNoise::Gaussian(_) => "dart",
+            // The registry's names (`uail collect --algorithm`).
+            DartNoise::Heading(_) => "dart",
+            DartNoise::Gaussian(_) => "dart-gaussian",
         }
     }
 

@@ -196,14 +196,29 @@ pub static BUILTIN_GATES: &[GateSpec] = &[
 
 /// The built-in gate called `name` (its CLI name or its label, in any case).
 pub fn find_gate(name: &str) -> Result<&'static GateSpec> {
-    BUILTIN_GATES
+    // An exact name or label first: `dart` (the paper's random noise) and
+    // `DART` (Gaussian DART) differ only in case.
+    if let Some(spec) = BUILTIN_GATES
         .iter()
-        .find(|g| g.name.eq_ignore_ascii_case(name) || g.label.eq_ignore_ascii_case(name))
-        .ok_or_else(|| Error::UnknownName {
+        .find(|g| g.name == name || g.label == name)
+    {
+        return Ok(spec);
+    }
+    let mut matches = BUILTIN_GATES
+        .iter()
+        .filter(|g| g.name.eq_ignore_ascii_case(name) || g.label.eq_ignore_ascii_case(name));
+    match (matches.next(), matches.next()) {
+        (Some(spec), None) => Ok(spec),
+        (Some(a), Some(b)) => Err(Error::Inconsistent(format!(
+            "gate `{name}` is ambiguous: `{}` ({}) or `{}` ({}); spell it exactly",
+            a.name, a.label, b.name, b.label
+        ))),
+        _ => Err(Error::UnknownName {
             what: "gate",
             name: name.into(),
             known: gate_names().collect::<Vec<_>>().join(", "),
-        })
+        }),
+    }
 }
 
 /// The score a gate reads, looked up by the gate's own
@@ -241,11 +256,32 @@ mod tests {
                 "{}",
                 spec.name
             );
-            assert!(find_gate(spec.name).is_ok());
-            assert!(find_gate(spec.label).is_ok());
+            // Each name and label finds its own entry, and the gate it builds
+            // calls itself by the registry's name.
+            assert_eq!(find_gate(spec.name).unwrap().name, spec.name);
+            assert_eq!(
+                find_gate(spec.label).unwrap().name,
+                spec.name,
+                "{}",
+                spec.label
+            );
+            assert_eq!(gate.name(), spec.name, "{}", spec.label);
         }
         let names: std::collections::BTreeSet<_> = gate_names().collect();
         assert_eq!(names.len(), BUILTIN_GATES.len(), "names are unique");
+    }
+
+    #[test]
+    fn names_differing_only_in_case_are_told_apart() {
+        assert_eq!(find_gate("dart").unwrap().label, "Random noise");
+        assert_eq!(find_gate("DART").unwrap().name, "dart-gaussian");
+        assert_eq!(find_gate("random noise").unwrap().name, "dart");
+        assert_eq!(find_gate("Thrifty-DAgger").unwrap().name, "thrifty-dagger");
+        let err = find_gate("Dart").unwrap_err().to_string();
+        assert!(
+            err.contains("ambiguous") && err.contains("dart-gaussian"),
+            "{err}"
+        );
     }
 
     #[test]
