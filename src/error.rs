@@ -151,6 +151,16 @@ pub enum Error {
         source: BoxError,
     },
 
+    /// A figure could not be drawn (plotters' error, kept as the source).
+    #[error("{what}: cannot draw the figure: {source}")]
+    Figure {
+        /// The figure's file, or which view was being drawn.
+        what: String,
+        /// The drawing library's error.
+        #[source]
+        source: BoxError,
+    },
+
     /// A dataset directory is locked by another writer.
     #[error("{} is in use by {}; wait for it to finish or stop it", .path.display(), holder(*.pid))]
     InUse {

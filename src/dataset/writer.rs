@@ -242,9 +242,8 @@ impl DatasetWriter {
         if self.journal.is_none() {
             self.start_journal()?;
         }
-        let mut line = serde_json::to_vec(record).map_err(|e| Error::InvalidFile {
-            path: path.clone(),
-            reason: format!("cannot serialise a journal line: {e}"),
+        let mut line = serde_json::to_vec(record).map_err(|e| {
+            Error::json(format!("{}: serialising a journal line", path.display()), e)
         })?;
         line.push(b'\n');
         let written = match self.journal.as_mut() {
@@ -306,10 +305,8 @@ impl DatasetWriter {
     fn write_manifest(&self) -> Result<()> {
         let path = self.dir.join(MANIFEST);
         refuse_link(&path)?;
-        let json = serde_json::to_vec_pretty(&self.manifest).map_err(|e| Error::InvalidFile {
-            path: path.clone(),
-            reason: format!("cannot serialise the manifest: {e}"),
-        })?;
+        let json = serde_json::to_vec_pretty(&self.manifest)
+            .map_err(|e| Error::json(format!("{}: serialising the manifest", path.display()), e))?;
         write_atomic(&path, |w| w.write_all(&json))
     }
 

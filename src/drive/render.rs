@@ -41,9 +41,9 @@ pub fn ensure_font() -> Result<()> {
     if ok {
         Ok(())
     } else {
-        Err(Error::InvalidFile {
-            path: "assets/fonts/DejaVuSans.ttf".into(),
-            reason: "the bundled font could not be parsed".into(),
+        Err(Error::Internal {
+            what: "the bundled font assets/fonts/DejaVuSans.ttf",
+            reason: "plotters could not parse it".into(),
         })
     }
 }
@@ -160,13 +160,14 @@ impl<'a> MapView<'a> {
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
-        let err = |e: DrawingAreaErrorKind<DB::ErrorType>| Error::Model {
-            what: "map view rendering",
-            reason: e.to_string(),
+        // `DB::ErrorType` need not be `'static`, so the source is kept as text.
+        let err = |e: DrawingAreaErrorKind<DB::ErrorType>| Error::Figure {
+            what: "the map view".into(),
+            source: e.to_string().into(),
         };
         let (w, h) = self.size();
         let bitmap = BitMapElement::with_owned_buffer((0, 0), (w, h), self.ground_rgb())
-            .ok_or_else(|| Error::Model {
+            .ok_or_else(|| Error::Internal {
                 what: "map view rendering",
                 reason: "ground buffer has the wrong size".into(),
             })?;
@@ -215,9 +216,9 @@ impl<'a> MapView<'a> {
         let path = path.as_ref();
         let root = BitMapBackend::new(path, self.size()).into_drawing_area();
         self.draw(&root).map_err(|e| match e {
-            Error::Model { reason, .. } => Error::Io {
-                path: path.to_path_buf(),
-                source: std::io::Error::other(reason),
+            Error::Figure { source, .. } => Error::Figure {
+                what: path.display().to_string(),
+                source,
             },
             other => other,
         })

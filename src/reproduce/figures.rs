@@ -20,10 +20,10 @@ const PALETTE: [RGBColor; 5] = [
     RGBColor(255, 127, 14),
 ];
 
-fn plot_error(path: &Path, e: impl std::fmt::Display) -> Error {
-    Error::InvalidFile {
-        path: path.to_path_buf(),
-        reason: format!("cannot draw the figure: {e}"),
+fn plot_error(path: &Path, e: impl Into<crate::error::BoxError>) -> Error {
+    Error::Figure {
+        what: path.display().to_string(),
+        source: e.into(),
     }
 }
 

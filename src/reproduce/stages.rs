@@ -94,10 +94,7 @@ impl Stages {
         let text = read_text_capped(&path, MAX_STAGE_BYTES, Links::Refuse)?;
         serde_json::from_str(&text)
             .map(Some)
-            .map_err(|e| Error::InvalidFile {
-                path,
-                reason: format!("saved stage: {e}"),
-            })
+            .map_err(|e| Error::json(format!("{}: saved stage", path.display()), e))
     }
 
     /// Saves a finished stage.
@@ -105,10 +102,8 @@ impl Stages {
         let Some(path) = self.path(name) else {
             return Ok(());
         };
-        let json = serde_json::to_vec_pretty(value).map_err(|e| Error::InvalidFile {
-            path: path.clone(),
-            reason: format!("cannot serialise the stage: {e}"),
-        })?;
+        let json = serde_json::to_vec_pretty(value)
+            .map_err(|e| Error::json(format!("{}: serialising the stage", path.display()), e))?;
         write_atomic(&path, |w| std::io::Write::write_all(w, &json))
     }
 

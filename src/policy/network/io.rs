@@ -183,7 +183,10 @@ impl NetworkPolicy {
         // Same network, same bytes.
         let net = self.net.clone().map(&mut NumberIds(0));
         let record = Recorder::<InferenceBackend>::record(&recorder(), net.into_record(), ())
-            .map_err(|e| invalid(path, format!("serialising parameters: {e}")))?;
+            .map_err(|e| Error::Solver {
+                what: "burn's recorder (serialising the parameters)",
+                source: Box::new(e),
+            })?;
         let saved = Saved {
             format: MODEL_FORMAT,
             config: self.config.clone(),

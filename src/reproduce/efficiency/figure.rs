@@ -103,9 +103,9 @@ pub(crate) fn efficiency_figure(
     curves: &[CurveSummary],
     budgets: &[usize],
 ) -> Result<()> {
-    let fail = |e: String| Error::InvalidFile {
-        path: path.to_path_buf(),
-        reason: format!("cannot draw the figure: {e}"),
+    let fail = |e: String| Error::Figure {
+        what: path.display().to_string(),
+        source: e.into(),
     };
     ensure_font()?;
     let root = BitMapBackend::new(path, (1800, 800)).into_drawing_area();
