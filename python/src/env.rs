@@ -156,7 +156,7 @@ impl DriveCore {
 /// (`uail::drive::batch::rollout_expert`), for comparisons: a list of
 /// `(poses (T+1, 4), actions (T, 2))` per seed.
 #[pyfunction]
-#[pyo3(signature = (town, traffic, seeds, max_steps))]
+#[pyo3(signature = (town, traffic, seeds, max_steps, difficulty="easy"))]
 #[allow(clippy::type_complexity)]
 fn rust_expert_rollouts(
     py: Python<'_>,
@@ -164,10 +164,12 @@ fn rust_expert_rollouts(
     traffic: usize,
     seeds: Vec<u64>,
     max_steps: usize,
+    difficulty: &str,
 ) -> PyResult<Vec<(Vec<[f64; 4]>, Vec<Vec<f32>>)>> {
     let cfg = uail::drive::DriveConfig {
         town: town.into(),
         npcs: traffic,
+        difficulty: uail::drive::Difficulty::from_name(difficulty).py_err()?,
         ..Default::default()
     };
     let out = py

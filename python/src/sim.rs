@@ -7,7 +7,9 @@ use std::sync::Arc;
 use serde::Deserialize;
 use uail::drive::benchmark::{cases, Suite};
 use uail::drive::camera::{Camera, SIZE};
-use uail::drive::{DriveConfig, DriveEnv, DriveExpert, ExpertConfig, ObservationMode, RouteCase};
+use uail::drive::{
+    Difficulty, DriveConfig, DriveEnv, DriveExpert, ExpertConfig, ObservationMode, RouteCase,
+};
 use uail::drive::{Town, Weather, WeatherSet};
 use uail::env::{Environment, Event, InfractionKind, Observation};
 use uail::expert::Expert;
@@ -39,6 +41,9 @@ pub struct SimSpec {
     /// End the episode at the first collision.
     #[serde(default)]
     pub collision_terminates: bool,
+    /// The difficulty preset: `easy`, `paper` or `hard` (docs/DRIVE.md).
+    #[serde(default = "default_difficulty")]
+    pub difficulty: String,
 }
 
 fn default_town() -> String {
@@ -52,6 +57,9 @@ fn default_observation() -> String {
 }
 fn default_style() -> String {
     "normal".into()
+}
+fn default_difficulty() -> String {
+    "easy".into()
 }
 
 /// Parses a weather name or set name.
@@ -117,6 +125,7 @@ impl SimTemplate {
                 }
             },
         };
+        let difficulty = Difficulty::from_name(&spec.difficulty)?;
         let npcs = spec
             .traffic
             .unwrap_or_else(|| suite.map_or(20, |s| s.default_npcs(&spec.town)));
@@ -126,6 +135,7 @@ impl SimTemplate {
             observation,
             weather: weathers[0],
             collision_terminates: spec.collision_terminates,
+            difficulty,
             ..Default::default()
         };
         config.validate()?;

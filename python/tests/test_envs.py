@@ -111,6 +111,26 @@ def test_python_trajectory_equals_the_rust_rollout():
         assert len(rust_actions) == len(poses) - 1
 
 
+@pytest.mark.parametrize("difficulty", ["paper", "hard"])
+def test_difficulty_presets_match_the_rust_rollout(difficulty):
+    env = gym.make("uail/Drive-v0", town="town2", traffic=10, difficulty=difficulty)
+    easy = gym.make("uail/Drive-v0", town="town2", traffic=10)
+    poses, observations = rollout(env, 3, 120)
+    rust_poses, _ = _native.rust_expert_rollouts("town2", 10, [3], 120, difficulty)[0]
+    np.testing.assert_array_equal(poses, np.array(rust_poses))
+    # The preset is in force: feature noise makes the observations differ from easy's.
+    _, easy_observations = rollout(easy, 3, 120)
+    n = min(len(observations), len(easy_observations))
+    assert not np.array_equal(observations[:n], easy_observations[:n])
+
+
+def test_unknown_difficulty_is_refused():
+    with pytest.raises(ValueError, match="difficulty"):
+        gym.make("uail/Drive-v0", difficulty="extreme")
+    with pytest.raises(ValueError, match="difficulty"):
+        gym.make_vec("uail/Intersections-v0", num_envs=2, vectorization_mode="vector_entry_point", difficulty="Paper!")
+
+
 def test_reset_without_seed_continues_the_sequence():
     a = gym.make("uail/Drive-v0", town="town2", traffic=0)
     b = gym.make("uail/Drive-v0", town="town2", traffic=0)

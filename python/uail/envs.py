@@ -55,6 +55,7 @@ def env_spec(
     observation: str = "features",
     expert: str = "normal",
     collision_terminates: bool = False,
+    difficulty: str = "easy",
 ) -> dict:
     """The environment's keyword arguments as the native core reads them."""
     if traffic is not None and (isinstance(traffic, bool) or not isinstance(traffic, (int, np.integer)) or traffic < 0):
@@ -67,6 +68,7 @@ def env_spec(
         "observation": observation,
         "expert": expert,
         "collision_terminates": bool(collision_terminates),
+        "difficulty": difficulty,
     }
 
 
@@ -101,6 +103,9 @@ class DriveEnv(gym.Env):
         expert: the bundled expert's style in ``info["expert_action"]``
             (``normal``, ``cautious``, ``sporty``).
         collision_terminates: end the episode at the first collision.
+        difficulty: the simulator's preset, ``"easy"`` (default), ``"paper"``
+            or ``"hard"``: traffic density, traffic lights, feature noise,
+            actuation delay and speed limit, as in docs/DRIVE.md.
         render_mode: ``None`` or ``"rgb_array"`` (a 256 × 256 bird's-eye view).
 
     ``reset(seed=s)`` starts a seed sequence: the episode runs on seed ``s``
@@ -120,12 +125,15 @@ class DriveEnv(gym.Env):
         observation: str = "features",
         expert: str = "normal",
         collision_terminates: bool = False,
+        difficulty: str = "easy",
         render_mode: Optional[str] = None,
     ):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
-        self._spec = env_spec(town, suite, traffic, weather, observation, expert, collision_terminates)
+        self._spec = env_spec(
+            town, suite, traffic, weather, observation, expert, collision_terminates, difficulty
+        )
         self._core = _native.DriveCore(json.dumps(self._spec))
         self.observation_space, self.action_space = spaces_for(self._core.feature_dim, self._core.camera)
         self._seeded = False

@@ -43,13 +43,16 @@ class DriveVectorEnv(VectorEnv):
         observation: str = "features",
         expert: str = "normal",
         collision_terminates: bool = False,
+        difficulty: str = "easy",
         render_mode: Optional[str] = None,
     ):
         if render_mode is not None:
             raise ValueError("the vector environment does not render; use uail.DriveEnv")
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
-        spec = env_spec(town, suite, traffic, weather, observation, expert, collision_terminates)
+        spec = env_spec(
+            town, suite, traffic, weather, observation, expert, collision_terminates, difficulty
+        )
         self._core = _native.VecCore(json.dumps(spec), int(num_envs))
         self.num_envs = int(num_envs)
         self.render_mode = None
