@@ -12,11 +12,13 @@ The Rust crate ``uail`` is the core; this package exposes
   the bundled (or any callable) expert, writing the crate's crash-safe dataset
   format (``uail train`` reads it);
 * :mod:`uail.ray` and :mod:`uail.shards`: the same collection split into
-  deterministic shards by episode range, on Ray or any batch scheduler.
+  deterministic shards by episode range, on Ray or any batch scheduler;
+* :mod:`uail.interop`: a dataset as flat numpy arrays or as ``imitation``'s
+  ``TransitionsMinimal`` (for its ``BC``).
 """
 
 from ._native import UailError, __version__
-from . import gates, scores
+from . import gates, interop, scores
 from .envs import ENV_IDS, DriveEnv, register_envs
 from .vector import DriveVectorEnv
 from .collector import Collector, load_dataset
@@ -32,6 +34,7 @@ __all__ = [
     "Collector",
     "load_dataset",
     "gates",
+    "interop",
     "scores",
     "register_envs",
 ]
