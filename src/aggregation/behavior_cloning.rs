@@ -14,6 +14,11 @@ impl AggregationPolicy for BehaviorCloning {
         "bc"
     }
 
+    /// Its state is set by `prepare_round` or reset per episode.
+    fn fork(&self) -> Option<super::BoxedGate> {
+        Some(Box::new(self.clone()))
+    }
+
     fn decide(&mut self, _input: &GateInput<'_>, _rng: &mut UailRng) -> Result<Decision> {
         Ok(Decision::new(Controller::Expert))
     }

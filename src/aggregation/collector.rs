@@ -351,20 +351,24 @@ struct FrameOutcome {
     done: bool,
 }
 
-fn is_bad_value(error: &Error) -> bool {
+pub(super) fn is_bad_value(error: &Error) -> bool {
     matches!(
         error,
         Error::NonFinite { .. } | Error::DimensionMismatch { .. }
     )
 }
 
-fn budget_spent(budget: &Budget, stats: &RoundStats) -> bool {
+pub(super) fn budget_spent(budget: &Budget, stats: &RoundStats) -> bool {
     stats.frames + stats.dropped_frames >= budget.frames
         || budget.labels.is_some_and(|b| stats.labels >= b)
 }
 
 /// Closes an episode and hands it to the sink with the updated statistics.
-fn finish(stats: &mut RoundStats, sink: &mut dyn EpisodeSink, episode: Episode) -> Result<()> {
+pub(super) fn finish(
+    stats: &mut RoundStats,
+    sink: &mut dyn EpisodeSink,
+    episode: Episode,
+) -> Result<()> {
     if episode.infractions > 0 {
         stats.episodes_with_infraction += 1;
     }

@@ -114,6 +114,11 @@ impl AggregationPolicy for Dagger {
         "dagger"
     }
 
+    /// Its state is set by `prepare_round` or reset per episode.
+    fn fork(&self) -> Option<super::BoxedGate> {
+        Some(Box::new(self.clone()))
+    }
+
     fn prepare_round(&mut self, context: RoundContext<'_>) -> Result<()> {
         self.beta = self.schedule.beta(context.round)?;
         Ok(())

@@ -259,6 +259,11 @@ impl AggregationPolicy for Dart {
         }
     }
 
+    /// Its state is set by `prepare_round` or reset per episode.
+    fn fork(&self) -> Option<super::BoxedGate> {
+        Some(Box::new(self.clone()))
+    }
+
     fn prepare_round(&mut self, context: RoundContext<'_>) -> Result<()> {
         if !matches!(self.noise, DartNoise::Gaussian(_)) {
             return Ok(());

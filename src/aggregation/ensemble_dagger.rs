@@ -83,6 +83,11 @@ impl AggregationPolicy for EnsembleDagger {
         "ensemble-dagger"
     }
 
+    /// Its state is set by `prepare_round` or reset per episode.
+    fn fork(&self) -> Option<super::BoxedGate> {
+        Some(Box::new(self.clone()))
+    }
+
     fn uses_uncertainty(&self) -> bool {
         true
     }

@@ -187,6 +187,12 @@ impl AggregationPolicy for HgDagger {
         "hg-dagger"
     }
 
+    /// Forks only without a learned threshold: the intervention log it
+    /// learns τ from grows across episodes.
+    fn fork(&self) -> Option<super::BoxedGate> {
+        (!self.config.learn_threshold).then(|| Box::new(self.clone()) as super::BoxedGate)
+    }
+
     fn uses_uncertainty(&self) -> bool {
         self.config.learn_threshold
     }

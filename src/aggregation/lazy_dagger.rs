@@ -173,6 +173,11 @@ impl AggregationPolicy for LazyDagger {
         "lazy-dagger"
     }
 
+    /// Its state is set by `prepare_round` or reset per episode.
+    fn fork(&self) -> Option<super::BoxedGate> {
+        Some(Box::new(self.clone()))
+    }
+
     fn prepare_round(&mut self, context: RoundContext<'_>) -> Result<()> {
         let data = self.held_out.pick(context.dataset);
         let dim = data.action_dim().unwrap_or(1);

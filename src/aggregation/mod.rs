@@ -33,6 +33,7 @@
 //! }
 //! ```
 
+mod batched;
 mod behavior_cloning;
 mod calibration;
 mod classifier;
@@ -50,6 +51,7 @@ mod target_rate;
 mod thrifty_dagger;
 mod uail;
 
+pub use batched::{BatchedCollector, SharedUncertaintyPair};
 pub use behavior_cloning::BehaviorCloning;
 pub use calibration::{discrepancy, quantile_threshold, windowed_scores, HeldOut};
 pub use classifier::LogisticClassifier;
@@ -271,6 +273,18 @@ pub trait AggregationPolicy {
     fn threshold(&self) -> Option<f64> {
         None
     }
+
+    /// A copy of this gate, as prepared for the round, for one more
+    /// environment of a [`BatchedCollector`]; `None` (the default) when the
+    /// gate keeps state across episodes (a threshold it adapts while it
+    /// collects, a log it reports after the round), so that copies deciding
+    /// episodes side by side would not decide as the one gate does in turn.
+    /// A gate whose every field is either set by
+    /// [`prepare_round`](Self::prepare_round) or reset by
+    /// [`begin_episode`](Self::begin_episode) returns `Some(Box::new(self.clone()))`.
+    fn fork(&self) -> Option<BoxedGate> {
+        None
+    }
 }
 
 impl<G: AggregationPolicy + ?Sized> AggregationPolicy for Box<G> {
@@ -294,5 +308,8 @@ impl<G: AggregationPolicy + ?Sized> AggregationPolicy for Box<G> {
     }
     fn threshold(&self) -> Option<f64> {
         (**self).threshold()
+    }
+    fn fork(&self) -> Option<BoxedGate> {
+        (**self).fork()
     }
 }

@@ -135,6 +135,11 @@ impl AggregationPolicy for SafeDagger {
         "safe-dagger"
     }
 
+    /// Its state is set by `prepare_round` or reset per episode.
+    fn fork(&self) -> Option<super::BoxedGate> {
+        Some(Box::new(self.clone()))
+    }
+
     fn prepare_round(&mut self, context: RoundContext<'_>) -> Result<()> {
         let held_out = std::mem::take(&mut self.held_out);
         let result = self.fit_classifier(held_out.pick(context.dataset), context.policy);

@@ -147,6 +147,11 @@ impl AggregationPolicy for Uail {
         "uail"
     }
 
+    /// Its state is set by `prepare_round` or reset per episode.
+    fn fork(&self) -> Option<super::BoxedGate> {
+        Some(Box::new(self.clone()))
+    }
+
     fn threshold(&self) -> Option<f64> {
         Some(self.eta())
     }

@@ -132,6 +132,11 @@ fn model_error(e: smartcore::error::Failed) -> Error {
 }
 
 impl Policy for LinearPolicy {
+    /// Stateless: the action is a function of the observation.
+    fn fork(&self) -> Option<Box<dyn Policy + Send>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn act(&mut self, observation: &Observation) -> Result<Action> {
         let x = &observation.features;
         let features = self.weights.first().map_or(0, Vec::len);

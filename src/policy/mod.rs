@@ -52,6 +52,15 @@ pub trait Policy {
     fn act_batch(&mut self, observations: &[Observation]) -> Result<Vec<Action>> {
         observations.iter().map(|o| self.act(o)).collect()
     }
+
+    /// A copy for one more environment stepped alongside (a lane of a
+    /// [`BatchedCollector`](crate::aggregation::BatchedCollector)), or `None`
+    /// (the default) when the policy's actions depend on more than the
+    /// observation and the state [`reset`](Self::reset) sets, so that copies
+    /// acting side by side would not act as the one policy does in turn.
+    fn fork(&self) -> Option<Box<dyn Policy + Send>> {
+        None
+    }
 }
 
 impl<P: Policy + ?Sized> Policy for &mut P {
@@ -63,6 +72,9 @@ impl<P: Policy + ?Sized> Policy for &mut P {
     }
     fn act_batch(&mut self, observations: &[Observation]) -> Result<Vec<Action>> {
         (**self).act_batch(observations)
+    }
+    fn fork(&self) -> Option<Box<dyn Policy + Send>> {
+        (**self).fork()
     }
 }
 
@@ -76,6 +88,9 @@ impl<P: Policy + ?Sized> Policy for Box<P> {
     fn act_batch(&mut self, observations: &[Observation]) -> Result<Vec<Action>> {
         (**self).act_batch(observations)
     }
+    fn fork(&self) -> Option<Box<dyn Policy + Send>> {
+        (**self).fork()
+    }
 }
 
 /// A policy that always answers zeros: the stand-in agent of pure
@@ -87,6 +102,9 @@ pub struct ZeroPolicy(pub usize);
 impl Policy for ZeroPolicy {
     fn act(&mut self, _observation: &Observation) -> Result<Action> {
         Ok(vec![0.0; self.0])
+    }
+    fn fork(&self) -> Option<Box<dyn Policy + Send>> {
+        Some(Box::new(*self))
     }
 }
 

@@ -70,6 +70,11 @@ impl UncertaintyEstimator for McDropout {
     fn action_from_samples(&self, samples: &Samples) -> Option<Result<Vec<f32>>> {
         self.policy.action_from_samples(samples)
     }
+
+    /// Masks come from the caller's generator only.
+    fn independent_draws(&self) -> bool {
+        true
+    }
 }
 
 /// Builds a [`McDropout`] around each round's freshly trained network.

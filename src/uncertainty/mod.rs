@@ -77,6 +77,31 @@ pub trait UncertaintyEstimator {
         let _ = samples;
         None
     }
+
+    /// Sample sets for several observations, each from its own generator:
+    /// entry `i` is what `sample(observations[i], rngs[i])` returns, and
+    /// `rngs[i]` advances as that call advances it (one call per lockstep
+    /// step of a [`BatchedCollector`](crate::aggregation::BatchedCollector)).
+    /// Override to batch the work; keep the results equal to the loop.
+    fn sample_each(
+        &mut self,
+        observations: &[&Observation],
+        rngs: &mut [&mut UailRng],
+    ) -> Vec<Result<Samples>> {
+        observations
+            .iter()
+            .zip(rngs.iter_mut())
+            .map(|(o, rng)| self.sample(o, rng))
+            .collect()
+    }
+
+    /// Whether a sample set depends only on its observation and generator,
+    /// not on the calls before it (default `false`: an estimator whose
+    /// members keep a generator of their own across calls). Batched
+    /// collection interleaves the calls of several episodes and needs `true`.
+    fn independent_draws(&self) -> bool {
+        false
+    }
 }
 
 impl<U: UncertaintyEstimator + ?Sized> UncertaintyEstimator for Box<U> {
@@ -95,6 +120,16 @@ impl<U: UncertaintyEstimator + ?Sized> UncertaintyEstimator for Box<U> {
     }
     fn action_from_samples(&self, samples: &Samples) -> Option<Result<Vec<f32>>> {
         (**self).action_from_samples(samples)
+    }
+    fn sample_each(
+        &mut self,
+        observations: &[&Observation],
+        rngs: &mut [&mut UailRng],
+    ) -> Vec<Result<Samples>> {
+        (**self).sample_each(observations, rngs)
+    }
+    fn independent_draws(&self) -> bool {
+        (**self).independent_draws()
     }
 }
 

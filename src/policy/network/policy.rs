@@ -520,4 +520,9 @@ impl Policy for NetworkPolicy {
     fn act_batch(&mut self, observations: &[Observation]) -> Result<Vec<Action>> {
         self.act_many(observations)
     }
+
+    /// Its only state across calls is the generator `reset` seeds.
+    fn fork(&self) -> Option<Box<dyn Policy + Send>> {
+        Some(Box::new(self.clone()))
+    }
 }

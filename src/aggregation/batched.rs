@@ -1,0 +1,835 @@
+//! One round of gated collection over `K` environments stepped in lockstep.
+//!
+//! [`BatchedCollector`] gives exactly the dataset, the sink calls and the
+//! [`RoundStats`] of the sequential [`Collector`] with the same seeds, while
+//! it makes one estimator call per lockstep step for all `K` environments
+//! ([`UncertaintyEstimator::sample_each`]) and, with more than one thread,
+//! runs the environments, experts and gates of the `K` lanes on rayon.
+//!
+//! # How it stays identical
+//!
+//! The sequential loop runs episode `k` from [`episode_seed`]`(seed, round, k)`
+//! with a generator and a gate that start afresh at every episode, so episode
+//! `k`'s frames do not depend on the episodes before it, only *where it stops*
+//! does: a frame or label budget can end it mid-episode, and then no later
+//! episode runs. The batched collector runs episodes `k, k+1, ...` on its
+//! lanes at the same time, keeps each frame's outcome, and *commits* finished
+//! episodes strictly in index order, replaying the sequential loop's
+//! bookkeeping frame by frame: the episode the budget ends in is cut at the
+//! same frame, and episodes run past it are discarded (speculation). A lane
+//! stops early once a lower bound on the frames or labels before its frame
+//! (the committed ones plus those already run by earlier, unfinished episodes)
+//! reaches the budget, so little is wasted.
+//!
+//! That needs every lane's parts to have no state that crosses episodes. Each
+//! lane gets its own copy of the gate ([`AggregationPolicy::fork`]) and of the
+//! policy ([`Policy::fork`]), and the estimator must draw each sample set from
+//! its observation and generator alone
+//! ([`UncertaintyEstimator::independent_draws`]). When one of them says no
+//! (the default for all three), the round runs on the sequential
+//! [`Collector`] over the first environment instead, which is the same result
+//! by definition; [`BatchedCollector::is_batched`] tells which will happen.
+
+use super::collector::{budget_spent, finish, is_bad_value};
+use super::{
+    AggregationPolicy, BoxedGate, Budget, Collector, Controller, FrameUncertainty, GateInput,
+    OnBadValue, RoundStats, StepFeedback,
+};
+use crate::dataset::{Episode, EpisodeSink, Frame};
+use crate::env::{Environment, Event, Observation};
+use crate::error::{check_finite, check_len, check_positive};
+use crate::expert::Expert;
+use crate::policy::Policy;
+use crate::rng::{episode_seed, rng_from_seed, UailRng};
+use crate::uncertainty::{Samples, UncertaintyEstimator, UncertaintyScore};
+use crate::{Error, Result};
+
+/// A policy's estimator and a score that lanes on other threads may share.
+pub type SharedUncertaintyPair<'a> = (
+    &'a mut dyn UncertaintyEstimator,
+    &'a (dyn UncertaintyScore + Sync),
+);
+
+/// Rolls out a policy under a gate in `K` environments at once; see the
+/// [module docs](self) for why its output equals the sequential [`Collector`]'s.
+///
+/// ```
+/// use uail::aggregation::{BatchedCollector, Budget, Collector, Dagger, BetaSchedule};
+/// use uail::dataset::Dataset;
+/// use uail::policy::ZeroPolicy;
+/// use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
+///
+/// let envs = (0..3).map(|_| PointLane::new(PointLaneConfig::default())).collect::<Result<Vec<_>, _>>()?;
+/// let experts = vec![PointLaneExpert::default(); 3];
+/// let mut batched = BatchedCollector::new(envs, experts)?;
+/// let budget = Budget::labels(50, 500);
+/// let mut gate = Dagger::new(BetaSchedule::Constant(0.5))?;
+/// let mut a = Dataset::new();
+/// let stats_a = batched.collect(&mut ZeroPolicy(1), None, &mut gate, &budget, 0, 7, &mut a)?;
+///
+/// let mut env = PointLane::new(PointLaneConfig::default())?;
+/// let mut expert = PointLaneExpert::default();
+/// let mut b = Dataset::new();
+/// let stats_b = Collector::new(&mut env, &mut expert)
+///     .collect(&mut ZeroPolicy(1), None, &mut gate, &budget, 0, 7, &mut b)?;
+/// assert_eq!(stats_a, stats_b);
+/// assert_eq!(a, b);
+/// # Ok::<(), uail::Error>(())
+/// ```
+pub struct BatchedCollector<E, X> {
+    envs: Vec<E>,
+    experts: Vec<X>,
+    threads: usize,
+    on_bad_value: OnBadValue,
+}
+
+/// One frame's outcome, kept until its episode is committed.
+struct Record {
+    controller: Controller,
+    perturbed: bool,
+    labelled: Option<Frame>,
+    events: Vec<Event>,
+    /// The episode ended here (the task, the environment or `max_episode_steps`).
+    done: bool,
+}
+
+/// How an episode's run ended.
+enum End {
+    /// Its last record ends it.
+    Done,
+    /// Stopped because the budget is surely spent by then.
+    Cut,
+    /// A bad value at the frame after the last record, dropped.
+    Dropped,
+    /// An error at the frame after the last record.
+    Failed(Error),
+    /// The environment's reset failed (no frames).
+    ResetFailed(Error),
+}
+
+/// An episode in flight or finished, not yet committed.
+struct Run {
+    index: usize,
+    seed: u64,
+    rng: UailRng,
+    observation: Observation,
+    feature_dim: usize,
+    previous: Option<Controller>,
+    previous_samples: Option<Samples>,
+    records: Vec<Record>,
+    labels: usize,
+    end: Option<End>,
+    /// This step's expert action (between the phases of a step).
+    expert_action: Option<Vec<f32>>,
+    /// This step's samples (between the phases of a step).
+    samples: Option<Result<Samples>>,
+    /// The estimator's action on this step's samples, when it has one.
+    drawn: Option<Result<Vec<f32>>>,
+}
+
+impl Run {
+    /// Frames it counts towards the frame budget so far.
+    fn frames(&self) -> usize {
+        self.records.len() + usize::from(matches!(self.end, Some(End::Dropped)))
+    }
+}
+
+/// What one lane owns: its environment, expert, policy and gate copies.
+struct Lane<'e, E, X> {
+    env: &'e mut E,
+    expert: &'e mut X,
+    policy: Box<dyn Policy + Send>,
+    gate: BoxedGate,
+    run: Option<Run>,
+}
+
+impl<E, X> BatchedCollector<E, X>
+where
+    E: Environment + Send,
+    X: Expert<E> + Send,
+{
+    /// A collector over `envs` (`K` of them, at least one) with `experts`
+    /// (one per environment) as labellers, on one thread.
+    pub fn new(envs: Vec<E>, experts: Vec<X>) -> Result<Self> {
+        check_positive("environments", envs.len())?;
+        check_len(
+            || "experts (one per environment)".into(),
+            envs.len(),
+            experts.len(),
+        )?;
+        Ok(BatchedCollector {
+            envs,
+            experts,
+            threads: 1,
+            on_bad_value: OnBadValue::Fail,
+        })
+    }
+
+    /// Runs the lanes' environments, experts and gates on `threads` rayon
+    /// threads (1, the default, steps them on the calling thread; without the
+    /// `drive` feature there is no rayon and they always are). The result is
+    /// the same for any number.
+    pub fn threads(mut self, threads: usize) -> Result<Self> {
+        check_positive("threads", threads)?;
+        self.threads = threads;
+        Ok(self)
+    }
+
+    /// Sets what happens on a bad value (see [`OnBadValue`]).
+    pub fn on_bad_value(mut self, policy: OnBadValue) -> Self {
+        self.on_bad_value = policy;
+        self
+    }
+
+    /// The number of environments `K`.
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// Always false (there is at least one environment).
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// Whether a round with these parts runs batched (`true`) or falls back
+    /// to the sequential loop over the first environment (`false`: the gate
+    /// or the policy cannot [fork](AggregationPolicy::fork), or the estimator
+    /// used by the gate does not draw [independently](UncertaintyEstimator::independent_draws)).
+    pub fn is_batched(
+        policy: &dyn Policy,
+        estimator: Option<&dyn UncertaintyEstimator>,
+        gate: &dyn AggregationPolicy,
+    ) -> bool {
+        let estimator_ok =
+            !gate.uses_uncertainty() || estimator.is_none_or(|e| e.independent_draws());
+        estimator_ok && gate.fork().is_some() && policy.fork().is_some()
+    }
+
+    /// Collects one round into `sink`, exactly as
+    /// [`Collector::collect`] would with the first environment and expert.
+    #[allow(clippy::too_many_arguments)]
+    pub fn collect(
+        &mut self,
+        policy: &mut dyn Policy,
+        uncertainty: Option<SharedUncertaintyPair<'_>>,
+        gate: &mut dyn AggregationPolicy,
+        budget: &Budget,
+        round: usize,
+        seed: u64,
+        sink: &mut dyn EpisodeSink,
+    ) -> Result<RoundStats> {
+        let fresh = RoundStats {
+            round,
+            ..RoundStats::default()
+        };
+        self.resume(policy, uncertainty, gate, budget, seed, fresh, sink)
+    }
+
+    /// Continues a round from `progress`, exactly as [`Collector::resume`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn resume(
+        &mut self,
+        policy: &mut dyn Policy,
+        uncertainty: Option<SharedUncertaintyPair<'_>>,
+        gate: &mut dyn AggregationPolicy,
+        budget: &Budget,
+        seed: u64,
+        progress: RoundStats,
+        sink: &mut dyn EpisodeSink,
+    ) -> Result<RoundStats> {
+        budget.validate()?;
+        if gate.uses_uncertainty() && uncertainty.is_none() {
+            return Err(Error::MissingUncertainty {
+                gate: gate.name().into(),
+            });
+        }
+        let estimator_ref = uncertainty
+            .as_ref()
+            .map(|(e, _)| &**e as &dyn UncertaintyEstimator);
+        if !Self::is_batched(&*policy, estimator_ref, &*gate) {
+            let mut collector = Collector::new(&mut self.envs[0], &mut self.experts[0])
+                .on_bad_value(self.on_bad_value);
+            let uncertainty = uncertainty.map(|(e, s)| (e, s as &dyn UncertaintyScore));
+            return collector.resume(policy, uncertainty, gate, budget, seed, progress, sink);
+        }
+        let mut lanes = Vec::with_capacity(self.envs.len());
+        for (env, expert) in self.envs.iter_mut().zip(self.experts.iter_mut()) {
+            let (Some(policy), Some(gate)) = (policy.fork(), gate.fork()) else {
+                return Err(Error::Inconsistent(
+                    "a policy or gate that forked once refused a second fork".into(),
+                ));
+            };
+            lanes.push(Lane {
+                env,
+                expert,
+                policy,
+                gate,
+                run: None,
+            });
+        }
+        let mut round = RoundLoop {
+            round: progress.round,
+            seed,
+            budget,
+            uses_uncertainty: gate.uses_uncertainty(),
+            on_bad_value: self.on_bad_value,
+            stats: progress,
+            next_id: sink.next_episode_id(),
+            next_to_start: 0,
+            finished: std::collections::BTreeMap::new(),
+        };
+        round.next_to_start = round.stats.episodes;
+        let pool = Pool::new(self.threads)?;
+        round.run(&mut lanes, uncertainty, sink, &pool)
+    }
+}
+
+/// Where the lanes' phases run: a rayon pool of more than one thread, or
+/// the calling thread.
+struct Pool {
+    #[cfg(feature = "drive")]
+    pool: Option<rayon::ThreadPool>,
+}
+
+impl Pool {
+    fn new(threads: usize) -> Result<Self> {
+        #[cfg(feature = "drive")]
+        {
+            let pool = if threads > 1 {
+                Some(
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .map_err(|e| {
+                            Error::Inconsistent(format!(
+                                "cannot start {threads} collection threads: {e}"
+                            ))
+                        })?,
+                )
+            } else {
+                None
+            };
+            Ok(Pool { pool })
+        }
+        #[cfg(not(feature = "drive"))]
+        {
+            let _ = threads;
+            Ok(Pool {})
+        }
+    }
+
+    /// Applies `f` to every lane.
+    fn for_lanes<E: Send, X: Send>(
+        &self,
+        lanes: &mut [Lane<'_, E, X>],
+        f: impl Fn(&mut Lane<'_, E, X>) + Sync + Send,
+    ) {
+        #[cfg(feature = "drive")]
+        if let Some(pool) = &self.pool {
+            use rayon::prelude::*;
+            pool.install(|| lanes.par_iter_mut().for_each(f));
+            return;
+        }
+        lanes.iter_mut().for_each(f);
+    }
+}
+
+/// The state of one batched round.
+struct RoundLoop<'b> {
+    round: usize,
+    seed: u64,
+    budget: &'b Budget,
+    uses_uncertainty: bool,
+    on_bad_value: OnBadValue,
+    stats: RoundStats,
+    next_id: u64,
+    /// The index of the next episode to start.
+    next_to_start: usize,
+    /// Finished runs waiting for the episodes before them.
+    finished: std::collections::BTreeMap<usize, Run>,
+}
+
+impl RoundLoop<'_> {
+    fn run<E, X>(
+        &mut self,
+        lanes: &mut [Lane<'_, E, X>],
+        mut uncertainty: Option<SharedUncertaintyPair<'_>>,
+        sink: &mut dyn EpisodeSink,
+        pool: &Pool,
+    ) -> Result<RoundStats>
+    where
+        E: Environment + Send,
+        X: Expert<E> + Send,
+    {
+        let scorer = uncertainty.as_ref().map(|(_, s)| *s);
+        let action_dim = lanes[0].env.action_dim();
+        loop {
+            // Commit what can be committed, in order.
+            if let Some(done) = self.commit(sink)? {
+                return Ok(done);
+            }
+            // Start episodes on idle lanes while they may still be needed.
+            let mut started_any = false;
+            for i in 0..lanes.len() {
+                if lanes[i].run.is_some() || !self.may_start(lanes) {
+                    continue;
+                }
+                let run = self.start(&mut lanes[i]);
+                if matches!(run.end, Some(End::ResetFailed(_))) {
+                    // The sequential loop stops at that reset: start nothing after it.
+                    self.next_to_start = usize::MAX;
+                    self.finished.insert(run.index, run);
+                } else {
+                    lanes[i].run = Some(run);
+                }
+                started_any = true;
+            }
+            // Stop lanes whose next frame is surely past the budget.
+            self.cut(lanes);
+            self.park(lanes);
+            let active = lanes.iter().filter(|l| l.run.is_some()).count();
+            if active == 0 {
+                if !started_any && !self.finished.contains_key(&self.stats.episodes) {
+                    return Err(Error::Inconsistent(
+                        "batched collection stalled before its budget was spent".into(),
+                    ));
+                }
+                continue;
+            }
+            self.step(lanes, &mut uncertainty, scorer, action_dim, pool);
+            self.park(lanes);
+        }
+    }
+
+    /// Starts the next episode on `lane`, as the sequential loop starts it.
+    fn start<E: Environment, X: Expert<E>>(&mut self, lane: &mut Lane<'_, E, X>) -> Run {
+        let index = self.next_to_start;
+        self.next_to_start += 1;
+        let seed_e = episode_seed(self.seed, self.round, index);
+        let mut run = Run {
+            index,
+            seed: seed_e,
+            rng: rng_from_seed(seed_e ^ 0x5EED),
+            observation: Observation::default(),
+            feature_dim: 0,
+            previous: None,
+            previous_samples: None,
+            records: Vec::new(),
+            labels: 0,
+            end: None,
+            expert_action: None,
+            samples: None,
+            drawn: None,
+        };
+        match lane.env.reset(seed_e) {
+            Ok(o) => run.observation = o,
+            Err(e) => {
+                run.end = Some(End::ResetFailed(e));
+                return run;
+            }
+        }
+        lane.expert.reset(seed_e);
+        lane.policy.reset(seed_e);
+        lane.gate.begin_episode(seed_e);
+        run.feature_dim = run.observation.features.len();
+        run
+    }
+
+    /// Lower bounds on the frames (dropped ones included) and labels the
+    /// sequential loop has counted before episode `index` begins, from the
+    /// committed episodes and what earlier uncommitted ones have run so far.
+    fn before<E, X>(&self, lanes: &[Lane<'_, E, X>], index: usize) -> (usize, usize) {
+        let mut frames = self.stats.frames + self.stats.dropped_frames;
+        let mut labels = self.stats.labels;
+        let earlier = self
+            .finished
+            .values()
+            .chain(lanes.iter().filter_map(|l| l.run.as_ref()))
+            .filter(|r| r.index < index);
+        for r in earlier {
+            frames += r.frames();
+            labels += r.labels;
+        }
+        (frames, labels)
+    }
+
+    fn spent(&self, frames: usize, labels: usize) -> bool {
+        frames >= self.budget.frames || self.budget.labels.is_some_and(|b| labels >= b)
+    }
+
+    /// Whether the next episode may still be needed.
+    fn may_start<E, X>(&self, lanes: &[Lane<'_, E, X>]) -> bool {
+        if self.next_to_start == usize::MAX {
+            return false;
+        }
+        let (frames, labels) = self.before(lanes, self.next_to_start);
+        !self.spent(frames, labels)
+    }
+
+    /// Ends (as [`End::Cut`]) every running episode whose next frame the
+    /// sequential loop would never reach.
+    fn cut<E, X>(&self, lanes: &mut [Lane<'_, E, X>]) {
+        let bounds: Vec<Option<(usize, usize)>> = lanes
+            .iter()
+            .map(|l| {
+                l.run
+                    .as_ref()
+                    .filter(|r| r.end.is_none())
+                    .map(|r| self.before(lanes, r.index))
+            })
+            .collect();
+        for (lane, bound) in lanes.iter_mut().zip(bounds) {
+            if let (Some(run), Some((frames, labels))) = (lane.run.as_mut(), bound) {
+                if self.spent(frames + run.frames(), labels + run.labels) {
+                    run.end = Some(End::Cut);
+                }
+            }
+        }
+    }
+
+    /// Moves the lanes' finished runs to `finished`, freeing the lanes.
+    fn park<E, X>(&mut self, lanes: &mut [Lane<'_, E, X>]) {
+        for lane in lanes.iter_mut() {
+            if lane.run.as_ref().is_some_and(|r| r.end.is_some()) {
+                if let Some(run) = lane.run.take() {
+                    self.finished.insert(run.index, run);
+                }
+            }
+        }
+    }
+
+    /// Commits finished episodes in index order; `Some(stats)` when the round is over.
+    fn commit(&mut self, sink: &mut dyn EpisodeSink) -> Result<Option<RoundStats>> {
+        loop {
+            if budget_spent(self.budget, &self.stats) {
+                return Ok(Some(std::mem::take(&mut self.stats)));
+            }
+            let index = self.stats.episodes;
+            let Some(run) = self.finished.remove(&index) else {
+                return Ok(None);
+            };
+            let Run {
+                seed, records, end, ..
+            } = run;
+            if let Some(End::ResetFailed(e)) = end {
+                // The sequential loop returns at the reset, before counting the episode.
+                return Err(e);
+            }
+            let mut episode = Episode {
+                id: self.next_id,
+                round: self.round,
+                seed,
+                ..Episode::default()
+            };
+            self.next_id += 1;
+            self.stats.episodes += 1;
+            let mut previous: Option<Controller> = None;
+            let mut closed = false;
+            for rec in records {
+                let stats = &mut self.stats;
+                if previous.is_some_and(|p| p != rec.controller) {
+                    stats.switches += 1;
+                }
+                previous = Some(rec.controller);
+                stats.frames += 1;
+                episode.visited += 1;
+                match rec.controller {
+                    Controller::Agent => stats.agent_frames += 1,
+                    Controller::Expert => stats.expert_frames += 1,
+                }
+                if rec.perturbed {
+                    stats.perturbed_frames += 1;
+                }
+                if let Some(frame) = rec.labelled {
+                    episode.push(frame);
+                    stats.labels += 1;
+                }
+                for event in &rec.events {
+                    match event {
+                        Event::Infraction(kind) => {
+                            stats.infractions += 1;
+                            *stats
+                                .infractions_by_kind
+                                .entry(kind.to_string())
+                                .or_default() += 1;
+                            episode.infractions += 1;
+                        }
+                        Event::Progress { meters } => stats.distance_m += meters,
+                        Event::GoalReached => {}
+                    }
+                }
+                if rec.done || budget_spent(self.budget, &self.stats) {
+                    closed = true;
+                    break;
+                }
+            }
+            if closed {
+                finish(&mut self.stats, sink, episode)?;
+                continue;
+            }
+            match end {
+                Some(End::Dropped) => {
+                    self.stats.dropped_frames += 1;
+                    finish(&mut self.stats, sink, episode)?;
+                }
+                Some(End::Failed(e)) => {
+                    finish(&mut self.stats, sink, episode)?;
+                    return Err(e);
+                }
+                _ => {
+                    return Err(Error::Inconsistent(format!(
+                        "batched collection: episode {index} stopped before the budget was spent"
+                    )))
+                }
+            }
+        }
+    }
+
+    /// One lockstep step of every running lane.
+    fn step<E, X>(
+        &self,
+        lanes: &mut [Lane<'_, E, X>],
+        uncertainty: &mut Option<SharedUncertaintyPair<'_>>,
+        scorer: Option<&(dyn UncertaintyScore + Sync)>,
+        action_dim: usize,
+        pool: &Pool,
+    ) where
+        E: Environment + Send,
+        X: Expert<E> + Send,
+    {
+        let on_bad_value = self.on_bad_value;
+        let round = self.round;
+        // Phase 1: check the observation, ask the expert.
+        pool.for_lanes(lanes, |lane| {
+            let Some(run) = lane.run.as_mut().filter(|r| r.end.is_none()) else {
+                return;
+            };
+            match expert_phase(lane.expert, lane.env, run, round, action_dim) {
+                Ok(action) => run.expert_action = Some(action),
+                Err(e) => end_with(run, e, on_bad_value),
+            }
+        });
+        // Phase 2: one estimator call for every lane still going.
+        if self.uses_uncertainty {
+            if let Some((estimator, _)) = uncertainty.as_mut() {
+                let mut observations = Vec::with_capacity(lanes.len());
+                let mut rngs = Vec::with_capacity(lanes.len());
+                let mut which = Vec::with_capacity(lanes.len());
+                for (i, lane) in lanes.iter_mut().enumerate() {
+                    if let Some(run) = lane.run.as_mut().filter(|r| r.end.is_none()) {
+                        let Run {
+                            observation, rng, ..
+                        } = run;
+                        observations.push(&*observation);
+                        rngs.push(rng);
+                        which.push(i);
+                    }
+                }
+                let sets = estimator.sample_each(&observations, &mut rngs);
+                drop(observations);
+                drop(rngs);
+                let mut sets = sets.into_iter();
+                for i in which {
+                    let set = sets.next().unwrap_or_else(|| {
+                        Err(Error::Inconsistent(
+                            "sample_each returned fewer sample sets than observations".into(),
+                        ))
+                    });
+                    if let Some(run) = lanes[i].run.as_mut() {
+                        // A pure function of the samples: drawn here, used
+                        // (or not, when the score fails) in phase 3.
+                        run.drawn = set
+                            .as_ref()
+                            .ok()
+                            .and_then(|s| estimator.action_from_samples(s));
+                        run.samples = Some(set);
+                    }
+                }
+            }
+        }
+        // Phase 3: score, act, decide, step.
+        let budget = self.budget;
+        pool.for_lanes(lanes, |lane| {
+            let Lane {
+                env,
+                expert,
+                policy,
+                gate,
+                run,
+            } = lane;
+            let Some(run) = run.as_mut().filter(|r| r.end.is_none()) else {
+                return;
+            };
+            match decide_phase(
+                &mut **env,
+                &mut **expert,
+                policy.as_mut(),
+                gate.as_mut(),
+                scorer,
+                run,
+                round,
+                action_dim,
+            ) {
+                Ok(record) => {
+                    let step = run.records.len();
+                    let truncated_here = budget.max_episode_steps.is_some_and(|m| step + 1 >= m);
+                    let done = record.done || truncated_here;
+                    run.labels += usize::from(record.labelled.is_some());
+                    run.records.push(Record { done, ..record });
+                    if done {
+                        run.end = Some(End::Done);
+                    }
+                }
+                Err(e) => end_with(run, e, on_bad_value),
+            }
+        });
+    }
+}
+
+fn end_with(run: &mut Run, e: Error, on_bad_value: OnBadValue) {
+    run.expert_action = None;
+    run.samples = None;
+    run.drawn = None;
+    run.end = Some(
+        if on_bad_value == OnBadValue::DropFrame && is_bad_value(&e) {
+            End::Dropped
+        } else {
+            End::Failed(e)
+        },
+    );
+}
+
+fn at(round: usize, step: usize, what: &str) -> String {
+    format!("{what} at round {round}, step {step}")
+}
+
+/// The sequential frame's first part: the observation's checks and the expert.
+fn expert_phase<E: Environment, X: Expert<E>>(
+    expert: &mut X,
+    env: &E,
+    run: &Run,
+    round: usize,
+    action_dim: usize,
+) -> Result<Vec<f32>> {
+    let step = run.records.len();
+    let observation = &run.observation;
+    check_len(
+        || at(round, step, "observation features"),
+        run.feature_dim,
+        observation.features.len(),
+    )?;
+    check_finite(
+        || at(round, step, "observation features"),
+        &observation.features,
+    )?;
+    let expert_action = expert.act(env)?;
+    check_len(
+        || at(round, step, "expert action"),
+        action_dim,
+        expert_action.len(),
+    )?;
+    check_finite(|| at(round, step, "expert action"), &expert_action)?;
+    Ok(expert_action)
+}
+
+/// The sequential frame's rest, on this step's samples: score, act, decide, step.
+#[allow(clippy::too_many_arguments)]
+fn decide_phase<E: Environment, X: Expert<E>>(
+    env: &mut E,
+    expert: &mut X,
+    policy: &mut (dyn Policy + Send),
+    gate: &mut (dyn AggregationPolicy + Send),
+    scorer: Option<&(dyn UncertaintyScore + Sync)>,
+    run: &mut Run,
+    round: usize,
+    action_dim: usize,
+) -> Result<Record> {
+    let step = run.records.len();
+    let expert_action = run.expert_action.take().ok_or_else(|| {
+        Error::Inconsistent("batched collection: a lane lost its expert action".into())
+    })?;
+    let mut score = None;
+    let mut samples = None;
+    let mut drawn_action = None;
+    if gate.uses_uncertainty() {
+        if let (Some(scorer), Some(set)) = (scorer, run.samples.take()) {
+            let s = set?;
+            let u = scorer.score(&s, run.previous_samples.as_ref())?;
+            if !u.is_finite() {
+                return Err(Error::NonFinite {
+                    what: at(round, step, "uncertainty score"),
+                    index: 0,
+                    value: u,
+                });
+            }
+            drawn_action = run.drawn.take();
+            score = Some(u);
+            samples = Some(s);
+        }
+    }
+    let agent_action = match drawn_action {
+        Some(action) => action?,
+        None => policy.act(&run.observation)?,
+    };
+    check_len(
+        || at(round, step, "agent action"),
+        action_dim,
+        agent_action.len(),
+    )?;
+    check_finite(|| at(round, step, "agent action"), &agent_action)?;
+    let input = GateInput {
+        round,
+        episode_step: step,
+        observation: &run.observation,
+        agent_action: &agent_action,
+        expert_action: &expert_action,
+        uncertainty: samples
+            .as_ref()
+            .zip(score)
+            .map(|(samples, score)| FrameUncertainty { samples, score }),
+        previous: run.previous,
+    };
+    let decision = gate.decide(&input, &mut run.rng)?;
+    let executed = match (&decision.perturbation, decision.controller) {
+        (Some(action), _) => action.clone(),
+        (None, Controller::Agent) => agent_action,
+        (None, Controller::Expert) => expert_action.clone(),
+    };
+    check_len(
+        || at(round, step, "executed action"),
+        action_dim,
+        executed.len(),
+    )?;
+    check_finite(|| at(round, step, "executed action"), &executed)?;
+    let result = env.step(&executed)?;
+    gate.observe(&StepFeedback {
+        executed: &executed,
+        events: &result.events,
+        terminated: result.terminated,
+        truncated: result.truncated,
+    });
+    // The sequential loop tells the expert after the frame, before the next.
+    let controller = decision.controller;
+    if run.previous != Some(controller) {
+        expert.on_control_change(controller == Controller::Expert);
+    }
+    run.previous = Some(controller);
+    let old_observation = std::mem::replace(&mut run.observation, result.observation);
+    run.previous_samples = samples;
+    let labelled = decision.label.then_some(Frame {
+        observation: old_observation,
+        label: expert_action,
+        executed,
+        controller,
+        uncertainty: score,
+        episode: 0,
+        step,
+    });
+    Ok(Record {
+        controller,
+        perturbed: decision.perturbation.is_some(),
+        labelled,
+        events: result.events,
+        done: result.terminated || result.truncated,
+    })
+}
