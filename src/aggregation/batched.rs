@@ -81,6 +81,7 @@ pub struct BatchedCollector<E, X> {
     experts: Vec<X>,
     threads: usize,
     on_bad_value: OnBadValue,
+    frames_run: usize,
 }
 
 /// One frame's outcome, kept until its episode is committed.
@@ -162,6 +163,7 @@ where
             experts,
             threads: 1,
             on_bad_value: OnBadValue::Fail,
+            frames_run: 0,
         })
     }
 
@@ -179,6 +181,18 @@ where
     pub fn on_bad_value(mut self, policy: OnBadValue) -> Self {
         self.on_bad_value = policy;
         self
+    }
+
+    /// Frames the environments stepped in the last round, those of episodes
+    /// run past the budget and discarded included (at least the round's
+    /// `frames`; the excess is the price of speculation).
+    pub fn frames_run(&self) -> usize {
+        self.frames_run
+    }
+
+    /// The first environment and its expert (what the sequential fallback runs on).
+    pub fn first_mut(&mut self) -> (&mut E, &mut X) {
+        (&mut self.envs[0], &mut self.experts[0])
     }
 
     /// The number of environments `K`.
@@ -250,7 +264,9 @@ where
             let mut collector = Collector::new(&mut self.envs[0], &mut self.experts[0])
                 .on_bad_value(self.on_bad_value);
             let uncertainty = uncertainty.map(|(e, s)| (e, s as &dyn UncertaintyScore));
-            return collector.resume(policy, uncertainty, gate, budget, seed, progress, sink);
+            let result = collector.resume(policy, uncertainty, gate, budget, seed, progress, sink);
+            self.frames_run = result.as_ref().map_or(0, |s| s.frames + s.dropped_frames);
+            return result;
         }
         let mut lanes = Vec::with_capacity(self.envs.len());
         for (env, expert) in self.envs.iter_mut().zip(self.experts.iter_mut()) {
@@ -277,10 +293,13 @@ where
             next_id: sink.next_episode_id(),
             next_to_start: 0,
             finished: std::collections::BTreeMap::new(),
+            frames_run: 0,
         };
         round.next_to_start = round.stats.episodes;
         let pool = Pool::new(self.threads)?;
-        round.run(&mut lanes, uncertainty, sink, &pool)
+        let result = round.run(&mut lanes, uncertainty, sink, &pool);
+        self.frames_run = round.frames_run;
+        result
     }
 }
 
@@ -347,6 +366,8 @@ struct RoundLoop<'b> {
     next_to_start: usize,
     /// Finished runs waiting for the episodes before them.
     finished: std::collections::BTreeMap<usize, Run>,
+    /// Frames stepped so far, discarded ones included.
+    frames_run: usize,
 }
 
 impl RoundLoop<'_> {
@@ -396,6 +417,7 @@ impl RoundLoop<'_> {
                 }
                 continue;
             }
+            self.frames_run += active;
             self.step(lanes, &mut uncertainty, scorer, action_dim, pool);
             self.park(lanes);
         }
@@ -447,7 +469,10 @@ impl RoundLoop<'_> {
             .chain(lanes.iter().filter_map(|l| l.run.as_ref()))
             .filter(|r| r.index < index);
         for r in earlier {
-            frames += r.frames();
+            // An episode that was started counts at least one frame: its
+            // first frame is recorded, dropped, or fails (and then the
+            // sequential loop stops there, before `index`).
+            frames += r.frames().max(1);
             labels += r.labels;
         }
         (frames, labels)

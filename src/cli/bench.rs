@@ -4,6 +4,7 @@ use clap::{Args, Subcommand};
 
 use crate::drive::bench::{throughput, ThroughputConfig};
 use crate::policy::network::bench::{training_throughput, TrainBenchConfig};
+use crate::reproduce::collect_bench::{collection_throughput, CollectBenchConfig};
 use crate::uncertainty::bench::{decision_latency, LatencyConfig};
 use crate::Result;
 
@@ -49,6 +50,31 @@ pub enum BenchWhat {
         #[arg(long)]
         json: bool,
     },
+    /// Frames per second of the whole UAIL collection loop (simulator, expert,
+    /// 20 MC-Dropout samples, the paper's score, the gate, labels to memory),
+    /// features and camera, sequential and batched over --envs environments,
+    /// on one thread.
+    Collect {
+        /// Environments of the batched collector.
+        #[arg(long, default_value_t = 64, value_parser = super::bounds::count(super::bounds::MAX_BATCH))]
+        envs: usize,
+        /// Timed frames per repeat with feature observations.
+        #[arg(long, default_value_t = 50_000, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
+        feature_frames: usize,
+        /// Timed frames per repeat with camera observations.
+        #[arg(long, default_value_t = 3_000, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
+        camera_frames: usize,
+        /// UAIL's threshold on the windowed paper score (0: the expert drives
+        /// every frame; the agent's samples and score are computed all the same).
+        #[arg(long, default_value_t = 0.0, value_parser = super::bounds::finite_non_negative())]
+        eta: f64,
+        /// Repeats (the median is reported).
+        #[arg(long, default_value_t = 3, value_parser = super::bounds::count(100))]
+        repeats: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Training frames per second of the default feature and camera
     /// networks (batch 64, Adam), on the hand-written CPU path and on burn's
     /// (the GPU in a build with `wgpu` or `cuda`).
@@ -74,6 +100,44 @@ pub enum BenchWhat {
 /// Runs `uail bench`.
 pub fn run(args: &BenchArgs) -> Result<()> {
     match &args.what {
+        BenchWhat::Collect {
+            envs,
+            feature_frames,
+            camera_frames,
+            eta,
+            repeats,
+            json,
+        } => {
+            let report = collection_throughput(&CollectBenchConfig {
+                envs: *envs,
+                feature_frames: *feature_frames,
+                camera_frames: *camera_frames,
+                eta: *eta,
+                repeats: *repeats,
+                ..CollectBenchConfig::default()
+            })?;
+            if *json {
+                return super::print_json(&report);
+            }
+            for r in &report.rates {
+                println!(
+                    "{} {} (K = {}): {:.0} frames/s ({} frames, {} run, {} episodes, expert drove {:.0}%)",
+                    r.observation,
+                    r.collector,
+                    r.envs,
+                    r.frames_per_second,
+                    r.frames,
+                    r.frames_run,
+                    r.episodes,
+                    100.0 * r.expert_share
+                );
+            }
+            println!(
+                "batched equals sequential: {}; targets: {:.0} frames/s (features), {:.0} (camera)",
+                report.identical, report.target_features_fps, report.target_camera_fps
+            );
+            Ok(())
+        }
         BenchWhat::Train {
             steps,
             burn_steps,

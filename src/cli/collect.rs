@@ -6,8 +6,8 @@ use clap::{Args, ValueEnum};
 use serde::{Deserialize, Serialize};
 
 use crate::aggregation::{
-    find_gate, gate_names, Aggregator, BehaviorCloning, BoxedGate, Budget, Collector, GateOptions,
-    RoundStats, ScoreKind,
+    find_gate, gate_names, Aggregator, BatchedCollector, BehaviorCloning, BoxedGate, Budget,
+    Collector, GateOptions, RoundStats, ScoreKind,
 };
 use crate::dataset::{Dataset, DatasetWriter};
 use crate::drive::{Difficulty, DriveConfig, ExpertConfig, ObservationMode, Town, Weather};
@@ -83,6 +83,18 @@ pub struct CollectArgs {
     /// Master seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Environments stepped in lockstep (the batched collector: the same
+    /// dataset and statistics as one environment, see
+    /// `uail::aggregation::BatchedCollector`). 1, the default, runs the
+    /// sequential loop: on one thread the batched one does not pay
+    /// (docs/PERFORMANCE.md, "Batched collection").
+    #[arg(long, default_value_t = 1, value_parser = super::bounds::count(super::bounds::MAX_BATCH))]
+    #[serde(skip, default = "one")]
+    pub envs: usize,
+    /// Threads the batched collector steps its environments on.
+    #[arg(long, default_value_t = 1, value_parser = super::bounds::count(256))]
+    #[serde(skip, default = "one")]
+    pub threads: usize,
     /// Print the round's statistics as JSON.
     #[arg(long)]
     #[serde(skip)]
@@ -96,6 +108,10 @@ pub struct CollectArgs {
 
 fn default_task() -> Task {
     Task::PointLane
+}
+
+fn one() -> usize {
+    1
 }
 
 /// Runs `uail collect`.
@@ -199,8 +215,6 @@ fn collect_point_lane(
     progress: RoundStats,
     writer: &mut DatasetWriter,
 ) -> Result<(String, RoundStats)> {
-    let mut env = PointLane::new(PointLaneConfig::default())?;
-    let mut expert = PointLaneExpert::default();
     // The initial policy is a pure function of the seed, so a resumed run
     // drives with exactly the policy the interrupted one had.
     let demonstrations = Aggregator::new(
@@ -216,13 +230,16 @@ fn collect_point_lane(
     let mut policy = LinearLearner::default().fit(&demonstrations, derive_seed(args.seed, 1))?;
     let mut ensemble = Bootstrap::new(LinearLearner::default(), 5)?
         .fit(&demonstrations, derive_seed(args.seed, 2))?;
-    let mut collector = Collector::new(&mut env, &mut expert);
+    let envs = (0..args.envs)
+        .map(|_| PointLane::new(PointLaneConfig::default()))
+        .collect::<Result<Vec<_>>>()?;
+    let experts = vec![PointLaneExpert::default(); args.envs];
     let parts = (
         &mut policy as &mut dyn Policy,
         &mut ensemble as &mut dyn UncertaintyEstimator,
     );
     one_round(
-        &mut collector,
+        BatchedCollector::new(envs, experts)?.threads(args.threads)?,
         parts,
         &SampleVariance,
         args,
@@ -266,30 +283,35 @@ fn collect_drive(
                 .fit(&demonstrations, derive_seed(args.seed, 1))?
         }
     };
-    let mut env = world()?;
-    let mut expert = CycleExpert::new(ExpertConfig::default())?;
+    let envs = (0..args.envs)
+        .map(|_| world())
+        .collect::<Result<Vec<_>>>()?;
+    let experts = (0..args.envs)
+        .map(|_| CycleExpert::new(ExpertConfig::default()))
+        .collect::<Result<Vec<_>>>()?;
     let mut model = policy.clone();
     let mut estimator = McDropout::new(policy, 20)?;
     let paper = PaperScore::default();
     // Each gate reads the score it was designed for.
-    let score: &dyn UncertaintyScore = match find_gate(&args.algorithm)?.score {
+    let score: &(dyn UncertaintyScore + Sync) = match find_gate(&args.algorithm)?.score {
         ScoreKind::Variance => &SampleVariance,
         ScoreKind::Paper | ScoreKind::None => &paper,
     };
-    let mut collector = Collector::new(&mut env, &mut expert);
     let parts = (
         &mut model as &mut dyn Policy,
         &mut estimator as &mut dyn UncertaintyEstimator,
     );
-    one_round(&mut collector, parts, score, args, budget, progress, writer)
+    let collector = BatchedCollector::new(envs, experts)?.threads(args.threads)?;
+    one_round(collector, parts, score, args, budget, progress, writer)
 }
 
 /// Runs (or resumes) the round with the gate of `args`; the estimator is
-/// sampled only when the gate uses uncertainty.
-fn one_round<'u, E: Environment, X: Expert<E>>(
-    collector: &mut Collector<'_, E, X>,
+/// sampled only when the gate uses uncertainty. One environment runs the
+/// sequential [`Collector`]; more run the batched one (the same result).
+fn one_round<'u, E: Environment + Send, X: Expert<E> + Send>(
+    mut collector: BatchedCollector<E, X>,
     (policy, estimator): (&mut dyn Policy, &'u mut dyn UncertaintyEstimator),
-    score: &'u dyn UncertaintyScore,
+    score: &'u (dyn UncertaintyScore + Sync),
     args: &CollectArgs,
     budget: &Budget,
     progress: RoundStats,
@@ -297,15 +319,28 @@ fn one_round<'u, E: Environment, X: Expert<E>>(
 ) -> Result<(String, RoundStats)> {
     let mut gate = make_gate(args)?;
     let uncertainty = gate.uses_uncertainty().then_some((estimator, score));
-    let stats = collector.resume(
-        policy,
-        uncertainty,
-        gate.as_mut(),
-        budget,
-        args.seed,
-        progress,
-        writer,
-    )?;
+    let stats = if collector.len() == 1 {
+        let (env, expert) = collector.first_mut();
+        Collector::new(env, expert).resume(
+            policy,
+            uncertainty.map(|(e, s)| (e, s as &dyn UncertaintyScore)),
+            gate.as_mut(),
+            budget,
+            args.seed,
+            progress,
+            writer,
+        )?
+    } else {
+        collector.resume(
+            policy,
+            uncertainty,
+            gate.as_mut(),
+            budget,
+            args.seed,
+            progress,
+            writer,
+        )?
+    };
     Ok((gate.name().to_string(), stats))
 }
 

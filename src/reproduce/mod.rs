@@ -7,6 +7,7 @@
 //! time-dependent enters the results, so two runs with the same
 //! configuration write byte-identical `results.json`.
 
+pub mod collect_bench;
 pub mod efficiency;
 mod figures;
 mod pipeline;

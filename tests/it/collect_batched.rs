@@ -472,3 +472,38 @@ proptest! {
         prop_assert_eq!(&reference.1, &got.1);
     }
 }
+
+/// `uail collect --envs K` writes the dataset `--envs 1` writes, for the
+/// task, gate and thread counts the command offers.
+#[test]
+fn collect_command_with_several_environments_writes_the_same_dataset() {
+    let run = |name: &str, extra: &[&str]| {
+        let out = crate::common::fresh_dir("batched", name);
+        let status = std::process::Command::new(env!("CARGO_BIN_EXE_uail"))
+            .args([
+                "collect", "--frames", "900", "--labels", "500", "--seed", "3",
+            ])
+            .args(extra)
+            .arg("--out")
+            .arg(&out)
+            .stdout(std::process::Stdio::null())
+            .status()
+            .unwrap();
+        assert!(status.success(), "{name}");
+        let dataset = Dataset::load(&out).unwrap();
+        let _ = std::fs::remove_dir_all(&out);
+        dataset
+    };
+    for algorithm in ["dagger", "uail"] {
+        let gate = ["--algorithm", algorithm];
+        let one = run(&format!("{algorithm}-1"), &gate);
+        assert!(!one.is_empty());
+        for (k, threads) in [("7", "1"), ("32", "2")] {
+            let many = run(
+                &format!("{algorithm}-{k}"),
+                &[&gate[..], &["--envs", k, "--threads", threads]].concat(),
+            );
+            assert_eq!(one, many, "{algorithm}, --envs {k} --threads {threads}");
+        }
+    }
+}
