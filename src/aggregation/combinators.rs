@@ -30,7 +30,7 @@
 use std::collections::VecDeque;
 
 use super::{
-    AggregationPolicy, Controller, Decision, FrameUncertainty, GateInput, RoundContext,
+    AggregationPolicy, BoxedGate, Controller, Decision, FrameUncertainty, GateInput, RoundContext,
     StepFeedback,
 };
 use crate::error::check_positive;
@@ -202,6 +202,14 @@ macro_rules! pair_gate {
                 self.first.observe(feedback);
                 self.second.observe(feedback);
             }
+            /// Forks when both parts do.
+            fn fork(&self) -> Option<BoxedGate> {
+                Some(Box::new($gate {
+                    first: self.first.fork()?,
+                    second: self.second.fork()?,
+                    name: self.name.clone(),
+                }))
+            }
         }
     };
 }
@@ -251,6 +259,16 @@ impl<A: AggregationPolicy, B: AggregationPolicy> AggregationPolicy for FirstThen
             self.then.observe(feedback)
         }
     }
+    /// Forks when both parts do (the round it tracks is the loop's).
+    fn fork(&self) -> Option<BoxedGate> {
+        Some(Box::new(FirstThen {
+            first: self.first.fork()?,
+            then: self.then.fork()?,
+            rounds: self.rounds,
+            current_round: self.current_round,
+            name: self.name.clone(),
+        }))
+    }
 }
 
 impl<G: AggregationPolicy> AggregationPolicy for Windowed<G> {
@@ -284,6 +302,14 @@ impl<G: AggregationPolicy> AggregationPolicy for Windowed<G> {
     }
     fn observe(&mut self, feedback: &StepFeedback<'_>) {
         self.inner.observe(feedback)
+    }
+    /// Forks when the inner gate does (its window is cleared per episode).
+    fn fork(&self) -> Option<BoxedGate> {
+        Some(Box::new(Windowed {
+            inner: self.inner.fork()?,
+            window: self.window,
+            recent: self.recent.clone(),
+        }))
     }
 }
 

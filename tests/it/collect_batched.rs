@@ -4,9 +4,9 @@
 
 use proptest::prelude::*;
 use uail::aggregation::{
-    AggregationPolicy, BatchedCollector, BehaviorCloning, BetaSchedule, Budget, Collector, Dagger,
-    Dart, EnsembleDagger, EnsembleDaggerConfig, HeadingNoise, HgDagger, HgDaggerConfig, OnBadValue,
-    RoundStats, Uail, UailConfig,
+    AggregationPolicy, BatchedCollector, BehaviorCloning, BetaSchedule, Both, Budget, Collector,
+    Dagger, Dart, Either, EnsembleDagger, EnsembleDaggerConfig, FirstThen, HeadingNoise, HgDagger,
+    HgDaggerConfig, OnBadValue, RoundStats, Uail, UailConfig, Windowed,
 };
 use uail::dataset::{Dataset, Episode, EpisodeSink};
 use uail::drive::{DriveConfig, ExpertConfig, Town, Weather};
@@ -228,6 +228,36 @@ fn gates(eta: f64) -> Vec<(&'static str, Box<dyn Fn() -> Box<dyn AggregationPoli
             }),
         ),
         (
+            "either(uail, dagger)",
+            Box::new(move || {
+                Box::new(Either::new(
+                    Uail::new(UailConfig { eta, window: 5 }).unwrap(),
+                    Dagger::new(BetaSchedule::Constant(0.8)).unwrap(),
+                ))
+            }),
+        ),
+        (
+            "both(windowed ensemble-dagger, dagger) then dagger",
+            Box::new(|| {
+                let windowed = Windowed::new(
+                    EnsembleDagger::new(EnsembleDaggerConfig {
+                        tau: 0.05,
+                        chi: 1.0,
+                        label_all: true,
+                    })
+                    .unwrap(),
+                    4,
+                )
+                .unwrap();
+                let both = Both::new(windowed, Dagger::new(BetaSchedule::Constant(0.3)).unwrap());
+                Box::new(FirstThen::new(
+                    both,
+                    5,
+                    Dagger::new(BetaSchedule::Constant(0.6)).unwrap(),
+                ))
+            }),
+        ),
+        (
             // Learns τ across episodes: not forkable, runs sequentially.
             "hg-dagger (learned threshold)",
             Box::new(|| Box::new(HgDagger::new(HgDaggerConfig::default()).unwrap())),
@@ -335,7 +365,7 @@ fn batched_equals_sequential_for_every_gate_budget_k_and_thread_count() {
             }
         }
     }
-    assert!(batched_rounds >= 6 * 3 * 2 * 5);
+    assert!(batched_rounds >= 8 * 3 * 2 * 5);
 }
 
 fn policy_ref(p: &NetworkPolicy) -> Box<dyn Policy> {
