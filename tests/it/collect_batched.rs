@@ -537,3 +537,31 @@ fn collect_command_with_several_environments_writes_the_same_dataset() {
         }
     }
 }
+
+/// `uail bench collect --json` reports both collectors for both observation
+/// modes, and that the batched rounds equalled the sequential ones.
+#[test]
+fn bench_collect_reports_identical_rounds() {
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_uail"))
+        .args(["bench", "collect", "--envs", "3", "--feature-frames", "400"])
+        .args(["--camera-frames", "30", "--repeats", "1", "--json"])
+        .output()
+        .unwrap();
+    assert!(output.status.success());
+    let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(report["identical"], true);
+    let rates = report["rates"].as_array().unwrap();
+    assert_eq!(rates.len(), 4);
+    for rate in rates {
+        let frames = rate["frames"].as_u64().unwrap();
+        let run = rate["frames_run"].as_u64().unwrap();
+        assert!(rate["frames_per_second"].as_f64().unwrap() > 0.0);
+        assert!(run >= frames, "{rate}");
+        let expected = if rate["observation"] == "features" {
+            400
+        } else {
+            30
+        };
+        assert_eq!(frames, expected, "{rate}");
+    }
+}

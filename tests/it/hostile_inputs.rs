@@ -239,6 +239,15 @@ fn sizes_are_checked_before_allocation() {
         (vec!["collect", "--frames", &huge, "--out", "x"], "--frames"),
         (vec!["collect", "--eta", "NaN", "--out", "x"], "--eta"),
         (vec!["collect", "--eta", "inf", "--out", "x"], "--eta"),
+        (vec!["collect", "--envs", "0", "--out", "x"], "--envs"),
+        (vec!["collect", "--envs", &huge, "--out", "x"], "--envs"),
+        (vec!["collect", "--threads", "0", "--out", "x"], "--threads"),
+        (vec!["bench", "collect", "--envs", &huge], "--envs"),
+        (vec!["bench", "collect", "--eta", "NaN"], "--eta"),
+        (
+            vec!["bench", "collect", "--camera-frames", "0"],
+            "--camera-frames",
+        ),
         (
             vec!["train", "--epochs", &huge, "--data", "x", "--out", "y"],
             "--epochs",
