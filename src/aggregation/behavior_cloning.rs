@@ -16,7 +16,7 @@ impl AggregationPolicy for BehaviorCloning {
 
     /// Its state is set by `prepare_round` or reset per episode.
     fn fork(&self) -> Option<super::BoxedGate> {
-        Some(Box::new(self.clone()))
+        Some(Box::new(*self))
     }
 
     fn decide(&mut self, _input: &GateInput<'_>, _rng: &mut UailRng) -> Result<Decision> {

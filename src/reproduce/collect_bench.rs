@@ -79,7 +79,7 @@ impl CollectBenchConfig {
         check_positive("feature_frames", self.feature_frames)?;
         check_positive("camera_frames", self.camera_frames)?;
         check_positive("repeats", self.repeats)?;
-        if !(self.eta >= 0.0) {
+        if self.eta.is_nan() || self.eta < 0.0 {
             return Err(crate::Error::invalid("eta", self.eta, "must be >= 0"));
         }
         Ok(())

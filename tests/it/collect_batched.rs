@@ -69,7 +69,7 @@ impl Environment for Glitchy {
     }
     fn reset(&mut self, seed: u64) -> Result<Observation> {
         // A third of the episodes glitch, somewhere in their first `period` steps.
-        self.at = (self.period > 0 && seed % 3 == 0).then(|| (seed >> 8) % self.period);
+        self.at = (self.period > 0 && seed.is_multiple_of(3)).then(|| (seed >> 8) % self.period);
         self.step = 0;
         let o = self.inner.reset(seed)?;
         Ok(self.poison(o))
@@ -185,7 +185,10 @@ fn batched<E: Environment + Send, X: Expert<E> + Send>(
 }
 
 /// The gates compared, freshly built (each run gets its own).
-fn gates(eta: f64) -> Vec<(&'static str, Box<dyn Fn() -> Box<dyn AggregationPolicy>>)> {
+/// Builds a fresh gate.
+type MakeGate = Box<dyn Fn() -> Box<dyn AggregationPolicy>>;
+
+fn gates(eta: f64) -> Vec<(&'static str, MakeGate)> {
     vec![
         (
             "uail",
