@@ -102,6 +102,165 @@ fn easy_is_the_simulator_of_before_the_presets() {
     }
 }
 
+/// The `paper` preset as it was when the reproduction (issue 12) was
+/// measured: the same fingerprint, with the red lights run, recorded from
+/// the build before pedestrians existed (commit 5e1bc90), for both cases and
+/// two seeds each. Pedestrians (and anything else added later) must leave
+/// `paper` exactly as it was.
+const PAPER_GOLDEN: [(u64, f64, f64, f64, [u32; 3], f64, u32); 4] = [
+    (
+        866,
+        151.5181908479531,
+        2.0058559469120727,
+        401.2980737438681,
+        [0, 0, 0],
+        308.5485476005706,
+        0,
+    ),
+    (
+        900,
+        397.9999992324926,
+        134.6702865803508,
+        251.00017035715015,
+        [0, 0, 0],
+        1591.0522968688747,
+        0,
+    ),
+    (
+        900,
+        48.87890263143116,
+        138.00066849594378,
+        281.00047140709563,
+        [0, 0, 0],
+        3666.1871627621586,
+        0,
+    ),
+    (
+        430,
+        2.023387630145997,
+        111.77831756905113,
+        152.64714097594486,
+        [0, 0, 0],
+        -2148.5389132261625,
+        0,
+    ),
+];
+
+fn paper_fingerprints() -> Vec<(u64, f64, f64, f64, [u32; 3], f64, u32)> {
+    let mut out = Vec::new();
+    for (cfg, seed) in cases() {
+        for s in [seed, seed + 100] {
+            let cfg = DriveConfig {
+                difficulty: Difficulty::Paper,
+                ..cfg.clone()
+            };
+            let mut env = DriveEnv::new(cfg.clone()).unwrap();
+            let f = fingerprint(cfg, s, 900);
+            // The red lights come from a second run of the same episode.
+            let mut expert = DriveExpert::new(ExpertConfig::default()).unwrap();
+            env.reset(s).unwrap();
+            expert.reset(s);
+            for _ in 0..900 {
+                let a = expert.act(&env).unwrap();
+                if env.step(&a).unwrap().done() {
+                    break;
+                }
+            }
+            out.push((f.0, f.1, f.2, f.3, f.4, f.5, env.red_light_count()));
+        }
+    }
+    out
+}
+
+#[test]
+fn paper_is_the_simulator_the_reproduction_measured() {
+    let got = paper_fingerprints();
+    for (f, golden) in got.into_iter().zip(PAPER_GOLDEN) {
+        assert_eq!((f.0, f.4, f.6), (golden.0, golden.4, golden.6));
+        for (a, b) in [
+            (f.1, golden.1),
+            (f.2, golden.2),
+            (f.3, golden.3),
+            (f.5, golden.5),
+        ] {
+            assert!((a - b).abs() <= 1e-9 * b.abs().max(1.0), "{a} vs {b}");
+        }
+    }
+}
+
+/// Suite runs at `paper` as the reproduction's build printed them
+/// (commit 5e1bc90, `uail eval --difficulty paper --episodes 12 --seed 11
+/// --json`): the expert with traffic, and the random driver, whose
+/// infractions (collisions included) pin the counting.
+#[test]
+fn paper_suites_are_the_ones_the_reproduction_measured() {
+    use uail::drive::benchmark::{run_suite, Driver, Suite, SuiteConfig};
+    let golden: [(&str, Suite, bool, usize, f64, [usize; 4]); 4] = [
+        (
+            "town1",
+            Suite::NavigationDynamic,
+            true,
+            12,
+            7.036084952904845,
+            [0, 0, 0, 0],
+        ),
+        (
+            "town2",
+            Suite::NavigationDynamic,
+            true,
+            12,
+            4.3710065381998415,
+            [0, 0, 0, 0],
+        ),
+        (
+            "town1",
+            Suite::Intersections,
+            false,
+            0,
+            0.3664105082974733,
+            [3, 56, 61, 0],
+        ),
+        (
+            "town2",
+            Suite::Intersections,
+            false,
+            0,
+            0.35157644932632987,
+            [4, 50, 42, 0],
+        ),
+    ];
+    for (town, suite, expert, successes, km, infractions) in golden {
+        let r = run_suite(&SuiteConfig {
+            town: town.into(),
+            suite,
+            episodes: 12,
+            seed: 11,
+            difficulty: Difficulty::Paper,
+            driver: if expert {
+                Driver::Expert(ExpertConfig::default())
+            } else {
+                Driver::Random
+            },
+            ..Default::default()
+        })
+        .unwrap();
+        let s = &r.report.summary;
+        assert_eq!(s.successes, successes, "{town} {suite:?}");
+        assert!(
+            (s.distance_km - km).abs() <= 1e-9 * km,
+            "{town} {suite:?}: {}",
+            s.distance_km
+        );
+        let got: Vec<usize> = ["collision", "offroad", "opposite_lane", "red_light"]
+            .iter()
+            .map(|k| s.infractions[*k])
+            .collect();
+        assert_eq!(got, infractions, "{town} {suite:?}");
+        // No other kind was counted.
+        assert_eq!(s.total_infractions, infractions.iter().sum::<usize>());
+    }
+}
+
 #[test]
 fn harder_presets_change_the_episode_and_are_seeded() {
     for d in [Difficulty::Paper, Difficulty::Hard] {
