@@ -425,6 +425,25 @@ pub struct SuiteReport {
 /// The infraction kinds the driving suites report (even at zero).
 pub const INFRACTION_KINDS: [&str; 4] = ["collision", "offroad", "opposite_lane", "red_light"];
 
+/// The kinds reported where walkers run (`hard`): pedestrian collisions too.
+pub const INFRACTION_KINDS_WITH_PEDESTRIANS: [&str; 5] = [
+    "collision",
+    "offroad",
+    "opposite_lane",
+    "pedestrian_collision",
+    "red_light",
+];
+
+/// The kinds a suite reports under `difficulty` (the pedestrian kind only
+/// where walkers run, so `easy` and `paper` reports are as before).
+pub fn infraction_kinds(difficulty: Difficulty) -> &'static [&'static str] {
+    if difficulty.preset().pedestrians > 0 {
+        &INFRACTION_KINDS_WITH_PEDESTRIANS
+    } else {
+        &INFRACTION_KINDS
+    }
+}
+
 /// Runs a built-in driver on a suite.
 pub fn run_suite(cfg: &SuiteConfig) -> Result<SuiteReport> {
     let name = match cfg.driver {
@@ -519,9 +538,10 @@ where
             .or_default()
             .push(r.clone());
     }
+    let kinds = infraction_kinds(cfg.difficulty);
     let by_weather = by_weather_eps
         .into_iter()
-        .map(|(w, eps)| (w, eval::summarize_with_kinds(&eps, &INFRACTION_KINDS)))
+        .map(|(w, eps)| (w, eval::summarize_with_kinds(&eps, kinds)))
         .collect();
     let episodes: Vec<EpisodeReport> = results.into_iter().map(|(_, r)| r).collect();
     Ok(SuiteReport {
@@ -532,7 +552,7 @@ where
         difficulty: cfg.difficulty,
         weathers: weathers.to_vec(),
         cases: all_cases.len(),
-        report: eval::report(episodes, &INFRACTION_KINDS),
+        report: eval::report(episodes, kinds),
         by_weather,
     })
 }

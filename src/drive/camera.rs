@@ -1,12 +1,16 @@
 //! The bird's-eye raster "camera": an ego-centric 3 × 64 × 64 RGB image,
 //! 0.5 m per pixel, the car at row 48 / column 32 facing up (24 m visible
 //! ahead, 8 m behind, 16 m to each side). It shows road, lane markings, curb
-//! and sidewalk, buildings, other cars (red) and the ego (blue), then applies
+//! and sidewalk, buildings, other cars (red) and the ego (blue); where
+//! lights run, a bar across each approach's lane at its stop line in the
+//! light's colour (red, amber, green); where walkers run, the crosswalks
+//! (white stripes) and the walkers (purple). Then it applies
 //! the weather: colour table with brightness/contrast/tint, optional 3 × 3
 //! blur, and uniform pixel noise from a counter-based hash (no allocation).
 
 use super::geometry::Vec2;
-use super::town::{ground, Town};
+use super::pedestrian::Pedestrian;
+use super::town::{ground, LightState, Town, CROSSING_CURB, CROSSING_HALF_WIDTH};
 use super::traffic::{Npc, CAR_LENGTH, CAR_WIDTH};
 use super::vehicle::VehicleState;
 use super::weather::WeatherEffect;
@@ -19,13 +23,17 @@ pub const METERS_PER_PIXEL: f64 = 0.5;
 /// Row of the ego's centre.
 pub const EGO_ROW: f64 = 48.0;
 
-const CLASSES: usize = 7;
+const CLASSES: usize = 10;
 const C_BUILDING: u8 = 0;
 const C_SIDEWALK: u8 = 1;
 const C_ROAD: u8 = 2;
 const C_MARK: u8 = 3;
 const C_CAR: u8 = 4;
 const C_EGO: u8 = 5;
+const C_WALKER: u8 = 6;
+const C_LIGHT_RED: u8 = 7;
+const C_LIGHT_AMBER: u8 = 8;
+const C_LIGHT_GREEN: u8 = 9;
 const BASE: [[f32; 3]; CLASSES] = [
     [55.0, 60.0, 50.0],
     [150.0, 145.0, 135.0],
@@ -33,8 +41,22 @@ const BASE: [[f32; 3]; CLASSES] = [
     [235.0, 235.0, 220.0],
     [210.0, 45.0, 40.0],
     [40.0, 90.0, 220.0],
-    [0.0, 0.0, 0.0],
+    [185.0, 60.0, 215.0],
+    [255.0, 20.0, 20.0],
+    [250.0, 175.0, 0.0],
+    [30.0, 215.0, 70.0],
 ];
+
+/// What the camera draws beyond the ground and the cars.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CameraExtras<'a> {
+    /// The walkers (drawn when on the street).
+    pub walkers: &'a [Pedestrian],
+    /// Draw the crosswalks (where walkers run).
+    pub crosswalks: bool,
+    /// The lights' clock (s); lights are drawn where the town has any.
+    pub time_s: f64,
+}
 
 /// Reusable buffers for rendering.
 #[derive(Debug, Clone)]
@@ -83,6 +105,7 @@ impl Camera {
         town: &Town,
         ego: &VehicleState,
         cars: &[Npc],
+        extras: &CameraExtras<'_>,
         weather: &WeatherEffect,
         noise_key: u64,
         image: &mut Image,
@@ -123,10 +146,48 @@ impl Camera {
             rx += rx_step;
             ry += ry_step;
         }
+        const VIEW2: f64 = 35.0 * 35.0;
+        if extras.crosswalks {
+            let w = town.lane_width;
+            for c in town.crossings.iter().filter(|c| c.crosswalk) {
+                let mid = (c.a + c.b) * 0.5;
+                if (mid - ego.pos).norm2() < VIEW2 {
+                    let d = c.b - c.a;
+                    let heading = d.y.atan2(d.x);
+                    // Stripes 1 m wide, 1 m apart, across the two lanes.
+                    let half = 0.5 * c.length() - CROSSING_CURB;
+                    let mut t = -half + 0.5;
+                    while t < half {
+                        let at = mid + d * (t / d.norm());
+                        self.draw_rect(ego, at, heading, 0.5, CROSSING_HALF_WIDTH, C_MARK);
+                        t += 2.0;
+                    }
+                    debug_assert!(half <= w + 0.01);
+                }
+            }
+        }
+        if !town.lights.is_empty() {
+            let half_w = 0.5 * town.lane_width;
+            for line in &town.stop_lines {
+                if (line.pos - ego.pos).norm2() < VIEW2 {
+                    let class = match town.lights[line.light].state(line.road, extras.time_s).0 {
+                        LightState::Red => C_LIGHT_RED,
+                        LightState::Amber => C_LIGHT_AMBER,
+                        LightState::Green => C_LIGHT_GREEN,
+                    };
+                    self.draw_rect(ego, line.pos, line.heading, 0.5, half_w, class);
+                }
+            }
+        }
         for car in cars {
             let d = car.pos - ego.pos;
-            if d.norm2() < 35.0 * 35.0 {
+            if d.norm2() < VIEW2 {
                 self.draw_car(ego, car.pos, car.heading, C_CAR);
+            }
+        }
+        for w in extras.walkers {
+            if w.present() && (w.pos - ego.pos).norm2() < VIEW2 {
+                self.draw_rect(ego, w.pos, 0.0, 0.5, 0.5, C_WALKER);
             }
         }
         self.draw_car(ego, ego.pos, ego.heading, C_EGO);
@@ -165,20 +226,33 @@ impl Camera {
     }
 
     fn draw_car(&mut self, ego: &VehicleState, pos: Vec2, heading: f64, class: u8) {
+        self.draw_rect(ego, pos, heading, 0.5 * CAR_LENGTH, 0.5 * CAR_WIDTH, class);
+    }
+
+    /// Fills the pixels whose centres lie in the rectangle of half length
+    /// `hl` (along `heading`) and half width `hw` centred at `pos`.
+    fn draw_rect(
+        &mut self,
+        ego: &VehicleState,
+        pos: Vec2,
+        heading: f64,
+        hl: f64,
+        hw: f64,
+        class: u8,
+    ) {
         let f = ego.forward();
         let l = f.perp();
         let d = pos - ego.pos;
         // Car centre in pixel coordinates.
         let cr = EGO_ROW - d.dot(f) / METERS_PER_PIXEL;
         let cc = SIZE as f64 / 2.0 - d.dot(l) / METERS_PER_PIXEL;
-        let reach = 0.5 * CAR_LENGTH.hypot(CAR_WIDTH) / METERS_PER_PIXEL + 1.0;
+        let reach = hl.hypot(hw) / METERS_PER_PIXEL + 1.0;
         let r0 = (cr - reach).floor().max(0.0) as usize;
         let r1 = ((cr + reach).ceil().max(0.0) as usize).min(SIZE);
         let c0 = (cc - reach).floor().max(0.0) as usize;
         let c1 = ((cc + reach).ceil().max(0.0) as usize).min(SIZE);
         let cf = Vec2::from_heading(heading);
         let cl = cf.perp();
-        let (hl, hw) = (0.5 * CAR_LENGTH, 0.5 * CAR_WIDTH);
         for row in r0..r1 {
             for col in c0..c1 {
                 let q = f * ((cr - row as f64 - 0.5) * METERS_PER_PIXEL)

@@ -3,7 +3,7 @@
 //! A [`Difficulty`] names a [`DifficultyPreset`]: a traffic factor on the
 //! NPC count, whether the towns' traffic lights run, Gaussian sensor noise
 //! on the feature observation, an actuation delay of 0–3 frames and the
-//! speed limit the drivers cruise at. `easy` is the simulator exactly as it
+//! speed limit the drivers cruise at, and (only `hard`) pedestrians. `easy` is the simulator exactly as it
 //! was before presets existed (the published town1/town2 figures were
 //! measured there); `paper` is the reproduction's default; `hard` is harder
 //! still. Noise and delay are drawn and applied per episode from the
@@ -79,6 +79,7 @@ impl Difficulty {
                 action_delay: 0,
                 speed_limit_kmh: EASY_SPEED_LIMIT_KMH,
                 collision_terminates: false,
+                pedestrians: 0,
             },
             Difficulty::Paper => DifficultyPreset {
                 traffic: 2.5,
@@ -87,6 +88,8 @@ impl Difficulty {
                 action_delay: 3,
                 speed_limit_kmh: 36.0,
                 collision_terminates: true,
+                // Frozen before the comparison (issue 12): no walkers.
+                pedestrians: 0,
             },
             Difficulty::Hard => DifficultyPreset {
                 traffic: 3.0,
@@ -95,6 +98,7 @@ impl Difficulty {
                 action_delay: 3,
                 speed_limit_kmh: 40.0,
                 collision_terminates: true,
+                pedestrians: HARD_PEDESTRIANS,
             },
         }
     }
@@ -135,7 +139,18 @@ pub struct DifficultyPreset {
     /// A collision ends the episode as a failure (CARLA's NoCrash rule), on
     /// top of `DriveConfig::collision_terminates`.
     pub collision_terminates: bool,
+    /// Walkers crossing the town's roads ([`crate::drive::pedestrian`]);
+    /// `DriveConfig::pedestrians` overrides it. 0 in `easy` and `paper`.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub pedestrians: usize,
 }
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
+}
+
+/// Walkers in the `hard` preset (CoRL2017's dynamic task has 50 in Town01).
+pub const HARD_PEDESTRIANS: usize = 40;
 
 impl DifficultyPreset {
     /// The factor on every driver's cruise speed, relative to `easy`.
@@ -169,5 +184,8 @@ mod tests {
         assert_eq!(Difficulty::Easy.preset().speed_factor(), 1.0);
         assert_eq!(Difficulty::Easy.preset().npcs(20), 20);
         assert_eq!(Difficulty::Hard.preset().npcs(40), 62);
+        assert_eq!(Difficulty::Easy.preset().pedestrians, 0);
+        assert_eq!(Difficulty::Paper.preset().pedestrians, 0);
+        assert!(Difficulty::Hard.preset().pedestrians > 0);
     }
 }

@@ -255,6 +255,9 @@ impl DriveExpert {
             if let Some(j) = sc.junction.as_mut() {
                 j.distance = (j.distance - travelled).max(0.0);
             }
+            if let Some(gap) = sc.pedestrian.as_mut() {
+                *gap = (*gap - travelled).max(0.0);
+            }
             predicted = e;
             &predicted
         };
@@ -337,6 +340,17 @@ impl DriveExpert {
                     stop_decel = v * v / (2.0 * d.max(0.3));
                 }
             }
+        }
+        // A crossing a walker blocks: stop 2 m before it at the constant
+        // deceleration that gets there.
+        if let Some(gap) = sc.pedestrian {
+            let d = gap - 2.0;
+            vt = if d < 0.3 {
+                0.0
+            } else {
+                vt.min((2.0 * 2.5 * d).sqrt())
+            };
+            stop_decel = stop_decel.max(v * v / (2.0 * d.max(0.3)));
         }
         // Invert the longitudinal model: a = throttle * a_max (or brake) - drag v.
         let mut a_des = 1.5 * (vt - v);

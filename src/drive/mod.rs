@@ -36,6 +36,7 @@ pub mod geometry;
 pub mod infraction;
 pub mod map;
 pub mod observation;
+pub mod pedestrian;
 #[cfg(feature = "plots")]
 pub mod render;
 pub mod route;

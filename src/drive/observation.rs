@@ -5,7 +5,7 @@
 //! and 30 m ahead along the route the lateral position of the centreline in
 //! the car's frame, its curvature, and the lateral positions of the road's
 //! left and right edges; the gap to, relative speed of and presence of the
-//! nearest car ahead; the distance to the next junction entry and whether
+//! nearest car ahead (or crossing a walker blocks, at speed 0); the distance to the next junction entry and whether
 //! another car holds that junction; and the command one-hot. The camera mode
 //! gives a bird's-eye raster ([`super::camera`]) plus speed and the command
 //! one-hot.
@@ -103,6 +103,11 @@ pub struct Scene {
     pub junction: Option<JunctionAhead>,
     /// The command of this frame.
     pub command: Command,
+    /// Gap from the front bumper to the near edge of the nearest crossing
+    /// ahead on the route that a walker blocks (also in `leader`, at
+    /// speed 0).
+    #[serde(default)]
+    pub pedestrian: Option<f64>,
 }
 
 /// Writes the feature vector into `out` (cleared first).

@@ -3,7 +3,11 @@
 //! bundled in `assets/fonts/`, registered with plotters' `ab_glyph` font
 //! backend, so no system font library is needed. The paper's Fig. 4 draws
 //! uncertain frames as red circles and infractions as blue ones:
-//! [`MarkerKind::Uncertain`] and [`MarkerKind::Infraction`].
+//! [`MarkerKind::Uncertain`] and [`MarkerKind::Infraction`]. The plan also
+//! shows the crosswalks (white stripes), the traffic lights as bars across
+//! each approach's lane at its stop line in their colour at a chosen time
+//! ([`MapView::lights_at`], 0 s by default), and walkers added with
+//! [`MapView::add_walkers`] (purple dots).
 //!
 //! ```no_run
 //! use uail::drive::render::{MapView, MarkerKind};
@@ -25,7 +29,7 @@ use plotters::prelude::*;
 use plotters::style::{register_font, FontStyle};
 
 use super::geometry::Vec2;
-use super::town::{ground, Town};
+use super::town::{ground, LightState, Town, CROSSING_CURB, CROSSING_HALF_WIDTH};
 use crate::{Error, Result};
 
 /// The bundled font (DejaVu Sans, Bitstream Vera license; see
@@ -69,6 +73,8 @@ pub struct MapView<'a> {
     title: Option<String>,
     trajectories: Vec<(Vec<Vec2>, [u8; 3])>,
     markers: Vec<(Vec2, MarkerKind)>,
+    light_time: Option<f64>,
+    walkers: Vec<Vec2>,
 }
 
 impl<'a> MapView<'a> {
@@ -80,7 +86,21 @@ impl<'a> MapView<'a> {
             title: None,
             trajectories: Vec::new(),
             markers: Vec::new(),
+            light_time: Some(0.0),
+            walkers: Vec::new(),
         }
+    }
+
+    /// Draws the lights in their state at `t` seconds (`None`: no lights,
+    /// as under a preset with lights off).
+    pub fn lights_at(mut self, t: Option<f64>) -> Self {
+        self.light_time = t;
+        self
+    }
+
+    /// Adds walkers (purple dots) at these positions.
+    pub fn add_walkers(&mut self, positions: impl IntoIterator<Item = Vec2>) {
+        self.walkers.extend(positions);
     }
 
     /// Sets the scale (0.5 to 10 pixels per metre).
@@ -171,6 +191,50 @@ impl<'a> MapView<'a> {
                 reason: "ground buffer has the wrong size".into(),
             })?;
         root.draw(&bitmap).map_err(err)?;
+        let quad = |centre: Vec2, along: Vec2, hl: f64, hw: f64| -> Vec<(i32, i32)> {
+            let across = along.perp();
+            [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+                .iter()
+                .map(|&(a, b)| self.to_px(centre + along * (a * hl) + across * (b * hw)))
+                .collect()
+        };
+        let stripe = RGBColor(245, 245, 235).filled();
+        for c in self.town.crossings.iter().filter(|c| c.crosswalk) {
+            let d = c.b - c.a;
+            let u = d * (1.0 / d.norm());
+            let mid = (c.a + c.b) * 0.5;
+            let half = 0.5 * c.length() - CROSSING_CURB;
+            let mut t = -half + 0.5;
+            while t < half {
+                root.draw(&Polygon::new(
+                    quad(mid + u * t, u, 0.5, CROSSING_HALF_WIDTH),
+                    stripe,
+                ))
+                .map_err(err)?;
+                t += 2.0;
+            }
+        }
+        if let Some(time) = self.light_time {
+            let hw = 0.5 * self.town.lane_width;
+            for line in &self.town.stop_lines {
+                let color = match self.town.lights[line.light].state(line.road, time).0 {
+                    LightState::Red => RGBColor(230, 20, 20),
+                    LightState::Amber => RGBColor(250, 170, 0),
+                    LightState::Green => RGBColor(20, 190, 60),
+                };
+                let along = Vec2::from_heading(line.heading);
+                root.draw(&Polygon::new(quad(line.pos, along, 0.6, hw), color.filled()))
+                    .map_err(err)?;
+            }
+        }
+        for &p in &self.walkers {
+            root.draw(&Circle::new(
+                self.to_px(p),
+                3,
+                RGBColor(170, 40, 200).filled(),
+            ))
+            .map_err(err)?;
+        }
         for (points, c) in &self.trajectories {
             let px: Vec<(i32, i32)> = points.iter().map(|&p| self.to_px(p)).collect();
             root.draw(&PathElement::new(
@@ -198,7 +262,8 @@ impl<'a> MapView<'a> {
             root.draw(&Text::new(t.clone(), (10, 10), font.clone()))
                 .map_err(err)?;
         }
-        let legend = "red: uncertain frame   blue: infraction   green: start   orange: goal";
+        let legend = "red: uncertain frame   blue: infraction   green: start   orange: goal   \
+                      bars: lights   stripes: crosswalks   purple: walkers";
         root.draw(&Text::new(
             legend,
             (10, h as i32 - 24),
@@ -252,6 +317,11 @@ mod tests {
         // The circle's rim, 7 px to the right of the centre, is blue.
         let i = ((y as u32 * w + (x + 7) as u32) * 3) as usize;
         assert!(buf[i + 2] > 200 && buf[i] < 60, "{:?}", &buf[i..i + 3]);
+        // Crosswalk stripes are drawn (white on the road), and lights.
+        let c = town.crossings.iter().find(|c| c.crosswalk).unwrap();
+        let (x, y) = view.to_px((c.a + c.b) * 0.5 + (c.b - c.a) * (0.5 / c.length()));
+        let i = ((y as u32 * w + x as u32) * 3) as usize;
+        assert!(buf[i] > 230 && buf[i + 2] > 220, "{:?}", &buf[i..i + 3]);
         // The title was drawn in black somewhere in the corner.
         let dark = (0..30u32)
             .flat_map(|r| (0..80u32).map(move |c| (r, c)))

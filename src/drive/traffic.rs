@@ -21,6 +21,8 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::geometry::{wrap_angle, Vec2};
+use super::pedestrian::Pedestrians;
+use super::town::CROSSING_HALF_WIDTH;
 use super::town::{LaneId, LaneKind, Town};
 use crate::rng::UailRng;
 
@@ -307,12 +309,15 @@ impl Traffic {
         self.accel.resize(self.cars.len(), 0.0);
     }
 
-    /// Advances all NPCs by `dt` seconds around the ego.
+    /// Advances all NPCs by `dt` seconds around the ego; they stop before
+    /// crossings that walkers block (`peds`).
+    #[allow(clippy::too_many_arguments)]
     pub fn step(
         &mut self,
         town: &Town,
         params: &IdmParams,
         ego: EgoView,
+        peds: &Pedestrians,
         dt: f64,
         time_s: f64,
         rng: &mut UailRng,
@@ -380,7 +385,7 @@ impl Traffic {
         }
         // 2. Accelerations from the state at the start of the step.
         for i in 0..n {
-            self.accel[i] = self.idm_accel(town, params, i, ego, time_s);
+            self.accel[i] = self.idm_accel(town, params, i, ego, peds, time_s);
         }
         // 3. Integration along lanes.
         for i in 0..n {
@@ -412,7 +417,15 @@ impl Traffic {
         }
     }
 
-    fn idm_accel(&self, town: &Town, p: &IdmParams, i: usize, ego: EgoView, time_s: f64) -> f64 {
+    fn idm_accel(
+        &self,
+        town: &Town,
+        p: &IdmParams,
+        i: usize,
+        ego: EgoView,
+        peds: &Pedestrians,
+        time_s: f64,
+    ) -> f64 {
         let car = &self.cars[i];
         let path = [car.lane, car.plan[0], car.plan[1]];
         let mut v0 = car.v0;
@@ -427,6 +440,17 @@ impl Traffic {
                 let d = offset.max(0.0);
                 let v_allowed = (v_turn * v_turn + 2.0 * 0.6 * p.decel * d).sqrt();
                 v0 = v0.min(v_allowed);
+            }
+            // Stop 1 m before a crossing a walker blocks (unless the front
+            // is already past its near edge).
+            if peds.any_blocked() {
+                for s_c in peds.blocked_on(town, lane) {
+                    let d = offset + s_c - CROSSING_HALF_WIDTH - 1.0 - 0.5 * CAR_LENGTH;
+                    if d > -1.0 && d < gap {
+                        gap = d.max(0.01);
+                        lead_speed = 0.0;
+                    }
+                }
             }
             // Stop at the entry line of a junction this car does not hold.
             if k > 0 {
@@ -548,10 +572,11 @@ mod tests {
                 speed: 0.0,
             };
             let mut t = Traffic::spawn(&town, count, &p, ego.pos, &mut rng);
+            let none = Pedestrians::none();
             assert_eq!(t.cars.len(), count);
             let start: Vec<Vec2> = t.cars.iter().map(|c| c.pos).collect();
             for step in 0..6000 {
-                t.step(&town, &p, ego, 0.1, step as f64 * 0.1, &mut rng);
+                t.step(&town, &p, ego, &none, 0.1, step as f64 * 0.1, &mut rng);
                 for a in 0..t.cars.len() {
                     for b in a + 1..t.cars.len() {
                         let (ca, cb) = (t.cars[a], t.cars[b]);
@@ -576,6 +601,43 @@ mod tests {
                 .filter(|(c, s)| (c.pos - **s).norm() > 20.0)
                 .count();
             assert!(moved >= count * 3 / 4, "only {moved} of {count} cars moved");
+        }
+    }
+
+    #[test]
+    fn npcs_stop_for_walkers_and_never_touch_one() {
+        use crate::drive::pedestrian::{PedestrianParams, WalkState};
+        for (town, count) in [("town1", 40), ("town2", 30), ("town3", 20)] {
+            let town = Town::bundled(town).unwrap();
+            let p = IdmParams::default();
+            let wp = PedestrianParams::default();
+            let mut rng = rng_from_seed(5);
+            let mut prng = rng_from_seed(6);
+            let ego = EgoView {
+                pos: Vec2::new(-1e4, -1e4),
+                heading: 0.0,
+                speed: 0.0,
+            };
+            let mut t = Traffic::spawn(&town, count, &p, ego.pos, &mut rng);
+            let mut peds = Pedestrians::spawn(&town, 40, &wp, &mut prng);
+            let mut crossings = 0;
+            for step in 0..3000 {
+                let now = step as f64 * 0.1;
+                t.step(&town, &p, ego, &peds, 0.1, now, &mut rng);
+                let before = peds.walkers.iter().filter(|w| w.state == WalkState::Walking).count();
+                peds.step(&town, &wp, (ego.pos, 0.0), &t.cars, now + 0.1, 0.1, &mut prng);
+                let after = peds.walkers.iter().filter(|w| w.state == WalkState::Walking).count();
+                crossings += after.saturating_sub(before);
+                for (k, c) in t.cars.iter().enumerate() {
+                    let hit = peds.touching(c.pos, c.heading, CAR_LENGTH, CAR_WIDTH);
+                    assert!(
+                        hit.iter().all(|&i| peds.walkers[i].state != WalkState::Walking),
+                        "{} step {step}: car {k} touches walker {hit:?}",
+                        town.name
+                    );
+                }
+            }
+            assert!(crossings >= 30, "{}: only {crossings} crossings", town.name);
         }
     }
 }

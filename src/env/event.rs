@@ -30,6 +30,9 @@ pub enum InfractionKind {
     Offroad,
     /// Entering a junction while its traffic light is red (CARLA leaderboard).
     RedLight,
+    /// Contact with a pedestrian (CARLA's `collision_pedestrians`), its own
+    /// kind, counted like a collision with a car.
+    PedestrianCollision,
     /// Any other failure a user's environment reports.
     Other(String),
 }
@@ -41,6 +44,7 @@ impl std::fmt::Display for InfractionKind {
             InfractionKind::OppositeLane => f.write_str("opposite_lane"),
             InfractionKind::Offroad => f.write_str("offroad"),
             InfractionKind::RedLight => f.write_str("red_light"),
+            InfractionKind::PedestrianCollision => f.write_str("pedestrian_collision"),
             InfractionKind::Other(name) => f.write_str(name),
         }
     }

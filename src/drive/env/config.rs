@@ -6,11 +6,15 @@ use super::disturbance::Disturbance;
 use crate::drive::difficulty::Difficulty;
 use crate::drive::infraction::InfractionThresholds;
 use crate::drive::observation::ObservationMode;
+use crate::drive::pedestrian::PedestrianParams;
 use crate::drive::town::LanePoint;
 use crate::drive::traffic::{IdmParams, MAX_NPCS};
 use crate::drive::vehicle::VehicleParams;
 use crate::drive::weather::Weather;
 use crate::{Error, Result};
+
+/// Most walkers an environment may have.
+pub const MAX_PEDESTRIANS: usize = 200;
 
 /// A fixed start and goal (a benchmark case).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -64,6 +68,13 @@ pub struct DriveConfig {
     /// The difficulty preset (traffic factor on `npcs`, lights, sensor
     /// noise, actuation delay, speed limit); `easy` by default.
     pub difficulty: Difficulty,
+    /// Walkers crossing the roads; `None` takes the difficulty preset's
+    /// (0 in `easy` and `paper`, 40 in `hard`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pedestrians: Option<usize>,
+    /// How walkers behave.
+    #[serde(skip_serializing_if = "PedestrianParams::is_default")]
+    pub pedestrian: PedestrianParams,
 }
 
 impl Default for DriveConfig {
@@ -87,11 +98,19 @@ impl Default for DriveConfig {
             replan_distance_m: 5.0,
             disturbance: Disturbance::default(),
             difficulty: Difficulty::Easy,
+            pedestrians: None,
+            pedestrian: PedestrianParams::default(),
         }
     }
 }
 
 impl DriveConfig {
+    /// The number of walkers: `pedestrians`, or the preset's.
+    pub fn pedestrian_count(&self) -> usize {
+        self.pedestrians
+            .unwrap_or(self.difficulty.preset().pedestrians)
+    }
+
     /// Checks every field (not the town, which [`DriveEnv::new`] loads).
     pub fn validate(&self) -> Result<()> {
         if self.npcs > MAX_NPCS {
@@ -147,6 +166,16 @@ impl DriveConfig {
                 "must be > 0",
             ));
         }
+        if let Some(n) = self.pedestrians {
+            if n > MAX_PEDESTRIANS {
+                return Err(Error::invalid(
+                    "pedestrians",
+                    n,
+                    "must be at most 200",
+                ));
+            }
+        }
+        self.pedestrian.validate()?;
         self.vehicle.validate()?;
         self.disturbance.validate()?;
         self.infractions.validate()?;

@@ -16,6 +16,7 @@ use std::sync::Arc;
 use super::camera::Camera;
 use super::infraction::{footprint, Footprint, InfractionCounter};
 use super::observation::Scene;
+use super::pedestrian::{Pedestrian, Pedestrians};
 use super::route::{Command, Route};
 use super::town::{ground, LaneKind, LightState, Town};
 use super::traffic::{EgoView, Npc, Traffic, MAX_NPCS};
@@ -67,6 +68,12 @@ pub struct DriveEnv {
     pending: VecDeque<[f32; 2]>,
     /// The lateral disturbance velocity of the last step (m/s, left +).
     drift: f64,
+    /// The walkers (none unless the config or preset asks for them).
+    peds: Pedestrians,
+    ped_rng: UailRng,
+    /// Pedestrian collisions counted, and the first frame one may count again.
+    ped_hits: u32,
+    ped_next: u64,
 }
 
 impl DriveEnv {
@@ -85,6 +92,7 @@ impl DriveEnv {
         let town = if !config.difficulty.preset().lights && !town.lights.is_empty() {
             let mut dark = (*town).clone();
             dark.lights.clear();
+            dark.stop_lines.clear();
             Arc::new(dark)
         } else {
             town
@@ -118,6 +126,10 @@ impl DriveEnv {
             red_lights: 0,
             pending: VecDeque::new(),
             drift: 0.0,
+            peds: Pedestrians::none(),
+            ped_rng: rng_from_seed(0),
+            ped_hits: 0,
+            ped_next: 0,
         };
         env.reset(0)?;
         Ok(env)
@@ -178,6 +190,18 @@ impl DriveEnv {
     /// Red lights run since the reset (entries into a junction on red).
     pub fn red_light_count(&self) -> u32 {
         self.red_lights
+    }
+    /// Pedestrian collisions counted since the reset.
+    pub fn pedestrian_collision_count(&self) -> u32 {
+        self.ped_hits
+    }
+    /// The walkers (empty when the episode has none).
+    pub fn pedestrians(&self) -> &[Pedestrian] {
+        &self.peds.walkers
+    }
+    /// The walkers and the crossings they block.
+    pub fn pedestrian_state(&self) -> &Pedestrians {
+        &self.peds
     }
     /// The actions given but not yet executed, oldest first (as many as the
     /// difficulty preset's actuation delay).
@@ -292,6 +316,16 @@ impl Environment for DriveEnv {
             &mut traffic_rng,
         );
         self.rng = traffic_rng;
+        // Walkers draw from their own stream: with none, nothing else changes.
+        let walkers = self.cfg.pedestrian_count();
+        self.peds = if walkers > 0 {
+            self.ped_rng = rng_from_seed(derive_seed(seed, 4));
+            Pedestrians::spawn(&self.town, walkers, &self.cfg.pedestrian, &mut self.ped_rng)
+        } else {
+            Pedestrians::none()
+        };
+        self.ped_hits = 0;
+        self.ped_next = 0;
         self.counter = InfractionCounter::default();
         self.frame = 0;
         self.odometer = 0.0;
@@ -308,9 +342,22 @@ impl Environment for DriveEnv {
             .filter_map(|&l| self.town.light_for(l))
             .map(|(li, _)| 2.0 * self.town.lights[li].cycle_s)
             .sum();
+        // With walkers, 15 s more per crossing on the route (waiting for
+        // someone to cross).
+        let crossings_s = if walkers > 0 {
+            15.0 * self
+                .route
+                .lanes
+                .iter()
+                .map(|&l| self.town.lane_crossings[l].len())
+                .sum::<usize>() as f64
+        } else {
+            0.0
+        };
         let timeout_s = self.route.length / 1000.0 / self.cfg.timeout_kmh * 3600.0
             + self.cfg.timeout_extra_s
-            + lights_s;
+            + lights_s
+            + crossings_s;
         self.max_frames = (timeout_s * self.cfg.control_hz).ceil() as u64;
         self.track_and_claim();
         self.perceive();
@@ -384,8 +431,26 @@ impl Environment for DriveEnv {
             speed: self.ego.speed,
         };
         let idm = self.idm();
-        self.traffic
-            .step(&self.town, &idm, view, dt, self.time_s(), &mut self.rng);
+        self.traffic.step(
+            &self.town,
+            &idm,
+            view,
+            &self.peds,
+            dt,
+            self.time_s(),
+            &mut self.rng,
+        );
+        if !self.peds.walkers.is_empty() {
+            self.peds.step(
+                &self.town,
+                &self.cfg.pedestrian,
+                (self.ego.pos, self.ego.speed),
+                &self.traffic.cars,
+                self.time_s(),
+                dt,
+                &mut self.ped_rng,
+            );
+        }
         self.perceive();
 
         let v = &self.cfg.vehicle;
@@ -403,7 +468,23 @@ impl Environment for DriveEnv {
                 car.speed = 0.0;
             }
         }
-        if collided {
+        // Walkers the ego touches: counted like a car collision (once, then
+        // suppressed for the collision recount window); the walker is
+        // knocked off the street.
+        let mut hit_walker = false;
+        if !self.peds.walkers.is_empty() {
+            let touched = self
+                .peds
+                .touching(self.ego.pos, self.ego.heading, v.length, v.width);
+            if !touched.is_empty() {
+                hit_walker = true;
+                let back = self.time_s() + self.cfg.pedestrian.away_s.1;
+                for i in touched {
+                    self.peds.send_away(i, back);
+                }
+            }
+        }
+        if collided || hit_walker {
             self.ego.speed = 0.0;
         }
         self.footprint = footprint(
@@ -426,6 +507,14 @@ impl Environment for DriveEnv {
             self.red_lights += 1;
             kinds.push(InfractionKind::RedLight);
         }
+        if hit_walker && self.frame >= self.ped_next {
+            self.ped_hits += 1;
+            self.ped_next = self.frame
+                + (self.cfg.infractions.collision_recount_s * self.cfg.control_hz)
+                    .round()
+                    .max(1.0) as u64;
+            kinds.push(InfractionKind::PedestrianCollision);
+        }
         let mut events: Vec<Event> = Vec::with_capacity(kinds.len() + 2);
         if moved > 0.0 {
             events.push(Event::Progress { meters: moved });
@@ -443,7 +532,7 @@ impl Environment for DriveEnv {
         }
         let severe = !self.town.raster.contains(self.ego.pos)
             || self.town.ground(self.ego.pos) == ground::BUILDING
-            || (collided
+            || ((collided || hit_walker)
                 && (self.cfg.collision_terminates
                     || self.cfg.difficulty.preset().collision_terminates));
         if severe {

@@ -3,7 +3,7 @@
 
 use super::{DriveEnv, EGO_BIT};
 use crate::drive::observation::{self, JunctionAhead, ObservationMode, CAMERA_FEATURES};
-use crate::drive::town::LaneKind;
+use crate::drive::town::{LaneKind, CROSSING_HALF_WIDTH};
 use crate::env::{Image, Observation};
 use crate::rng::derive_seed;
 
@@ -41,6 +41,35 @@ impl DriveEnv {
                 k += 1;
             }
         }
+        // A crossing a walker blocks on the route ahead: an obstacle at
+        // rest at its near edge, folded into the leader (features 19–21).
+        let mut walker: Option<f64> = None;
+        if self.peds.any_blocked() {
+            let mut k = idx;
+            while k < self.route.lanes.len() {
+                let start = self.route.offsets[k] - u;
+                if start > 45.0 {
+                    break;
+                }
+                for s_c in self.peds.blocked_on(town, self.route.lanes[k]) {
+                    let gap = start + s_c - half_len - CROSSING_HALF_WIDTH;
+                    // Not once the front is past the crossing's far edge.
+                    if gap > -2.0 * CROSSING_HALF_WIDTH && gap < 45.0 {
+                        let gap = gap.max(0.0);
+                        if walker.is_none_or(|w| gap < w) {
+                            walker = Some(gap);
+                        }
+                    }
+                }
+                k += 1;
+            }
+        }
+        if let Some(gap) = walker {
+            if leader.is_none_or(|l| gap < l.0) {
+                leader = Some((gap, 0.0));
+            }
+        }
+        self.scene.pedestrian = walker;
         self.scene.leader = leader;
         self.scene.junction = self.route.next_junction(idx).and_then(|k| {
             let conn = self.route.lanes[k];
@@ -95,10 +124,16 @@ impl DriveEnv {
             ObservationMode::Camera => {
                 let mut image =
                     Image::zeros(3, crate::drive::camera::SIZE, crate::drive::camera::SIZE);
+                let extras = crate::drive::camera::CameraExtras {
+                    walkers: &self.peds.walkers,
+                    crosswalks: self.cfg.pedestrian_count() > 0,
+                    time_s: self.time_s(),
+                };
                 self.camera.render(
                     &self.town,
                     &self.ego,
                     &self.traffic.cars,
+                    &extras,
                     &effect,
                     derive_seed(self.seed, self.frame),
                     &mut image,

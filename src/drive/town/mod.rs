@@ -18,6 +18,7 @@ use super::map::{self, MapSpec};
 use crate::{Error, Result};
 
 mod conflicts;
+mod crossing;
 pub mod ground;
 mod lane;
 mod lane_grid;
@@ -26,12 +27,26 @@ mod node;
 mod raster;
 
 pub use conflicts::{CONFLICT_DISTANCE, EGO_CONFLICT_DISTANCE};
+pub use crossing::{Crossing, CROSSING_CURB, CROSSING_HALF_WIDTH, CROSSWALK_SETBACK};
 pub use lane::{Lane, LaneId, LaneKind, LanePoint, Turn};
 use lane_grid::LaneGrid;
 pub use light::{must_stop, LightState, TrafficLight, AMBER_MARGIN_S, AMBER_TURN_ACCEL};
 pub use node::{Node, DIRS};
 use raster::build_raster;
 pub use raster::Raster;
+
+/// Where an approach's light stands: across its lane at the entry line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StopLine {
+    /// Centre of the line (0.5 m before the entry).
+    pub pos: Vec2,
+    /// Heading of travel.
+    pub heading: f64,
+    /// Index into [`Town::lights`].
+    pub light: usize,
+    /// The road of the approach (for [`TrafficLight::state`]).
+    pub road: usize,
+}
 
 /// A built town. Cheap to share between environments through `Arc`.
 #[derive(Debug, Clone)]
@@ -69,6 +84,14 @@ pub struct Town {
     pub node_connectors: Vec<Vec<LaneId>>,
     /// Traffic lights at junctions.
     pub lights: Vec<TrafficLight>,
+    /// Per light and approach: where its stop line is (drawing).
+    pub stop_lines: Vec<StopLine>,
+    /// Where pedestrians cross: a crosswalk on every junction arm and one
+    /// mid-block place per long road (derived from the geometry).
+    pub crossings: Vec<Crossing>,
+    /// Per lane: `(crossing, which of its two lanes)` for the crossings
+    /// over it.
+    pub lane_crossings: Vec<Vec<(usize, usize)>>,
     road_length: f64,
     grid: LaneGrid,
 }
@@ -317,7 +340,7 @@ impl Town {
             .iter()
             .map(|l| TrafficLight::from_spec(l, &roads))
             .collect();
-        Ok(Town {
+        let mut town = Town {
             name: spec.name.clone(),
             lane_width: w,
             sidewalk_width: spec.sidewalk_width,
@@ -332,9 +355,43 @@ impl Town {
             near,
             node_connectors,
             lights,
+            stop_lines: Vec::new(),
+            crossings: Vec::new(),
+            lane_crossings: Vec::new(),
             road_length,
             grid,
-        })
+        };
+        town.stop_lines = town.build_stop_lines();
+        let (crossings, lane_crossings) = crossing::build(&town);
+        town.crossings = crossings;
+        town.lane_crossings = lane_crossings;
+        Ok(town)
+    }
+
+    fn build_stop_lines(&self) -> Vec<StopLine> {
+        let mut out = Vec::new();
+        for (li, light) in self.lights.iter().enumerate() {
+            for lane in &self.lanes {
+                let LaneKind::Road { road, .. } = lane.kind else {
+                    continue;
+                };
+                let arrives = lane.end_node == light.node
+                    && lane
+                        .succ
+                        .iter()
+                        .any(|&c| matches!(self.lanes[c].kind, LaneKind::Connector { .. }));
+                if arrives {
+                    let len = lane.length();
+                    out.push(StopLine {
+                        pos: lane.seg.position((len - 0.5).max(0.0), 0.0),
+                        heading: lane.seg.heading(len),
+                        light: li,
+                        road,
+                    });
+                }
+            }
+        }
+        out
     }
 
     /// Total length of road (each two-way road once, node to node), in metres.
