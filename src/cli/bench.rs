@@ -32,6 +32,9 @@ pub enum BenchWhat {
         /// The simulator's difficulty preset: easy, paper or hard.
         #[arg(long, default_value = "easy", value_parser = super::bounds::parse_difficulty)]
         difficulty: crate::drive::Difficulty,
+        /// Walkers crossing the roads (default: the preset's, 40 in `hard`).
+        #[arg(long, value_parser = super::bounds::count0(crate::drive::env::MAX_PEDESTRIANS as u64))]
+        pedestrians: Option<usize>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -110,6 +113,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             npcs,
             frames,
             difficulty,
+            pedestrians,
             json,
         } => {
             let report = throughput(&ThroughputConfig {
@@ -117,6 +121,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 npcs: *npcs,
                 frames: *frames,
                 difficulty: *difficulty,
+                pedestrians: *pedestrians,
                 ..ThroughputConfig::default()
             })?;
             if *json {

@@ -65,6 +65,9 @@ pub struct EvalArgs {
     /// The simulator's difficulty preset: easy, paper or hard (docs/DRIVE.md).
     #[arg(long, default_value = "easy", value_parser = super::bounds::parse_difficulty)]
     pub difficulty: Difficulty,
+    /// Walkers crossing the roads (default: the preset's, 40 in `hard`).
+    #[arg(long, value_parser = super::bounds::count0(crate::drive::env::MAX_PEDESTRIANS as u64))]
+    pub pedestrians: Option<usize>,
     /// Master seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -112,6 +115,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         seed: args.seed,
         observation: args.obs,
         difficulty: args.difficulty,
+        pedestrians: args.pedestrians,
         ..SuiteConfig::default()
     };
     let report = match &args.model {

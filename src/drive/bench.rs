@@ -39,6 +39,9 @@ pub struct ThroughputConfig {
     pub modes: Vec<ObservationMode>,
     /// The difficulty preset (its traffic factor applies to `npcs`).
     pub difficulty: crate::drive::Difficulty,
+    /// Walkers; `None` takes the preset's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pedestrians: Option<usize>,
 }
 
 impl Default for ThroughputConfig {
@@ -50,6 +53,7 @@ impl Default for ThroughputConfig {
             seed: 0,
             modes: vec![ObservationMode::Features, ObservationMode::Camera],
             difficulty: crate::drive::Difficulty::Easy,
+            pedestrians: None,
         }
     }
 }
@@ -101,6 +105,9 @@ pub struct ThroughputReport {
     /// The difficulty preset.
     #[serde(default)]
     pub difficulty: crate::drive::Difficulty,
+    /// Walkers in the town.
+    #[serde(default)]
+    pub pedestrians: usize,
     /// Per mode.
     pub modes: Vec<ModeThroughput>,
 }
@@ -174,6 +181,7 @@ pub fn throughput(cfg: &ThroughputConfig) -> Result<ThroughputReport> {
             npcs: cfg.npcs,
             observation: mode,
             difficulty: cfg.difficulty,
+            pedestrians: cfg.pedestrians,
             ..Default::default()
         };
         let recorded = record_expert(&env_cfg, cfg.seed, cfg.frames.min(20_000))?;
@@ -193,6 +201,9 @@ pub fn throughput(cfg: &ThroughputConfig) -> Result<ThroughputReport> {
         town: cfg.town.clone(),
         npcs: cfg.difficulty.preset().npcs(cfg.npcs),
         difficulty: cfg.difficulty,
+        pedestrians: cfg
+            .pedestrians
+            .unwrap_or(cfg.difficulty.preset().pedestrians),
         modes,
     })
 }

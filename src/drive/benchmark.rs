@@ -362,6 +362,9 @@ pub struct SuiteConfig {
     pub disturbance: Option<Disturbance>,
     /// The difficulty preset (its traffic factor applies to `npcs`).
     pub difficulty: Difficulty,
+    /// Walkers; `None` takes the preset's (40 in `hard`, else 0).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pedestrians: Option<usize>,
 }
 
 impl Default for SuiteConfig {
@@ -378,6 +381,7 @@ impl Default for SuiteConfig {
             parallel: true,
             disturbance: None,
             difficulty: Difficulty::Easy,
+            pedestrians: None,
         }
     }
 }
@@ -434,10 +438,10 @@ pub const INFRACTION_KINDS_WITH_PEDESTRIANS: [&str; 5] = [
     "red_light",
 ];
 
-/// The kinds a suite reports under `difficulty` (the pedestrian kind only
-/// where walkers run, so `easy` and `paper` reports are as before).
-pub fn infraction_kinds(difficulty: Difficulty) -> &'static [&'static str] {
-    if difficulty.preset().pedestrians > 0 {
+/// The kinds a suite reports with `pedestrians` walkers (the pedestrian
+/// kind only where walkers run, so `easy` and `paper` reports are as before).
+pub fn infraction_kinds(pedestrians: usize) -> &'static [&'static str] {
+    if pedestrians > 0 {
         &INFRACTION_KINDS_WITH_PEDESTRIANS
     } else {
         &INFRACTION_KINDS
@@ -496,6 +500,7 @@ where
         observation: cfg.observation,
         disturbance,
         difficulty: cfg.difficulty,
+        pedestrians: cfg.pedestrians,
         ..Default::default()
     };
     base.validate()?;
@@ -538,7 +543,7 @@ where
             .or_default()
             .push(r.clone());
     }
-    let kinds = infraction_kinds(cfg.difficulty);
+    let kinds = infraction_kinds(base.pedestrian_count());
     let by_weather = by_weather_eps
         .into_iter()
         .map(|(w, eps)| (w, eval::summarize_with_kinds(&eps, kinds)))

@@ -44,6 +44,10 @@ use crate::expert::Expert;
 use crate::rng::{rng_from_seed, UailRng};
 use crate::{Error, Result};
 
+/// Corner arcs (at nodes that are no junction) tighter than this radius
+/// (m) get a short look-ahead and a lower turn speed.
+pub const TIGHT_CORNER_RADIUS: f64 = 7.5;
+
 /// A driving style.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -265,8 +269,31 @@ impl DriveExpert {
         let v = ego.speed;
         let lr = 0.5 * vp.wheelbase;
 
+        // A tight corner (a connector at a node that is no junction, of
+        // radius under TIGHT_CORNER_RADIUS: town3's 112° corner `a0`; town1
+        // and town2 have none) within 10 m ahead or under the car: a short
+        // look-ahead (the outward shift of the pursuit point, tuned for
+        // steady arcs, would swing the car wide at the entry) and slower.
+        let tight = |k: usize| {
+            let lane = &town.lanes[route.lanes[k]];
+            matches!(lane.kind, super::town::LaneKind::Connector { node, .. }
+                if !town.nodes[node].is_junction())
+                && lane.seg.curvature().abs() * TIGHT_CORNER_RADIUS > 1.0
+        };
+        let mut near_tight = false;
+        let mut k = sc.route_index;
+        while k < route.lanes.len() && route.offsets[k] - sc.u <= 10.0 {
+            if tight(k) {
+                near_tight = true;
+                break;
+            }
+            k += 1;
+        }
         // Steering: pure pursuit.
-        let ld = (p.lookahead_min + p.lookahead_gain * v).min(12.0);
+        let mut ld = (p.lookahead_min + p.lookahead_gain * v).min(12.0);
+        if near_tight {
+            ld = ld.min(1.5 + 0.3 * v);
+        }
         let ut = sc.u + ld;
         let i = route.index_at(ut, sc.route_index);
         let lane = &town.lanes[route.lanes[i]];
@@ -311,7 +338,12 @@ impl DriveExpert {
             let seg = &town.lanes[route.lanes[k]].seg;
             let c = seg.curvature().abs();
             if c > 0.0 {
-                let v_turn = (p.lateral_accel / c).sqrt();
+                let a_lat = if tight(k) {
+                    0.6 * p.lateral_accel
+                } else {
+                    p.lateral_accel
+                };
+                let v_turn = (a_lat / c).sqrt();
                 vt = vt.min((v_turn * v_turn + 2.0 * b * off.max(0.0)).sqrt());
             }
             k += 1;

@@ -18,8 +18,8 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::geometry::Vec2;
-use super::town::{Crossing, LaneId, Town};
-use super::traffic::Npc;
+use super::town::{Crossing, LaneId, Town, CROSSING_HALF_WIDTH};
+use super::traffic::{Npc, CAR_LENGTH};
 use crate::rng::UailRng;
 use crate::{Error, Result};
 
@@ -145,9 +145,11 @@ pub struct Pedestrians {
 }
 
 /// The gap (m, from a car's centre to a crossing) a walker needs before it
-/// steps onto the road in front of a car at `v` m/s.
+/// steps onto the road in front of a car at `v` m/s: the car stops before
+/// the crossing braking at 2 m/s² after half a second, and a car waiting
+/// just before it (within 10 m) goes first.
 pub fn safe_gap(v: f64) -> f64 {
-    v * v / 4.0 + 0.5 * v + 6.5
+    (v * v / 4.0 + 0.5 * v + 6.5).max(10.0)
 }
 
 impl Pedestrians {
@@ -172,7 +174,8 @@ impl Pedestrians {
         if town.crossings.is_empty() {
             return peds;
         }
-        for _ in 0..count {
+        // At most one walker per crossing (a lane-keeping track has few).
+        for _ in 0..count.min(town.crossings.len()) {
             let mut w = Pedestrian {
                 crossing: 0,
                 t: 0.0,
@@ -203,7 +206,11 @@ impl Pedestrians {
     ) {
         let mid = !self.midblock.is_empty()
             && (self.crosswalks.is_empty() || rng.random_bool(p.midblock_share));
-        let pool = if mid { &self.midblock } else { &self.crosswalks };
+        let pool = if mid {
+            &self.midblock
+        } else {
+            &self.crosswalks
+        };
         w.crossing = pool[rng.random_range(0..pool.len())];
         let c = &town.crossings[w.crossing];
         w.forward = rng.random_bool(0.5);
@@ -214,25 +221,32 @@ impl Pedestrians {
         w.until = now + rng.random_range(p.wait_s.0..=p.wait_s.1);
     }
 
-    /// Whether no car is too close to crossing `c` for a walker to step out.
-    fn gap_is_safe(c: &Crossing, ego: (Vec2, f64), cars: &[Npc]) -> bool {
+    /// Whether no car coming towards crossing `c` (or standing on it) is
+    /// too close for a walker to step out. A car whose rear has passed the
+    /// crossing (the first one waiting at a junction's entry line) does not
+    /// count.
+    fn gap_is_safe(c: &Crossing, ego: (Vec2, f64, f64), cars: &[Npc]) -> bool {
         let mid = (c.a + c.b) * 0.5;
         let half = 0.5 * c.length();
-        let near = |pos: Vec2, v: f64| {
+        let near = |pos: Vec2, heading: f64, v: f64| {
             let need = safe_gap(v);
-            (pos - mid).norm2() < (need + half) * (need + half) && c.distance(pos) < need
+            let d = mid - pos;
+            d.norm2() < (need + half) * (need + half)
+                && d.dot(Vec2::from_heading(heading))
+                    > -(CROSSING_HALF_WIDTH + 0.5 * CAR_LENGTH + 0.5)
+                && c.distance(pos) < need
         };
-        !near(ego.0, ego.1) && !cars.iter().any(|car| near(car.pos, car.speed))
+        !near(ego.0, ego.1, ego.2) && !cars.iter().any(|car| near(car.pos, car.heading, car.speed))
     }
 
     /// Advances every walker by `dt` seconds; `now` is the time after the
-    /// step. `ego` is the ego's position and speed.
+    /// step. `ego` is the ego's position, heading and speed.
     #[allow(clippy::too_many_arguments)]
     pub fn step(
         &mut self,
         town: &Town,
         p: &PedestrianParams,
-        ego: (Vec2, f64),
+        ego: (Vec2, f64, f64),
         cars: &[Npc],
         now: f64,
         dt: f64,
@@ -261,7 +275,11 @@ impl Pedestrians {
                 WalkState::Walking => {
                     let c = &town.crossings[w.crossing];
                     let len = c.length();
-                    w.t += if w.forward { w.speed * dt } else { -w.speed * dt };
+                    w.t += if w.forward {
+                        w.speed * dt
+                    } else {
+                        -w.speed * dt
+                    };
                     if w.t <= 0.0 || w.t >= len {
                         w.state = WalkState::Away;
                         w.until = now + rng.random_range(p.away_s.0..=p.away_s.1);
@@ -310,7 +328,11 @@ impl Pedestrians {
     /// The positions (metres along `lane`) of the crossings over `lane`
     /// that a walking pedestrian blocks: cars stop before
     /// `s − CROSSING_HALF_WIDTH`.
-    pub fn blocked_on<'a>(&'a self, town: &'a Town, lane: LaneId) -> impl Iterator<Item = f64> + 'a {
+    pub fn blocked_on<'a>(
+        &'a self,
+        town: &'a Town,
+        lane: LaneId,
+    ) -> impl Iterator<Item = f64> + 'a {
         let list: &[(usize, usize)] = if self.any_blocked {
             &town.lane_crossings[lane]
         } else {
@@ -362,8 +384,8 @@ mod tests {
         let p = PedestrianParams::default();
         let mut rng = rng_from_seed(1);
         let mut peds = Pedestrians::spawn(&town, 30, &p, &mut rng);
-        assert_eq!(peds.walkers.len(), 30);
-        let far = (Vec2::new(-1e4, -1e4), 0.0);
+        assert_eq!(peds.walkers.len(), 30.min(town.crossings.len()));
+        let far = (Vec2::new(-1e4, -1e4), 0.0, 0.0);
         let mut crossed = 0;
         let mut saw_block = false;
         for f in 1..=1200 {
@@ -393,17 +415,21 @@ mod tests {
         w.until = 0.0;
         let mut one = Pedestrians::spawn(&town, 0, &p, &mut rng);
         one.walkers.push(w);
-        let car_on_it = ((c.a + c.b) * 0.5, 0.0);
+        let car_on_it = ((c.a + c.b) * 0.5, 0.0, 0.0);
         for f in 0..50 {
             one.step(&town, &p, car_on_it, &[], f as f64 * 0.1, 0.1, &mut rng);
             assert_eq!(one.walkers[0].state, WalkState::Waiting);
         }
-        // A fast car 30 m away is too close; at 60 m it is not.
+        // A fast car 30 m away is too close; at 60 m it is not; a car
+        // waiting just before a crossing goes first.
+        assert!(safe_gap(0.0) >= 10.0);
         assert!(safe_gap(10.0) > 30.0 && safe_gap(10.0) < 60.0);
         // Contact.
         let at = one.walkers[0].pos;
         assert_eq!(one.touching(at, 0.0, 4.5, 2.0), vec![0]);
-        assert!(one.touching(at + Vec2::new(0.0, 1.5), 0.0, 4.5, 2.0).is_empty());
+        assert!(one
+            .touching(at + Vec2::new(0.0, 1.5), 0.0, 4.5, 2.0)
+            .is_empty());
     }
 
     #[test]

@@ -223,8 +223,11 @@ impl<'a> MapView<'a> {
                     LightState::Green => RGBColor(20, 190, 60),
                 };
                 let along = Vec2::from_heading(line.heading);
-                root.draw(&Polygon::new(quad(line.pos, along, 0.6, hw), color.filled()))
-                    .map_err(err)?;
+                root.draw(&Polygon::new(
+                    quad(line.pos, along, 0.6, hw),
+                    color.filled(),
+                ))
+                .map_err(err)?;
             }
         }
         for &p in &self.walkers {

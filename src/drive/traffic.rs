@@ -624,14 +624,31 @@ mod tests {
             for step in 0..3000 {
                 let now = step as f64 * 0.1;
                 t.step(&town, &p, ego, &peds, 0.1, now, &mut rng);
-                let before = peds.walkers.iter().filter(|w| w.state == WalkState::Walking).count();
-                peds.step(&town, &wp, (ego.pos, 0.0), &t.cars, now + 0.1, 0.1, &mut prng);
-                let after = peds.walkers.iter().filter(|w| w.state == WalkState::Walking).count();
+                let before = peds
+                    .walkers
+                    .iter()
+                    .filter(|w| w.state == WalkState::Walking)
+                    .count();
+                peds.step(
+                    &town,
+                    &wp,
+                    (ego.pos, 0.0, 0.0),
+                    &t.cars,
+                    now + 0.1,
+                    0.1,
+                    &mut prng,
+                );
+                let after = peds
+                    .walkers
+                    .iter()
+                    .filter(|w| w.state == WalkState::Walking)
+                    .count();
                 crossings += after.saturating_sub(before);
                 for (k, c) in t.cars.iter().enumerate() {
                     let hit = peds.touching(c.pos, c.heading, CAR_LENGTH, CAR_WIDTH);
                     assert!(
-                        hit.iter().all(|&i| peds.walkers[i].state != WalkState::Walking),
+                        hit.iter()
+                            .all(|&i| peds.walkers[i].state != WalkState::Walking),
                         "{} step {step}: car {k} touches walker {hit:?}",
                         town.name
                     );

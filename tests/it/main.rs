@@ -12,6 +12,7 @@ mod drive_difficulty;
 mod drive_env;
 mod drive_expert;
 mod drive_learning;
+mod drive_pedestrians;
 mod drive_suites;
 mod errors;
 mod gates_drive;

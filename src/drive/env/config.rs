@@ -168,11 +168,7 @@ impl DriveConfig {
         }
         if let Some(n) = self.pedestrians {
             if n > MAX_PEDESTRIANS {
-                return Err(Error::invalid(
-                    "pedestrians",
-                    n,
-                    "must be at most 200",
-                ));
+                return Err(Error::invalid("pedestrians", n, "must be at most 200"));
             }
         }
         self.pedestrian.validate()?;

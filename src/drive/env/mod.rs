@@ -34,7 +34,7 @@ pub mod disturbance;
 mod perception;
 mod scenario;
 
-pub use config::{DriveConfig, RouteCase};
+pub use config::{DriveConfig, RouteCase, MAX_PEDESTRIANS};
 pub use disturbance::{Disturbance, DisturbanceState};
 pub use scenario::{goal_position, lane_pose};
 
@@ -444,7 +444,7 @@ impl Environment for DriveEnv {
             self.peds.step(
                 &self.town,
                 &self.cfg.pedestrian,
-                (self.ego.pos, self.ego.speed),
+                (self.ego.pos, self.ego.heading, self.ego.speed),
                 &self.traffic.cars,
                 self.time_s(),
                 dt,
