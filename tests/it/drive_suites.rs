@@ -5,8 +5,8 @@
 //! under `paper` and `hard` (lights, 1.5–2× traffic, sensor noise, 2–3
 //! frames of actuation delay, faster cruise) the first
 //! [`HARD_EPISODES`] episodes of each suite, which cycle through its cases
-//! and the six weathers. Left out: town3's `navigation_dynamic` (one
-//! collision per preset, see below).
+//! and the six weathers; `hard` has its 40 pedestrians (capped at one per
+//! crossing), so pedestrian collisions count too.
 
 use uail::drive::benchmark::{applicable, cases, run_suite, Suite, SuiteConfig};
 use uail::drive::{Difficulty, Town};
@@ -26,14 +26,6 @@ fn expert_on_every_suite(difficulty: Difficulty) {
                     town.nodes.iter().all(|n| !n.is_junction()) && suite != Suite::LaneKeeping,
                     "{town_name}: {suite:?} has no cases"
                 );
-                continue;
-            }
-            if town_name == "town3" && suite == Suite::NavigationDynamic {
-                // Known open (issue 11): at town3's sharp corner `a0` (a
-                // 112° right turn on a tight arc) the expert swings 1.3 m
-                // wide and touches an oncoming NPC once in 24–25 episodes
-                // under each preset (seed 11, episode 7 under easy); this
-                // pair is left out until that is fixed.
                 continue;
             }
             let n = cases(&town, suite).unwrap().len();
