@@ -348,6 +348,19 @@ impl DriveExpert {
             }
             k += 1;
         }
+        // At a skewed junction (a node whose arms are not all axis-aligned:
+        // town3's; every node of town1 and town2 is square) connectors from
+        // one incoming lane diverge slowly, so a car ahead on the other one
+        // (stalled there, say) can leave the features' 2.4 m corridor and
+        // still be in the way: stop before the body swept along the path
+        // would touch it.
+        if let Some((room, lead)) = skewed_junction_leader(env, sc) {
+            let room = (room - 1.0).max(0.0);
+            vt = vt.min((lead * lead + 2.0 * 2.5 * room).sqrt());
+            if room < 0.3 {
+                vt = vt.min(lead);
+            }
+        }
         if let Some((gap, lead)) = sc.leader {
             let standstill = 4.0;
             let room = (gap - standstill - p.headway * v).max(0.0);
@@ -402,6 +415,66 @@ impl DriveExpert {
         };
         [steer, throttle.clamp(-1.0, 1.0)]
     }
+}
+
+/// Sweeps the ego's body (with 0.4 m of margin) along the route for the
+/// next 15 m and returns how far its centre can advance before it would
+/// touch a car, counting only poses on connectors of skewed junctions
+/// (nodes that are not square): `(gap, that car's speed)`.
+fn skewed_junction_leader(env: &DriveEnv, sc: &super::observation::Scene) -> Option<(f64, f64)> {
+    use super::traffic::{CAR_LENGTH, CAR_WIDTH};
+    use super::vehicle::Rect;
+    let town = env.town();
+    let route = env.route();
+    let skewed = |k: usize| {
+        matches!(town.lanes[route.lanes[k]].kind, super::town::LaneKind::Connector { node, .. }
+            if town.nodes[node].is_junction() && !town.nodes[node].square)
+    };
+    // Only near such a junction.
+    let mut k = sc.route_index;
+    let mut any = false;
+    while k < route.lanes.len() && route.offsets[k] - sc.u <= 15.0 {
+        any |= skewed(k);
+        k += 1;
+    }
+    if !any {
+        return None;
+    }
+    let vp = &env.config().vehicle;
+    let near: Vec<Rect> = env
+        .npcs()
+        .iter()
+        .filter(|c| (c.pos - env.ego().pos).norm2() < 25.0 * 25.0)
+        .map(|c| Rect::new(c.pos, c.heading, CAR_LENGTH, CAR_WIDTH))
+        .collect();
+    let speeds: Vec<f64> = env
+        .npcs()
+        .iter()
+        .filter(|c| (c.pos - env.ego().pos).norm2() < 25.0 * 25.0)
+        .map(|c| c.speed)
+        .collect();
+    let mut hint = sc.route_index;
+    let mut d = 0.5;
+    while d <= 15.0 {
+        let u = sc.u + d;
+        let i = route.index_at(u, hint);
+        hint = i;
+        if skewed(i) {
+            let lane = &town.lanes[route.lanes[i]];
+            let s = (u - route.offsets[i]).clamp(0.0, lane.length());
+            let body = Rect::new(
+                lane.seg.position(s, 0.0),
+                lane.seg.heading(s),
+                vp.length + 0.8,
+                vp.width + 0.8,
+            );
+            if let Some(j) = near.iter().position(|r| body.overlaps(r)) {
+                return Some(((d - 0.5).max(0.0), speeds[j]));
+            }
+        }
+        d += 0.5;
+    }
+    None
 }
 
 impl Expert<DriveEnv> for DriveExpert {
