@@ -125,6 +125,24 @@ pub fn run(args: &CollectArgs) -> Result<()> {
                 path: args.out.join("manifest.json"),
                 reason: "no `uail collect` arguments recorded; cannot resume".into(),
             })?;
+        // The simulator itself must be the same: the env is always town1 (no
+        // --town), so its difficulty preset and observation mode decide.
+        if saved.env == args.env && (saved.difficulty != args.difficulty || saved.obs != args.obs) {
+            let obs = |o: ObservationMode| match o {
+                ObservationMode::Features => "features",
+                ObservationMode::Camera => "camera",
+            };
+            return Err(Error::Inconsistent(format!(
+                "--resume: the collection in {} was made with --difficulty {} --obs {}, \
+                 this call asks for --difficulty {} --obs {}; resuming would mix two simulators \
+                 (repeat the original flags)",
+                args.out.display(),
+                saved.difficulty,
+                obs(saved.obs),
+                args.difficulty,
+                obs(args.obs)
+            )));
+        }
         if !same_run(&saved, args) {
             let model_changed =
                 saved.model_sha256 != args.model_sha256 && saved.model == args.model;
@@ -312,6 +330,7 @@ fn one_round<'u, E: Environment, X: Expert<E>>(
 fn same_run(saved: &CollectArgs, now: &CollectArgs) -> bool {
     saved.env == now.env
         && saved.obs == now.obs
+        && saved.difficulty == now.difficulty
         && saved.model == now.model
         && saved.algorithm == now.algorithm
         && saved.frames == now.frames

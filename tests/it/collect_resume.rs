@@ -88,3 +88,53 @@ fn resume_refuses_different_arguments() {
     assert_eq!(stderr.lines().count(), 1);
     std::fs::remove_dir_all(out).unwrap();
 }
+
+#[test]
+fn resume_refuses_another_difficulty_or_observation() {
+    let out = dir("difficulty");
+    let run = |extra: &[&str], resume: bool| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_uail"));
+        c.args([
+            "collect",
+            "--env",
+            "drive",
+            "--algorithm",
+            "bc",
+            "--frames",
+            "300",
+            "--seed",
+            "3",
+        ])
+        .args(extra)
+        .arg("--out")
+        .arg(&out);
+        if resume {
+            c.arg("--resume");
+        }
+        c.output().unwrap()
+    };
+    assert!(run(&["--difficulty", "paper"], false).status.success());
+    for extra in [
+        &["--difficulty", "hard"][..],
+        &[][..],
+        &["--difficulty", "paper", "--obs", "camera"][..],
+    ] {
+        let output = run(extra, true);
+        assert!(!output.status.success(), "{extra:?}");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(
+            stderr.starts_with("error: --resume: the collection in")
+                && stderr.contains("was made with --difficulty paper --obs features"),
+            "{extra:?}: {stderr}"
+        );
+        assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    }
+    // The same flags resume (the run is already complete: nothing to add).
+    let same = run(&["--difficulty", "paper"], true);
+    assert!(
+        same.status.success(),
+        "{}",
+        String::from_utf8_lossy(&same.stderr)
+    );
+    std::fs::remove_dir_all(out).unwrap();
+}
