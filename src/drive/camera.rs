@@ -100,6 +100,7 @@ fn splitmix(mut z: u64) -> u64 {
 impl Camera {
     /// Renders into `image` (reshaped to 3 × 64 × 64 if needed).
     /// `noise_key` selects the pixel noise (episode seed and frame).
+    #[allow(clippy::too_many_arguments)]
     pub fn render(
         &mut self,
         town: &Town,

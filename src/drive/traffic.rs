@@ -16,6 +16,8 @@
 //! deterministic. The ego claims on the same rule whoever drives it, so NPCs
 //! also yield to a learner; a car inside a junction area without a
 //! reservation reserves every connector of the junction.
+//! Cars also stop 1 m before a crossing that a walker blocks
+//! ([`Pedestrians::blocked_on`]).
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};

@@ -107,7 +107,10 @@ fn easy_is_the_simulator_of_before_the_presets() {
 /// the build before pedestrians existed (commit 5e1bc90), for both cases and
 /// two seeds each. Pedestrians (and anything else added later) must leave
 /// `paper` exactly as it was.
-const PAPER_GOLDEN: [(u64, f64, f64, f64, [u32; 3], f64, u32); 4] = [
+/// Frames, final x and y, odometer, infractions, feature sum, red lights.
+type PaperFingerprint = (u64, f64, f64, f64, [u32; 3], f64, u32);
+
+const PAPER_GOLDEN: [PaperFingerprint; 4] = [
     (
         866,
         151.5181908479531,
@@ -146,7 +149,7 @@ const PAPER_GOLDEN: [(u64, f64, f64, f64, [u32; 3], f64, u32); 4] = [
     ),
 ];
 
-fn paper_fingerprints() -> Vec<(u64, f64, f64, f64, [u32; 3], f64, u32)> {
+fn paper_fingerprints() -> Vec<PaperFingerprint> {
     let mut out = Vec::new();
     for (cfg, seed) in cases() {
         for s in [seed, seed + 100] {
@@ -195,7 +198,10 @@ fn paper_is_the_simulator_the_reproduction_measured() {
 #[test]
 fn paper_suites_are_the_ones_the_reproduction_measured() {
     use uail::drive::benchmark::{run_suite, Driver, Suite, SuiteConfig};
-    let golden: [(&str, Suite, bool, usize, f64, [usize; 4]); 4] = [
+    // Town, suite, the expert (else the random driver), successes, km,
+    // collisions / offroad / opposite lane / red lights.
+    type Row = (&'static str, Suite, bool, usize, f64, [usize; 4]);
+    let golden: [Row; 4] = [
         (
             "town1",
             Suite::NavigationDynamic,
