@@ -38,6 +38,10 @@ pub use config::{DriveConfig, RouteCase, MAX_PEDESTRIANS};
 pub use disturbance::{Disturbance, DisturbanceState};
 pub use scenario::{goal_position, lane_pose};
 
+/// Seconds added to the timeout per crossing on the route where walkers
+/// run: one crossing at the slowest walking speed (10 m at 1 m/s).
+const CROSSING_ALLOWANCE_S: f64 = 10.0;
+
 /// Bit of the ego in junction claims.
 const EGO_BIT: u64 = 1;
 
@@ -342,10 +346,10 @@ impl Environment for DriveEnv {
             .filter_map(|&l| self.town.light_for(l))
             .map(|(li, _)| 2.0 * self.town.lights[li].cycle_s)
             .sum();
-        // With walkers, 15 s more per crossing on the route (waiting for
-        // someone to cross).
+        // With walkers, CROSSING_ALLOWANCE_S more per crossing on the route
+        // (waiting for someone to cross).
         let crossings_s = if walkers > 0 {
-            15.0 * self
+            CROSSING_ALLOWANCE_S * self
                 .route
                 .lanes
                 .iter()
