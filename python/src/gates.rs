@@ -304,6 +304,7 @@ impl Gate {
                     "offroad" => InfractionKind::Offroad,
                     "opposite_lane" => InfractionKind::OppositeLane,
                     "red_light" => InfractionKind::RedLight,
+                    "pedestrian_collision" => InfractionKind::PedestrianCollision,
                     _ => InfractionKind::Other(k),
                 })
             })

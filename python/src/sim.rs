@@ -309,6 +309,9 @@ impl Sim {
                 Event::Infraction(InfractionKind::Offroad) => last.infractions[1] += 1,
                 Event::Infraction(InfractionKind::OppositeLane) => last.infractions[2] += 1,
                 Event::Infraction(InfractionKind::RedLight) => last.other.push("red_light".into()),
+                Event::Infraction(InfractionKind::PedestrianCollision) => {
+                    last.other.push("pedestrian_collision".into())
+                }
                 Event::Infraction(InfractionKind::Other(name)) => last.other.push(name.clone()),
                 Event::Progress { meters } => last.progress_m += meters,
                 Event::GoalReached => last.goal = true,
