@@ -563,7 +563,7 @@ mod tests {
 
     #[test]
     fn npcs_never_collide_with_each_other() {
-        for (town, count) in [("town1", 40), ("town2", 35)] {
+        for (town, count) in [("town1", 40), ("town2", 35), ("town3", 30)] {
             let town = Town::bundled(town).unwrap();
             let p = IdmParams::default();
             let mut rng = rng_from_seed(3);

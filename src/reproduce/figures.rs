@@ -177,18 +177,24 @@ pub(crate) fn curve_figure(path: &Path, curves: &[Curve]) -> Result<()> {
 }
 
 /// Fig. 4: trajectories of turning episodes, red where the windowed
-/// uncertainty reached `eta`, blue at infractions.
+/// uncertainty reached `eta`, blue at infractions (with the town's
+/// crosswalks, and its lights where `lights`).
 pub(crate) fn map_view(
     path: &Path,
     town: &Town,
     episodes: &[Vec<FrameSignals>],
     window: usize,
     eta: f64,
+    lights: bool,
 ) -> Result<()> {
-    let mut view = MapView::new(town).scale(4.0)?.title(format!(
-        "{}: starter model at turns, red: windowed U >= {eta:.1}",
-        town.name
-    ));
+    // The lights as they stand at 0 s, where the run's preset runs them.
+    let mut view = MapView::new(town)
+        .scale(4.0)?
+        .lights_at(lights.then_some(0.0))
+        .title(format!(
+            "{}: starter model at turns, red: windowed U >= {eta:.1}",
+            town.name
+        ));
     let turning = episodes
         .iter()
         .filter(|e| e.iter().any(|f| f.command == 1 || f.command == 2))

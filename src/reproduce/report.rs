@@ -79,6 +79,7 @@ pub fn write_outputs(run: &Run, dir: &Path) -> Result<()> {
         &run.town2_episodes,
         run.results.config.uail_window,
         run.map_eta,
+        run.results.config.difficulty.preset().lights,
     )
 }
 

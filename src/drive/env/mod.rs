@@ -349,12 +349,13 @@ impl Environment for DriveEnv {
         // With walkers, CROSSING_ALLOWANCE_S more per crossing on the route
         // (waiting for someone to cross).
         let crossings_s = if walkers > 0 {
-            CROSSING_ALLOWANCE_S * self
-                .route
-                .lanes
-                .iter()
-                .map(|&l| self.town.lane_crossings[l].len())
-                .sum::<usize>() as f64
+            CROSSING_ALLOWANCE_S
+                * self
+                    .route
+                    .lanes
+                    .iter()
+                    .map(|&l| self.town.lane_crossings[l].len())
+                    .sum::<usize>() as f64
         } else {
             0.0
         };
