@@ -175,6 +175,14 @@ pub struct FrameReport {
     pub ego: [f64; 4],
     /// NPC cars: x, y, heading.
     pub npcs: Vec<[f32; 3]>,
+    /// Walkers on the street: x, y (none unless the preset or config has
+    /// walkers; left out of the JSON then).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub walkers: Vec<[f32; 2]>,
+    /// Traffic lights where they run: stop-line x, y, heading and state
+    /// (0 red, 1 amber, 2 green); left out of the JSON when there are none.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub lights: Vec<[f32; 4]>,
     /// The executed action `[steer, throttle]`.
     pub executed: [f32; 2],
     /// Who drove the frame.
@@ -877,6 +885,28 @@ impl Session {
                 .iter()
                 .map(|c| [c.pos.x as f32, c.pos.y as f32, c.heading as f32])
                 .collect(),
+            walkers: self
+                .env
+                .pedestrians()
+                .iter()
+                .filter(|w| w.present())
+                .map(|w| [w.pos.x as f32, w.pos.y as f32])
+                .collect(),
+            lights: {
+                let town = self.env.town();
+                let t = self.env.time_s();
+                town.stop_lines
+                    .iter()
+                    .map(|l| {
+                        let state = match town.lights[l.light].state(l.road, t).0 {
+                            crate::drive::town::LightState::Red => 0.0,
+                            crate::drive::town::LightState::Amber => 1.0,
+                            crate::drive::town::LightState::Green => 2.0,
+                        };
+                        [l.pos.x as f32, l.pos.y as f32, l.heading as f32, state]
+                    })
+                    .collect()
+            },
             executed: [executed[0], executed[1]],
             controller,
             command: self.env.command().name(),
