@@ -33,6 +33,9 @@ pub enum BenchWhat {
         /// The simulator's difficulty preset: easy, paper or hard.
         #[arg(long, default_value = "easy", value_parser = super::bounds::parse_difficulty)]
         difficulty: crate::drive::Difficulty,
+        /// Walkers crossing the roads (default: the preset's, 40 in `hard`).
+        #[arg(long, value_parser = super::bounds::count0(crate::drive::env::MAX_PEDESTRIANS as u64))]
+        pedestrians: Option<usize>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -174,6 +177,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             npcs,
             frames,
             difficulty,
+            pedestrians,
             json,
         } => {
             let report = throughput(&ThroughputConfig {
@@ -181,6 +185,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 npcs: *npcs,
                 frames: *frames,
                 difficulty: *difficulty,
+                pedestrians: *pedestrians,
                 ..ThroughputConfig::default()
             })?;
             if *json {

@@ -362,6 +362,9 @@ pub struct SuiteConfig {
     pub disturbance: Option<Disturbance>,
     /// The difficulty preset (its traffic factor applies to `npcs`).
     pub difficulty: Difficulty,
+    /// Walkers; `None` takes the preset's (40 in `hard`, else 0).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pedestrians: Option<usize>,
 }
 
 impl Default for SuiteConfig {
@@ -378,6 +381,7 @@ impl Default for SuiteConfig {
             parallel: true,
             disturbance: None,
             difficulty: Difficulty::Easy,
+            pedestrians: None,
         }
     }
 }
@@ -424,6 +428,25 @@ pub struct SuiteReport {
 
 /// The infraction kinds the driving suites report (even at zero).
 pub const INFRACTION_KINDS: [&str; 4] = ["collision", "offroad", "opposite_lane", "red_light"];
+
+/// The kinds reported where walkers run (`hard`): pedestrian collisions too.
+pub const INFRACTION_KINDS_WITH_PEDESTRIANS: [&str; 5] = [
+    "collision",
+    "offroad",
+    "opposite_lane",
+    "pedestrian_collision",
+    "red_light",
+];
+
+/// The kinds a suite reports with `pedestrians` walkers (the pedestrian
+/// kind only where walkers run, so `easy` and `paper` reports are as before).
+pub fn infraction_kinds(pedestrians: usize) -> &'static [&'static str] {
+    if pedestrians > 0 {
+        &INFRACTION_KINDS_WITH_PEDESTRIANS
+    } else {
+        &INFRACTION_KINDS
+    }
+}
 
 /// Runs a built-in driver on a suite.
 pub fn run_suite(cfg: &SuiteConfig) -> Result<SuiteReport> {
@@ -477,6 +500,7 @@ where
         observation: cfg.observation,
         disturbance,
         difficulty: cfg.difficulty,
+        pedestrians: cfg.pedestrians,
         ..Default::default()
     };
     base.validate()?;
@@ -519,9 +543,10 @@ where
             .or_default()
             .push(r.clone());
     }
+    let kinds = infraction_kinds(base.pedestrian_count());
     let by_weather = by_weather_eps
         .into_iter()
-        .map(|(w, eps)| (w, eval::summarize_with_kinds(&eps, &INFRACTION_KINDS)))
+        .map(|(w, eps)| (w, eval::summarize_with_kinds(&eps, kinds)))
         .collect();
     let episodes: Vec<EpisodeReport> = results.into_iter().map(|(_, r)| r).collect();
     Ok(SuiteReport {
@@ -532,7 +557,7 @@ where
         difficulty: cfg.difficulty,
         weathers: weathers.to_vec(),
         cases: all_cases.len(),
-        report: eval::report(episodes, &INFRACTION_KINDS),
+        report: eval::report(episodes, kinds),
         by_weather,
     })
 }

@@ -44,6 +44,10 @@ use crate::expert::Expert;
 use crate::rng::{rng_from_seed, UailRng};
 use crate::{Error, Result};
 
+/// Corner arcs (at nodes that are no junction) tighter than this radius
+/// (m) get a short look-ahead and a lower turn speed.
+pub const TIGHT_CORNER_RADIUS: f64 = 7.5;
+
 /// A driving style.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -255,6 +259,9 @@ impl DriveExpert {
             if let Some(j) = sc.junction.as_mut() {
                 j.distance = (j.distance - travelled).max(0.0);
             }
+            if let Some(gap) = sc.pedestrian.as_mut() {
+                *gap = (*gap - travelled).max(0.0);
+            }
             predicted = e;
             &predicted
         };
@@ -262,8 +269,31 @@ impl DriveExpert {
         let v = ego.speed;
         let lr = 0.5 * vp.wheelbase;
 
+        // A tight corner (a connector at a node that is no junction, of
+        // radius under TIGHT_CORNER_RADIUS: town3's 112° corner `a0`; town1
+        // and town2 have none) within 10 m ahead or under the car: a short
+        // look-ahead (the outward shift of the pursuit point, tuned for
+        // steady arcs, would swing the car wide at the entry) and slower.
+        let tight = |k: usize| {
+            let lane = &town.lanes[route.lanes[k]];
+            matches!(lane.kind, super::town::LaneKind::Connector { node, .. }
+                if !town.nodes[node].is_junction())
+                && lane.seg.curvature().abs() * TIGHT_CORNER_RADIUS > 1.0
+        };
+        let mut near_tight = false;
+        let mut k = sc.route_index;
+        while k < route.lanes.len() && route.offsets[k] - sc.u <= 10.0 {
+            if tight(k) {
+                near_tight = true;
+                break;
+            }
+            k += 1;
+        }
         // Steering: pure pursuit.
-        let ld = (p.lookahead_min + p.lookahead_gain * v).min(12.0);
+        let mut ld = (p.lookahead_min + p.lookahead_gain * v).min(12.0);
+        if near_tight {
+            ld = ld.min(1.5 + 0.3 * v);
+        }
         let ut = sc.u + ld;
         let i = route.index_at(ut, sc.route_index);
         let lane = &town.lanes[route.lanes[i]];
@@ -308,10 +338,28 @@ impl DriveExpert {
             let seg = &town.lanes[route.lanes[k]].seg;
             let c = seg.curvature().abs();
             if c > 0.0 {
-                let v_turn = (p.lateral_accel / c).sqrt();
+                let a_lat = if tight(k) {
+                    0.6 * p.lateral_accel
+                } else {
+                    p.lateral_accel
+                };
+                let v_turn = (a_lat / c).sqrt();
                 vt = vt.min((v_turn * v_turn + 2.0 * b * off.max(0.0)).sqrt());
             }
             k += 1;
+        }
+        // At a skewed junction (a node whose arms are not all axis-aligned:
+        // town3's; every node of town1 and town2 is square) connectors from
+        // one incoming lane diverge slowly, so a car ahead on the other one
+        // (stalled there, say) can leave the features' 2.4 m corridor and
+        // still be in the way: stop before the body swept along the path
+        // would touch it.
+        if let Some((room, lead)) = skewed_junction_leader(env, sc) {
+            let room = (room - 1.0).max(0.0);
+            vt = vt.min((lead * lead + 2.0 * 2.5 * room).sqrt());
+            if room < 0.3 {
+                vt = vt.min(lead);
+            }
         }
         if let Some((gap, lead)) = sc.leader {
             let standstill = 4.0;
@@ -338,6 +386,17 @@ impl DriveExpert {
                 }
             }
         }
+        // A crossing a walker blocks: stop 2 m before it at the constant
+        // deceleration that gets there.
+        if let Some(gap) = sc.pedestrian {
+            let d = gap - 2.0;
+            vt = if d < 0.3 {
+                0.0
+            } else {
+                vt.min((2.0 * 2.5 * d).sqrt())
+            };
+            stop_decel = stop_decel.max(v * v / (2.0 * d.max(0.3)));
+        }
         // Invert the longitudinal model: a = throttle * a_max (or brake) - drag v.
         let mut a_des = 1.5 * (vt - v);
         if stop_decel > 0.5 {
@@ -356,6 +415,66 @@ impl DriveExpert {
         };
         [steer, throttle.clamp(-1.0, 1.0)]
     }
+}
+
+/// Sweeps the ego's body (with 0.4 m of margin) along the route for the
+/// next 15 m and returns how far its centre can advance before it would
+/// touch a car, counting only poses on connectors of skewed junctions
+/// (nodes that are not square): `(gap, that car's speed)`.
+fn skewed_junction_leader(env: &DriveEnv, sc: &super::observation::Scene) -> Option<(f64, f64)> {
+    use super::traffic::{CAR_LENGTH, CAR_WIDTH};
+    use super::vehicle::Rect;
+    let town = env.town();
+    let route = env.route();
+    let skewed = |k: usize| {
+        matches!(town.lanes[route.lanes[k]].kind, super::town::LaneKind::Connector { node, .. }
+            if town.nodes[node].is_junction() && !town.nodes[node].square)
+    };
+    // Only near such a junction.
+    let mut k = sc.route_index;
+    let mut any = false;
+    while k < route.lanes.len() && route.offsets[k] - sc.u <= 15.0 {
+        any |= skewed(k);
+        k += 1;
+    }
+    if !any {
+        return None;
+    }
+    let vp = &env.config().vehicle;
+    let near: Vec<Rect> = env
+        .npcs()
+        .iter()
+        .filter(|c| (c.pos - env.ego().pos).norm2() < 25.0 * 25.0)
+        .map(|c| Rect::new(c.pos, c.heading, CAR_LENGTH, CAR_WIDTH))
+        .collect();
+    let speeds: Vec<f64> = env
+        .npcs()
+        .iter()
+        .filter(|c| (c.pos - env.ego().pos).norm2() < 25.0 * 25.0)
+        .map(|c| c.speed)
+        .collect();
+    let mut hint = sc.route_index;
+    let mut d = 0.5;
+    while d <= 15.0 {
+        let u = sc.u + d;
+        let i = route.index_at(u, hint);
+        hint = i;
+        if skewed(i) {
+            let lane = &town.lanes[route.lanes[i]];
+            let s = (u - route.offsets[i]).clamp(0.0, lane.length());
+            let body = Rect::new(
+                lane.seg.position(s, 0.0),
+                lane.seg.heading(s),
+                vp.length + 0.8,
+                vp.width + 0.8,
+            );
+            if let Some(j) = near.iter().position(|r| body.overlaps(r)) {
+                return Some(((d - 0.5).max(0.0), speeds[j]));
+            }
+        }
+        d += 0.5;
+    }
+    None
 }
 
 impl Expert<DriveEnv> for DriveExpert {
