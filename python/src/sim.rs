@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use serde::Deserialize;
 use uail::drive::benchmark::{cases, Suite};
-use uail::drive::camera::{Camera, SIZE};
+use uail::drive::camera::{Camera, CameraExtras, SIZE};
 use uail::drive::{
     Difficulty, DriveConfig, DriveEnv, DriveExpert, ExpertConfig, ObservationMode, RouteCase,
 };
@@ -351,10 +351,17 @@ impl Sim {
     /// RGB bytes, row-major.
     pub fn render(&mut self, scale: usize) -> Vec<u8> {
         let mut image = uail::env::Image::zeros(3, SIZE, SIZE);
+        // The walkers, crosswalks and lights as the simulation has them.
+        let extras = CameraExtras {
+            walkers: self.env.pedestrians(),
+            crosswalks: !self.env.pedestrians().is_empty(),
+            time_s: self.env.time_s(),
+        };
         self.camera.render(
             self.env.town(),
             self.env.ego(),
             self.env.npcs(),
+            &extras,
             &Weather::ClearNoon.effect(),
             0,
             &mut image,
