@@ -30,7 +30,7 @@
 //! [`Collector`] over the first environment instead, which is the same result
 //! by definition; [`BatchedCollector::is_batched`] tells which will happen.
 
-use super::collector::{budget_spent, finish, is_bad_value};
+use super::collector::{budget_spent, finish, is_bad_value, tally_frame};
 use super::{
     AggregationPolicy, BoxedGate, Budget, Collector, Controller, FrameUncertainty, GateInput,
     OnBadValue, RoundStats, StepFeedback,
@@ -556,33 +556,14 @@ impl RoundLoop<'_> {
                     stats.switches += 1;
                 }
                 previous = Some(rec.controller);
-                stats.frames += 1;
-                episode.visited += 1;
-                match rec.controller {
-                    Controller::Agent => stats.agent_frames += 1,
-                    Controller::Expert => stats.expert_frames += 1,
-                }
-                if rec.perturbed {
-                    stats.perturbed_frames += 1;
-                }
-                if let Some(frame) = rec.labelled {
-                    episode.push(frame);
-                    stats.labels += 1;
-                }
-                for event in &rec.events {
-                    match event {
-                        Event::Infraction(kind) => {
-                            stats.infractions += 1;
-                            *stats
-                                .infractions_by_kind
-                                .entry(kind.to_string())
-                                .or_default() += 1;
-                            episode.infractions += 1;
-                        }
-                        Event::Progress { meters } => stats.distance_m += meters,
-                        Event::GoalReached => {}
-                    }
-                }
+                tally_frame(
+                    stats,
+                    &mut episode,
+                    rec.controller,
+                    rec.perturbed,
+                    rec.labelled,
+                    &rec.events,
+                );
                 if rec.done || budget_spent(self.budget, &self.stats) {
                     closed = true;
                     break;

@@ -202,33 +202,14 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
                         .on_control_change(controller == Controller::Expert);
                 }
                 previous = Some(controller);
-                stats.frames += 1;
-                episode.visited += 1;
-                match controller {
-                    Controller::Agent => stats.agent_frames += 1,
-                    Controller::Expert => stats.expert_frames += 1,
-                }
-                if outcome.perturbed {
-                    stats.perturbed_frames += 1;
-                }
-                if let Some(frame) = outcome.labelled {
-                    episode.push(frame);
-                    stats.labels += 1;
-                }
-                for event in &outcome.events {
-                    match event {
-                        Event::Infraction(kind) => {
-                            stats.infractions += 1;
-                            *stats
-                                .infractions_by_kind
-                                .entry(kind.to_string())
-                                .or_default() += 1;
-                            episode.infractions += 1;
-                        }
-                        Event::Progress { meters } => stats.distance_m += meters,
-                        Event::GoalReached => {}
-                    }
-                }
+                tally_frame(
+                    &mut stats,
+                    &mut episode,
+                    controller,
+                    outcome.perturbed,
+                    outcome.labelled,
+                    &outcome.events,
+                );
                 let truncated_here = budget.max_episode_steps.is_some_and(|m| step + 1 >= m);
                 if outcome.done || truncated_here || budget_spent(budget, &stats) {
                     finish(&mut stats, sink, episode)?;
@@ -356,6 +337,45 @@ pub(super) fn is_bad_value(error: &Error) -> bool {
         error,
         Error::NonFinite { .. } | Error::DimensionMismatch { .. }
     )
+}
+
+/// Counts one executed frame into the round's statistics and its episode
+/// (shared by the sequential and the batched collector, so both count alike).
+pub(super) fn tally_frame(
+    stats: &mut RoundStats,
+    episode: &mut Episode,
+    controller: Controller,
+    perturbed: bool,
+    labelled: Option<Frame>,
+    events: &[Event],
+) {
+    stats.frames += 1;
+    episode.visited += 1;
+    match controller {
+        Controller::Agent => stats.agent_frames += 1,
+        Controller::Expert => stats.expert_frames += 1,
+    }
+    if perturbed {
+        stats.perturbed_frames += 1;
+    }
+    if let Some(frame) = labelled {
+        episode.push(frame);
+        stats.labels += 1;
+    }
+    for event in events {
+        match event {
+            Event::Infraction(kind) => {
+                stats.infractions += 1;
+                *stats
+                    .infractions_by_kind
+                    .entry(kind.to_string())
+                    .or_default() += 1;
+                episode.infractions += 1;
+            }
+            Event::Progress { meters } => stats.distance_m += meters,
+            Event::GoalReached => {}
+        }
+    }
 }
 
 pub(super) fn budget_spent(budget: &Budget, stats: &RoundStats) -> bool {
