@@ -30,11 +30,8 @@
 //! [`Collector`] over the first environment instead, which is the same result
 //! by definition; [`BatchedCollector::is_batched`] tells which will happen.
 
-use super::collector::{budget_spent, finish, is_bad_value, tally_frame};
-use super::{
-    AggregationPolicy, BoxedGate, Budget, Collector, Controller, FrameUncertainty, GateInput,
-    OnBadValue, RoundStats, StepFeedback,
-};
+use super::collector::{act_decide_step, budget_spent, finish, is_bad_value, tally_frame, Drawn};
+use super::{AggregationPolicy, BoxedGate, Budget, Collector, Controller, OnBadValue, RoundStats};
 use crate::dataset::{Episode, EpisodeSink, Frame};
 use crate::env::{Environment, Event, Observation};
 use crate::error::{check_finite, check_len, check_positive};
@@ -773,69 +770,33 @@ fn decide_phase<E: Environment, X: Expert<E>>(
             samples = Some(s);
         }
     }
-    let agent_action = match drawn_action {
-        Some(action) => action?,
-        None => policy.act(&run.observation)?,
-    };
-    check_len(
-        || at(round, step, "agent action"),
-        action_dim,
-        agent_action.len(),
+    let previous = run.previous;
+    let (decision, outcome) = act_decide_step(
+        env,
+        policy,
+        gate,
+        &mut run.observation,
+        &mut run.previous_samples,
+        expert_action,
+        Drawn {
+            samples,
+            score,
+            action: drawn_action,
+        },
+        (round, step, previous, action_dim),
+        &mut run.rng,
     )?;
-    check_finite(|| at(round, step, "agent action"), &agent_action)?;
-    let input = GateInput {
-        round,
-        episode_step: step,
-        observation: &run.observation,
-        agent_action: &agent_action,
-        expert_action: &expert_action,
-        uncertainty: samples
-            .as_ref()
-            .zip(score)
-            .map(|(samples, score)| FrameUncertainty { samples, score }),
-        previous: run.previous,
-    };
-    let decision = gate.decide(&input, &mut run.rng)?;
-    let executed = match (&decision.perturbation, decision.controller) {
-        (Some(action), _) => action.clone(),
-        (None, Controller::Agent) => agent_action,
-        (None, Controller::Expert) => expert_action.clone(),
-    };
-    check_len(
-        || at(round, step, "executed action"),
-        action_dim,
-        executed.len(),
-    )?;
-    check_finite(|| at(round, step, "executed action"), &executed)?;
-    let result = env.step(&executed)?;
-    gate.observe(&StepFeedback {
-        executed: &executed,
-        events: &result.events,
-        terminated: result.terminated,
-        truncated: result.truncated,
-    });
     // The sequential loop tells the expert after the frame, before the next.
     let controller = decision.controller;
-    if run.previous != Some(controller) {
+    if previous != Some(controller) {
         expert.on_control_change(controller == Controller::Expert);
     }
     run.previous = Some(controller);
-    let old_observation = std::mem::replace(&mut run.observation, result.observation);
-    run.previous_samples = samples;
-    let labelled = decision.label.then_some(Frame {
-        observation: old_observation,
-        label: expert_action,
-        executed,
-        controller,
-        uncertainty: score,
-        episode: 0,
-        step,
-    });
     Ok(Record {
         controller,
-        perturbed: decision.perturbation.is_some(),
-        labelled,
-        events: result.events,
-        done: result.terminated || result.truncated,
+        perturbed: outcome.perturbed,
+        labelled: outcome.labelled,
+        events: outcome.events,
+        done: outcome.done,
     })
 }

@@ -270,66 +270,112 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
                 samples = Some(s);
             }
         }
-        let agent_action = match drawn_action {
-            Some(action) => action?,
-            None => policy.act(observation)?,
-        };
-        check_len(|| at("agent action"), action_dim, agent_action.len())?;
-        check_finite(|| at("agent action"), &agent_action)?;
-        let input = GateInput {
-            round,
-            episode_step: step,
+        act_decide_step(
+            &mut *self.env,
+            policy,
+            gate,
             observation,
-            agent_action: &agent_action,
-            expert_action: &expert_action,
-            uncertainty: samples
-                .as_ref()
-                .zip(score)
-                .map(|(samples, score)| FrameUncertainty { samples, score }),
-            previous,
-        };
-        let decision = gate.decide(&input, rng)?;
-        let executed = match (&decision.perturbation, decision.controller) {
-            (Some(action), _) => action.clone(),
-            (None, Controller::Agent) => agent_action,
-            (None, Controller::Expert) => expert_action.clone(),
-        };
-        check_len(|| at("executed action"), action_dim, executed.len())?;
-        check_finite(|| at("executed action"), &executed)?;
-        let result = self.env.step(&executed)?;
-        gate.observe(&super::StepFeedback {
-            executed: &executed,
-            events: &result.events,
-            terminated: result.terminated,
-            truncated: result.truncated,
-        });
-        let new_observation = result.observation;
-        let old_observation = std::mem::replace(observation, new_observation);
-        *previous_samples = samples;
-        let labelled = decision.label.then_some(Frame {
-            observation: old_observation,
-            label: expert_action,
-            executed,
-            controller: decision.controller,
-            uncertainty: score,
-            episode: 0,
-            step,
-        });
-        let outcome = FrameOutcome {
-            labelled,
-            perturbed: decision.perturbation.is_some(),
-            events: result.events,
-            done: result.terminated || result.truncated,
-        };
-        Ok((decision, outcome))
+            previous_samples,
+            expert_action,
+            Drawn {
+                samples,
+                score,
+                action: drawn_action,
+            },
+            (round, step, previous, action_dim),
+            rng,
+        )
     }
 }
 
-struct FrameOutcome {
-    labelled: Option<Frame>,
-    perturbed: bool,
-    events: Vec<Event>,
-    done: bool,
+/// What the estimator gave a frame before the gate decides: the samples,
+/// their score and, for MC-Dropout, the agent's action drawn from them.
+pub(super) struct Drawn {
+    pub(super) samples: Option<Samples>,
+    pub(super) score: Option<f64>,
+    pub(super) action: Option<Result<Vec<f32>>>,
+}
+
+/// The rest of a frame once the expert has acted and the estimator drawn
+/// (shared by the sequential and the batched collector): the agent's action,
+/// the gate's decision, the executed action, the step and the labelled frame.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn act_decide_step<E: Environment + ?Sized>(
+    env: &mut E,
+    policy: &mut dyn Policy,
+    gate: &mut dyn AggregationPolicy,
+    observation: &mut crate::env::Observation,
+    previous_samples: &mut Option<Samples>,
+    expert_action: Vec<f32>,
+    drawn: Drawn,
+    (round, step, previous, action_dim): (usize, usize, Option<Controller>, usize),
+    rng: &mut crate::rng::UailRng,
+) -> Result<(super::Decision, FrameOutcome)> {
+    let at = |what: &str| format!("{what} at round {round}, step {step}");
+    let Drawn {
+        samples,
+        score,
+        action: drawn_action,
+    } = drawn;
+    let agent_action = match drawn_action {
+        Some(action) => action?,
+        None => policy.act(observation)?,
+    };
+    check_len(|| at("agent action"), action_dim, agent_action.len())?;
+    check_finite(|| at("agent action"), &agent_action)?;
+    let input = GateInput {
+        round,
+        episode_step: step,
+        observation,
+        agent_action: &agent_action,
+        expert_action: &expert_action,
+        uncertainty: samples
+            .as_ref()
+            .zip(score)
+            .map(|(samples, score)| FrameUncertainty { samples, score }),
+        previous,
+    };
+    let decision = gate.decide(&input, rng)?;
+    let executed = match (&decision.perturbation, decision.controller) {
+        (Some(action), _) => action.clone(),
+        (None, Controller::Agent) => agent_action,
+        (None, Controller::Expert) => expert_action.clone(),
+    };
+    check_len(|| at("executed action"), action_dim, executed.len())?;
+    check_finite(|| at("executed action"), &executed)?;
+    let result = env.step(&executed)?;
+    gate.observe(&super::StepFeedback {
+        executed: &executed,
+        events: &result.events,
+        terminated: result.terminated,
+        truncated: result.truncated,
+    });
+    let new_observation = result.observation;
+    let old_observation = std::mem::replace(observation, new_observation);
+    *previous_samples = samples;
+    let labelled = decision.label.then_some(Frame {
+        observation: old_observation,
+        label: expert_action,
+        executed,
+        controller: decision.controller,
+        uncertainty: score,
+        episode: 0,
+        step,
+    });
+    let outcome = FrameOutcome {
+        labelled,
+        perturbed: decision.perturbation.is_some(),
+        events: result.events,
+        done: result.terminated || result.truncated,
+    };
+    Ok((decision, outcome))
+}
+
+pub(super) struct FrameOutcome {
+    pub(super) labelled: Option<Frame>,
+    pub(super) perturbed: bool,
+    pub(super) events: Vec<Event>,
+    pub(super) done: bool,
 }
 
 pub(super) fn is_bad_value(error: &Error) -> bool {
