@@ -298,13 +298,21 @@ impl Sim {
 
     /// Steps with `action` (checked by the environment: length 2, finite).
     pub fn step(&mut self, action: &[f32]) -> Result<()> {
-        self.step_raw(action).map(|_| ())
+        let mut step = self.env.step(action)?;
+        self.observation = std::mem::take(&mut step.observation);
+        self.record(&step)
     }
 
     /// Like [`step`](Self::step), also returning the library's step.
     pub fn step_raw(&mut self, action: &[f32]) -> Result<uail::env::Step> {
         let step = self.env.step(action)?;
         self.observation = step.observation.clone();
+        self.record(&step)?;
+        Ok(step)
+    }
+
+    /// The step's facts into `last`, and the expert's action for the new state.
+    fn record(&mut self, step: &uail::env::Step) -> Result<()> {
         let last = &mut self.last;
         last.reward = step.reward;
         last.terminated = step.terminated;
@@ -327,8 +335,7 @@ impl Sim {
                 Event::GoalReached => last.goal = true,
             }
         }
-        self.refresh_expert()?;
-        Ok(step)
+        self.refresh_expert()
     }
 
     /// The bundled expert's configuration.

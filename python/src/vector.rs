@@ -11,14 +11,22 @@ use crate::env::parse_spec;
 use crate::sim::{Sim, SimTemplate};
 use crate::{convert, IntoPy, UailError};
 
+/// One simulation of the batch and whether its last step ended its episode:
+/// the next step resets it instead of stepping (Gymnasium's NEXT_STEP
+/// autoreset). The flag lives beside its simulation, not in a shared vector
+/// whose neighbouring entries two threads would write at every step.
+#[derive(Debug)]
+struct Slot {
+    sim: Sim,
+    pending_reset: bool,
+}
+
 /// N driving environments.
 #[pyclass(module = "uail._native")]
 pub struct VecCore {
     template: SimTemplate,
-    sims: Vec<Sim>,
-    /// Environments whose last step ended their episode: the next step
-    /// resets them instead of stepping (Gymnasium's NEXT_STEP autoreset).
-    pending_reset: Vec<bool>,
+    /// The simulations, each with its NEXT_STEP flag (see [`Slot`]).
+    sims: Vec<Slot>,
     // Output buffers, reused between steps.
     obs: Vec<f32>,
     images: Vec<u8>,
@@ -35,7 +43,7 @@ impl VecCore {
         let camera = self.template.camera();
         self.obs.clear();
         self.images.clear();
-        for s in &self.sims {
+        for s in self.sims.iter().map(|l| &l.sim) {
             self.obs.extend_from_slice(&s.observation.features);
             if camera {
                 if let Some((_, _, _, bytes)) = crate::sim::image_hwc(&s.observation) {
@@ -56,23 +64,24 @@ impl VecCore {
             d.set_item("obs", features)?;
         }
         let mut expert = Vec::with_capacity(2 * n);
-        for s in &self.sims {
+        for s in self.sims.iter().map(|l| &l.sim) {
             expert.extend_from_slice(&s.last.expert_action);
         }
         d.set_item(
             "expert_action",
             PyArray1::from_vec(py, expert).reshape([n, 2])?,
         )?;
-        let col = |g: &dyn Fn(&Sim) -> u8| -> Vec<u8> { self.sims.iter().map(g).collect() };
+        let col =
+            |g: &dyn Fn(&Sim) -> u8| -> Vec<u8> { self.sims.iter().map(|l| g(&l.sim)).collect() };
         d.set_item("command", PyArray1::from_vec(py, col(&|s| s.last.command)))?;
         if !reset {
-            let rewards: Vec<f64> = self.sims.iter().map(|s| s.last.reward).collect();
-            let progress: Vec<f64> = self.sims.iter().map(|s| s.last.progress_m).collect();
-            let term: Vec<bool> = self.sims.iter().map(|s| s.last.terminated).collect();
-            let trunc: Vec<bool> = self.sims.iter().map(|s| s.last.truncated).collect();
-            let goal: Vec<bool> = self.sims.iter().map(|s| s.last.goal).collect();
+            let rewards: Vec<f64> = self.sims.iter().map(|l| l.sim.last.reward).collect();
+            let progress: Vec<f64> = self.sims.iter().map(|l| l.sim.last.progress_m).collect();
+            let term: Vec<bool> = self.sims.iter().map(|l| l.sim.last.terminated).collect();
+            let trunc: Vec<bool> = self.sims.iter().map(|l| l.sim.last.truncated).collect();
+            let goal: Vec<bool> = self.sims.iter().map(|l| l.sim.last.goal).collect();
             let mut inf = Vec::with_capacity(3 * n);
-            for s in &self.sims {
+            for s in self.sims.iter().map(|l| &l.sim) {
                 inf.extend_from_slice(&s.last.infractions);
             }
             d.set_item("reward", PyArray1::from_vec(py, rewards))?;
@@ -82,7 +91,7 @@ impl VecCore {
             d.set_item("goal_reached", PyArray1::from_vec(py, goal))?;
             d.set_item("infractions", PyArray1::from_vec(py, inf).reshape([n, 3])?)?;
         }
-        let seeds: Vec<u64> = self.sims.iter().map(|s| s.last.seed).collect();
+        let seeds: Vec<u64> = self.sims.iter().map(|l| l.sim.last.seed).collect();
         d.set_item("seed", PyArray1::from_vec(py, seeds))?;
         Ok(d)
     }
@@ -99,13 +108,17 @@ impl VecCore {
         let spec = parse_spec(spec_json)?;
         let template = SimTemplate::new(&spec).py_err()?;
         let sims = (0..num_envs)
-            .map(|_| template.build())
+            .map(|_| {
+                template.build().map(|sim| Slot {
+                    sim,
+                    pending_reset: false,
+                })
+            })
             .collect::<uail::Result<Vec<_>>>()
             .py_err()?;
         Ok(VecCore {
             template,
             sims,
-            pending_reset: vec![false; num_envs],
             obs: Vec::new(),
             images: Vec::new(),
         })
@@ -144,10 +157,12 @@ impl VecCore {
         py.detach(|| {
             sims.par_iter_mut()
                 .zip(seeds.par_iter())
-                .try_for_each(|(s, &seed)| s.reset(seed, None, None))
+                .try_for_each(|(l, &seed)| {
+                    l.pending_reset = false;
+                    l.sim.reset(seed, None, None)
+                })
         })
         .py_err()?;
-        self.pending_reset.iter_mut().for_each(|p| *p = false);
         self.outputs(py, true)
     }
 
@@ -181,21 +196,19 @@ impl VecCore {
         };
         convert::check_finite("actions", &actions)?;
         let sims = &mut self.sims;
-        let pending = &mut self.pending_reset;
         py.detach(|| {
-            sims.par_iter_mut()
-                .zip(pending.par_iter_mut())
-                .zip(actions.par_chunks(2))
-                .try_for_each(|((s, p), a)| -> uail::Result<()> {
-                    if *p {
-                        s.reset(None, None, None)?;
-                        *p = false;
+            sims.par_iter_mut().zip(actions.par_chunks(2)).try_for_each(
+                |(l, a)| -> uail::Result<()> {
+                    if l.pending_reset {
+                        l.sim.reset(None, None, None)?;
+                        l.pending_reset = false;
                     } else {
-                        s.step(a)?;
-                        *p = s.done();
+                        l.sim.step(a)?;
+                        l.pending_reset = l.sim.done();
                     }
                     Ok(())
-                })
+                },
+            )
         })
         .py_err()?;
         self.outputs(py, false)

@@ -202,6 +202,55 @@ impl Segment {
         }
     }
 
+    /// A box that holds every point whose [`local`](Self::local)
+    /// coordinates satisfy `-extend <= s <= length + extend` and
+    /// `|r| < lateral`, as `(min, max)` corners.
+    ///
+    /// Lets a search skip the trigonometry of `local` for points that cannot
+    /// be near the lane. It is the centreline's bounding box (the end points,
+    /// and for an arc the points where its circle reaches an axis extreme),
+    /// grown by a margin that bounds how far such a point can be from the
+    /// centreline: `extend` along it and `lateral` across on a straight; on
+    /// an arc of radius `R` a point at distance `ρ < R + lateral` from the
+    /// centre and at most `extend / R` radians past an end is within
+    /// `lateral + extend · (R + lateral) / R` of that end. A centimetre more
+    /// covers rounding.
+    pub fn bounds(&self, extend: f64, lateral: f64) -> (Vec2, Vec2) {
+        let extend = extend.max(0.0);
+        let lateral = lateral.max(0.0);
+        let start = self.position(0.0, 0.0);
+        let end = self.position(self.length(), 0.0);
+        let mut lo = Vec2::new(start.x.min(end.x), start.y.min(end.y));
+        let mut hi = Vec2::new(start.x.max(end.x), start.y.max(end.y));
+        let margin = match *self {
+            Segment::Straight { .. } => extend + lateral,
+            Segment::Arc {
+                center,
+                radius,
+                phi0,
+                ccw,
+                length,
+            } => {
+                let sign = if ccw { 1.0 } else { -1.0 };
+                let half = 0.5 * length / radius;
+                let mid = phi0 + sign * half;
+                for k in 0..4 {
+                    let axis = f64::from(k) * std::f64::consts::FRAC_PI_2;
+                    if wrap_angle(axis - mid).abs() <= half {
+                        let p = center + Vec2::from_heading(axis) * radius;
+                        lo = Vec2::new(lo.x.min(p.x), lo.y.min(p.y));
+                        hi = Vec2::new(hi.x.max(p.x), hi.y.max(p.y));
+                    }
+                }
+                lateral + extend * (radius + lateral) / radius
+            }
+        } + 0.01;
+        (
+            Vec2::new(lo.x - margin, lo.y - margin),
+            Vec2::new(hi.x + margin, hi.y + margin),
+        )
+    }
+
     /// Frenet `(s, r)` of world point `p`. `s` may fall outside
     /// `[0, length]` when `p` lies before or beyond the segment; for arcs the
     /// angle is measured from the arc's middle so that points just before
@@ -283,6 +332,47 @@ mod tests {
                 let (s2, r2) = seg.local(p);
                 prop_assert!((s - s2).abs() < 1e-6, "s {} vs {}", s, s2);
                 prop_assert!((r - r2).abs() < 1e-6, "r {} vs {}", r, r2);
+            }
+        }
+
+        /// Every point `local` puts within `extend` of the ends and under
+        /// `lateral` across lies in `bounds` (the searches that skip `local`
+        /// outside it stay exact): the corridor's corners and edges, which
+        /// test the margin, and a random point of it.
+        #[test]
+        fn bounds_hold_every_point_near_the_lane(
+            x in -100.0f64..100.0, y in -100.0f64..100.0, psi in -3.1f64..3.1,
+            radius in 1.0f64..30.0, angle in -3.2f64..3.2, len in 0.5f64..60.0,
+            frac in 0.0f64..1.0, side in -1.0f64..1.0,
+            extend in 0.0f64..1.0, lateral in 0.0f64..3.0,
+        ) {
+            prop_assume!(angle.abs() > 0.01);
+            let start = Vec2::new(x, y);
+            let segs = [
+                Segment::line(start, start + Vec2::from_heading(psi) * len),
+                Segment::arc(start, psi, radius, angle),
+            ];
+            for seg in segs {
+                let (lo, hi) = seg.bounds(extend, lateral);
+                let l = seg.length();
+                let inner = 0.999_999;
+                let along = [-extend, -0.5 * extend, 0.0, 0.5 * l, l, l + 0.5 * extend, l + extend];
+                let across = [-lateral, 0.0, lateral];
+                let mut points: Vec<(f64, f64)> = along
+                    .iter()
+                    .flat_map(|&s| across.iter().map(move |&r| (s * inner, r * inner)))
+                    .collect();
+                points.push(((-extend + frac * (l + 2.0 * extend)) * inner, side * lateral * inner));
+                for (s, r) in points {
+                    let p = seg.position(s, r);
+                    let (s2, r2) = seg.local(p);
+                    if s2 >= -extend && s2 <= l + extend && r2.abs() < lateral {
+                        prop_assert!(
+                            p.x >= lo.x && p.x <= hi.x && p.y >= lo.y && p.y <= hi.y,
+                            "{:?} at ({}, {}) outside {:?}..{:?}", p, s2, r2, lo, hi
+                        );
+                    }
+                }
             }
         }
     }

@@ -24,8 +24,8 @@ use serde::{Deserialize, Serialize};
 
 use super::geometry::{wrap_angle, Vec2};
 use super::pedestrian::Pedestrians;
-use super::town::CROSSING_HALF_WIDTH;
 use super::town::{LaneId, LaneKind, Town};
+use super::town::{CROSSING_HALF_WIDTH, LANE_BOX_EXTEND, LANE_BOX_LATERAL};
 use crate::rng::UailRng;
 
 /// Intelligent Driver Model and NPC behaviour parameters.
@@ -111,6 +111,18 @@ pub struct Traffic {
 
 /// Most NPCs an episode can have (one bit each in a junction claim mask).
 pub const MAX_NPCS: usize = 62;
+
+/// How far past a path lane's ends (metres) a leader may be.
+const LEADER_EXTEND: f64 = 0.5;
+/// How far across a path lane an NPC leader (`.0`) or the ego (`.1`) may be.
+const LEADER_LATERAL: (f64, f64) = (2.2, 2.6);
+// The leader search skips `Segment::local` outside the town's lane boxes,
+// which must hold the whole search corridor for that to be exact.
+const _: () = assert!(
+    LEADER_EXTEND <= LANE_BOX_EXTEND
+        && LEADER_LATERAL.0 <= LANE_BOX_LATERAL
+        && LEADER_LATERAL.1 <= LANE_BOX_LATERAL
+);
 
 /// Car body length and width used for NPCs (same as the ego's default).
 pub const CAR_LENGTH: f64 = 4.5;
@@ -476,19 +488,26 @@ impl Traffic {
         }
         // Leaders in the corridor along the path.
         let fwd = Vec2::from_heading(car.heading);
-        let mut consider = |pos: Vec2, heading: f64, speed: f64, is_ego: bool| {
+        // Far away or behind: cannot be a leader within the look-ahead. (Tested
+        // before the call: most cars fail it, and the call costs more.)
+        let may_lead = |pos: Vec2| {
             let d = pos - car.pos;
-            // Far away or behind: cannot be a leader within the look-ahead.
-            if d.norm2() > 45.0 * 45.0 || d.dot(fwd) < -3.0 {
-                return;
-            }
+            d.norm2() <= 45.0 * 45.0 && d.dot(fwd) >= -3.0
+        };
+        let mut consider = |pos: Vec2, heading: f64, speed: f64, is_ego: bool| {
             let mut offset = -car.s;
             for &lane in &path {
                 let seg = &town.lanes[lane].seg;
                 let len = seg.length();
-                let (s, r) = seg.local(pos);
-                if s >= -0.5 && s <= len + 0.5 {
-                    let lateral = if is_ego { 2.6 } else { 2.2 };
+                let near = town
+                    .local_near(lane, pos)
+                    .filter(|&(s, _)| s >= -LEADER_EXTEND && s <= len + LEADER_EXTEND);
+                if let Some((s, r)) = near {
+                    let lateral = if is_ego {
+                        LEADER_LATERAL.1
+                    } else {
+                        LEADER_LATERAL.0
+                    };
                     let aligned =
                         is_ego || wrap_angle(heading - seg.heading(s.clamp(0.0, len))).abs() < 1.2;
                     let along = offset + s;
@@ -508,11 +527,13 @@ impl Traffic {
             }
         };
         for (k, other) in self.cars.iter().enumerate() {
-            if k != i {
+            if k != i && may_lead(other.pos) {
                 consider(other.pos, other.heading, other.speed, false);
             }
         }
-        consider(ego.pos, ego.heading, ego.speed, true);
+        if may_lead(ego.pos) {
+            consider(ego.pos, ego.heading, ego.speed, true);
+        }
         let v = car.speed;
         let ratio = v / v0.max(0.1);
         // δ = 4 (the default) without a call to pow.

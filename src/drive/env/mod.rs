@@ -92,14 +92,11 @@ impl DriveEnv {
     /// must match `config.town` only by convention).
     pub fn with_town(config: DriveConfig, town: Arc<Town>) -> Result<Self> {
         config.validate()?;
-        // Lights off: the env runs on a copy of the town without them.
-        let town = if !config.difficulty.preset().lights && !town.lights.is_empty() {
-            let mut dark = (*town).clone();
-            dark.lights.clear();
-            dark.stop_lines.clear();
-            Arc::new(dark)
-        } else {
+        // Lights off: the env runs on the town's shared copy without them.
+        let town = if config.difficulty.preset().lights {
             town
+        } else {
+            town.without_lights()
         };
         if let Some(case) = &config.case {
             Route::plan(&town, case.start, case.goal)?;

@@ -3,9 +3,16 @@
 
 use super::{DriveEnv, EGO_BIT};
 use crate::drive::observation::{self, JunctionAhead, ObservationMode, CAMERA_FEATURES};
-use crate::drive::town::{LaneKind, CROSSING_HALF_WIDTH};
+use crate::drive::town::{LaneKind, CROSSING_HALF_WIDTH, LANE_BOX_EXTEND, LANE_BOX_LATERAL};
 use crate::env::{Image, Observation};
 use crate::rng::derive_seed;
+
+/// How far past a route lane's ends (metres) the ego's leader may be.
+const LEADER_EXTEND: f64 = 0.5;
+/// How far across a route lane the ego's leader may be.
+const LEADER_LATERAL: f64 = 2.4;
+// The corridor must lie inside the town's lane boxes for the skip to be exact.
+const _: () = assert!(LEADER_EXTEND <= LANE_BOX_EXTEND && LEADER_LATERAL <= LANE_BOX_LATERAL);
 
 impl DriveEnv {
     pub(super) fn perceive(&mut self) {
@@ -26,8 +33,14 @@ impl DriveEnv {
                 if start > 45.0 {
                     break;
                 }
-                let (s, r) = seg.local(car.pos);
-                if s >= -0.5 && s <= seg.length() + 0.5 && r.abs() < 2.4 {
+                let near = town
+                    .local_near(self.route.lanes[k], car.pos)
+                    .filter(|&(s, r)| {
+                        s >= -LEADER_EXTEND
+                            && s <= seg.length() + LEADER_EXTEND
+                            && r.abs() < LEADER_LATERAL
+                    });
+                if let Some((s, _)) = near {
                     let along = start + s;
                     if along > 0.0 {
                         let gap =

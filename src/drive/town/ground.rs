@@ -28,7 +28,18 @@ pub fn bin(heading: f64) -> u8 {
 }
 
 /// The unit vector of heading bin `b` (exact for the four axis bins).
+///
+/// A table lookup: the off-road and opposite-lane test asks this for every
+/// sample of the ego's footprint on every frame.
+#[inline]
 pub fn direction(b: u8) -> Vec2 {
+    static TABLE: std::sync::LazyLock<[Vec2; 256]> =
+        std::sync::LazyLock::new(|| std::array::from_fn(|b| direction_of(b as u8)));
+    TABLE[usize::from(b)]
+}
+
+/// What [`direction`] looks up.
+fn direction_of(b: u8) -> Vec2 {
     let q = DIRECTIONS as u8 / 4;
     match b {
         0 => Vec2::new(1.0, 0.0),
@@ -47,6 +58,18 @@ pub fn lane_code(heading: f64) -> u8 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_direction_table_is_the_computed_direction_bit_for_bit() {
+        for b in 0..=u8::MAX {
+            let (t, c) = (direction(b), direction_of(b));
+            assert_eq!(
+                (t.x.to_bits(), t.y.to_bits()),
+                (c.x.to_bits(), c.y.to_bits()),
+                "bin {b}"
+            );
+        }
+    }
 
     #[test]
     fn bins_round_trip_and_axes_are_exact() {

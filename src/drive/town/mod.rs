@@ -94,7 +94,16 @@ pub struct Town {
     pub lane_crossings: Vec<Vec<(usize, usize)>>,
     road_length: f64,
     grid: LaneGrid,
+    /// Per lane: [`Segment::bounds`] with [`LANE_BOX_EXTEND`] and [`LANE_BOX_LATERAL`].
+    lane_boxes: Vec<(Vec2, Vec2)>,
+    /// This town without its lights, made once and shared ([`Town::without_lights`]).
+    dark: std::sync::OnceLock<Arc<Town>>,
 }
+
+/// How far past a lane's ends [`Town::local_near`] looks, in metres.
+pub const LANE_BOX_EXTEND: f64 = 0.5;
+/// How far to either side of a lane's centreline [`Town::local_near`] looks.
+pub const LANE_BOX_LATERAL: f64 = 3.0;
 
 const TOWN1: &str = include_str!("../../../assets/towns/town1.map");
 const TOWN2: &str = include_str!("../../../assets/towns/town2.map");
@@ -360,7 +369,14 @@ impl Town {
             lane_crossings: Vec::new(),
             road_length,
             grid,
+            lane_boxes: Vec::new(),
+            dark: std::sync::OnceLock::new(),
         };
+        town.lane_boxes = town
+            .lanes
+            .iter()
+            .map(|l| l.seg.bounds(LANE_BOX_EXTEND, LANE_BOX_LATERAL))
+            .collect();
         town.stop_lines = town.build_stop_lines();
         let (crossings, lane_crossings) = crossing::build(&town);
         town.crossings = crossings;
@@ -547,6 +563,36 @@ impl Town {
             }
         }
         best.map(|(_, id, s, r)| (id, s, r))
+    }
+
+    /// The same town with no traffic lights (and no stop lines), for
+    /// presets that drive without them. Built on the first call and shared
+    /// by every later one, so environments made from one `Arc<Town>` share
+    /// one copy (its raster is megabytes: a copy per environment costs the
+    /// memory and, with many environments stepped in turn, the caches).
+    pub fn without_lights(self: &Arc<Self>) -> Arc<Town> {
+        if self.lights.is_empty() {
+            return Arc::clone(self);
+        }
+        Arc::clone(self.dark.get_or_init(|| {
+            let mut dark = (**self).clone();
+            dark.lights.clear();
+            dark.stop_lines.clear();
+            dark.dark = std::sync::OnceLock::new();
+            Arc::new(dark)
+        }))
+    }
+
+    /// `Segment::local` of `p` on lane `id`, or `None` when `p` lies outside
+    /// the lane's box: every point within [`LANE_BOX_EXTEND`] of its ends
+    /// and under [`LANE_BOX_LATERAL`] across is inside ([`Segment::bounds`]),
+    /// so a search of that corridor loses nothing and skips the
+    /// trigonometry for points far from the lane.
+    #[inline]
+    pub fn local_near(&self, id: LaneId, p: Vec2) -> Option<(f64, f64)> {
+        let (lo, hi) = self.lane_boxes[id];
+        let inside = p.x >= lo.x && p.x <= hi.x && p.y >= lo.y && p.y <= hi.y;
+        inside.then(|| self.lanes[id].seg.local(p))
     }
 
     /// Ground code at `p` (see [`ground`]).
