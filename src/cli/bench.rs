@@ -228,8 +228,12 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 report.burn_single_us
             );
             println!(
-                "camera network (3x64x64 + 5 features), one decision: {:.0} us; through burn: {:.0} us",
-                report.camera_single_us, report.camera_burn_single_us
+                "camera network (3x64x64 + 5 features), one decision: {:.0} us (target {:.0} us); batched over {}: {:.0} us per decision; through burn: {:.0} us",
+                report.camera_single_us,
+                report.target_camera_single_us,
+                batch,
+                report.camera_batched_us_per_decision,
+                report.camera_burn_single_us
             );
             Ok(())
         }

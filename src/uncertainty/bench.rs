@@ -90,8 +90,18 @@ pub struct LatencyReport {
     /// 5 features, as the driving simulator's camera mode gives) on its
     /// hand-written path ([`FastCnn`](crate::policy::network::FastCnn)).
     pub camera_single_us: f64,
+    /// `camera_single_us` in CPU time of the measuring thread.
+    pub camera_single_cpu_us: Option<f64>,
+    /// One camera decision when `batch` environments are sampled in one
+    /// call, each with its own generator (as the batched collector calls
+    /// [`UncertaintyEstimator::sample_each`]).
+    pub camera_batched_us_per_decision: f64,
+    /// `camera_batched_us_per_decision` in CPU time of the measuring thread.
+    pub camera_batched_cpu_us_per_decision: Option<f64>,
     /// The same camera decision's samples through burn's forward pass.
     pub camera_burn_single_us: f64,
+    /// Target for `camera_single_us` (issue 13).
+    pub target_camera_single_us: f64,
     /// Target for `single_us` (issue 4).
     pub target_single_us: f64,
     /// Target for `batched_us_per_decision` (issue 4).
@@ -228,7 +238,7 @@ pub fn decision_latency(config: &LatencyConfig) -> Result<LatencyReport> {
             burn.push(start.elapsed().as_secs_f64() * 1e6 / burn_iterations as f64);
         }
     }
-    let (camera_single_us, camera_burn_single_us) = camera_latency(config, &score, &mut sink)?;
+    let camera = camera_latency(config, &score, &mut sink)?;
     std::hint::black_box(sink);
     Ok(LatencyReport {
         config: config.clone(),
@@ -239,20 +249,33 @@ pub fn decision_latency(config: &LatencyConfig) -> Result<LatencyReport> {
         single_cpu_us: median_opt(single_cpu),
         batched_cpu_us_per_decision: median_opt(batched_cpu),
         burn_single_us: median(burn),
-        camera_single_us,
-        camera_burn_single_us,
+        camera_single_us: camera.single_us,
+        camera_single_cpu_us: camera.single_cpu_us,
+        camera_batched_us_per_decision: camera.batched_us,
+        camera_batched_cpu_us_per_decision: camera.batched_cpu_us,
+        camera_burn_single_us: camera.burn_us,
+        target_camera_single_us: 500.0,
         target_single_us: 50.0,
         target_batched_us: 10.0,
     })
 }
 
-/// Median wall time of one camera decision on the fast path and on burn's,
-/// over a few dozen decisions (each takes milliseconds).
+/// Medians of the camera measurements, microseconds per decision.
+struct CameraLatency {
+    single_us: f64,
+    single_cpu_us: Option<f64>,
+    batched_us: f64,
+    batched_cpu_us: Option<f64>,
+    burn_us: f64,
+}
+
+/// Camera decisions on the fast path (alone, and `batch` lanes with a
+/// generator each in one call) and on burn's.
 fn camera_latency(
     config: &LatencyConfig,
     score: &PaperScore,
     sink: &mut f64,
-) -> Result<(f64, f64)> {
+) -> Result<CameraLatency> {
     use crate::env::Image;
     let shape = InputShape {
         features: 5,
@@ -263,7 +286,8 @@ fn camera_latency(
         dropout_fc: config.dropout,
         ..NetworkConfig::default()
     };
-    let mut policy = NetworkPolicy::init(network, shape, ActionConfig::default(), config.seed)?;
+    let policy = NetworkPolicy::init(network, shape, ActionConfig::default(), config.seed)?;
+    let mut estimator = McDropout::new(policy.clone(), config.samples)?;
     let mut rng = rng_from_seed(config.seed ^ 0xCA3E);
     let observations: Vec<Observation> = (0..8)
         .map(|i| {
@@ -278,23 +302,40 @@ fn camera_latency(
             }
         })
         .collect();
-    let iterations = (config.iterations / 500).clamp(1, 40);
-    let mut fast = Vec::new();
-    let mut burn = Vec::new();
+    let iterations = (config.iterations / 20).clamp(1, 200);
+    let burn_iterations = (config.iterations / 500).clamp(1, 40);
+    let lanes: Vec<&Observation> = (0..config.batch)
+        .map(|i| &observations[i % observations.len()])
+        .collect();
+    let mut lane_rngs: Vec<UailRng> = (0..config.batch)
+        .map(|i| rng_from_seed(crate::rng::derive_seed(config.seed, i as u64)))
+        .collect();
+    let batches = (iterations / config.batch).max(1);
+    let (mut single, mut single_cpu, mut batched, mut batched_cpu, mut burn) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut masks = Masks::default();
     for repeat in 0..=config.repeats.min(3) {
         let start = Instant::now();
+        let cpu = thread_cpu_ns();
         for i in 0..iterations {
-            let now = policy.sample(
-                &observations[i % observations.len()],
-                config.samples,
-                &mut rng,
-            )?;
+            let now = estimator.sample(&observations[i % observations.len()], &mut rng)?;
             *sink += score.score(&now, None)?;
         }
-        let fast_us = start.elapsed().as_secs_f64() * 1e6 / iterations as f64;
+        let single_us = start.elapsed().as_secs_f64() * 1e6 / iterations as f64;
+        let single_cpu_us = cpu_us(cpu, iterations);
         let start = Instant::now();
-        for i in 0..iterations {
+        let cpu = thread_cpu_ns();
+        for _ in 0..batches {
+            let mut rngs: Vec<&mut UailRng> = lane_rngs.iter_mut().collect();
+            for set in estimator.sample_each(&lanes, &mut rngs) {
+                *sink += score.score(&set?, None)?;
+            }
+        }
+        let decisions = batches * config.batch;
+        let batched_us = start.elapsed().as_secs_f64() * 1e6 / decisions as f64;
+        let batched_cpu_us = cpu_us(cpu, decisions);
+        let start = Instant::now();
+        for i in 0..burn_iterations {
             let obs = std::slice::from_ref(&observations[i % observations.len()]);
             policy
                 .plan()
@@ -302,12 +343,22 @@ fn camera_latency(
             let out = policy.forward_masked_burn(obs, config.samples, &masks)?;
             *sink += score.score(&Samples::new(2, out)?, None)?;
         }
+        // Repeat 0 warms caches and buffers.
         if repeat > 0 {
-            fast.push(fast_us);
-            burn.push(start.elapsed().as_secs_f64() * 1e6 / iterations as f64);
+            single.push(single_us);
+            single_cpu.push(single_cpu_us);
+            batched.push(batched_us);
+            batched_cpu.push(batched_cpu_us);
+            burn.push(start.elapsed().as_secs_f64() * 1e6 / burn_iterations as f64);
         }
     }
-    Ok((median(fast), median(burn)))
+    Ok(CameraLatency {
+        single_us: median(single),
+        single_cpu_us: median_opt(single_cpu),
+        batched_us: median(batched),
+        batched_cpu_us: median_opt(batched_cpu),
+        burn_us: median(burn),
+    })
 }
 
 #[cfg(test)]
@@ -330,6 +381,7 @@ mod tests {
                 && report.burn_single_us > 0.0
                 && report.camera_single_us > 0.0
                 && report.camera_burn_single_us > 0.0
+                && report.camera_batched_us_per_decision > 0.0
         );
         assert!(report.fast_path);
         assert_eq!(report.network, "16-8-4x2");

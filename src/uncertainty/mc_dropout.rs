@@ -71,6 +71,15 @@ impl UncertaintyEstimator for McDropout {
         self.policy.action_from_samples(samples)
     }
 
+    /// One forward pass for every lane, each lane's masks from its own generator.
+    fn sample_each(
+        &mut self,
+        observations: &[&Observation],
+        rngs: &mut [&mut UailRng],
+    ) -> Vec<Result<Samples>> {
+        self.policy.sample_each(observations, self.samples, rngs)
+    }
+
     /// Masks come from the caller's generator only.
     fn independent_draws(&self) -> bool {
         true

@@ -205,3 +205,191 @@ fn masks_of_another_network_are_refused() {
     let short = a.plan().draw(20, &mut rng_from_seed(0));
     assert!(a.forward_masked(&obs, 20, &short).is_err());
 }
+
+fn conv(channels: usize, kernel: usize, stride: usize) -> uail::policy::network::ConvLayer {
+    uail::policy::network::ConvLayer {
+        channels,
+        kernel,
+        stride,
+    }
+}
+
+/// The camera path's other branches: a third convolution (scattered per
+/// sample), no conv dropout, conv dropout above 1/2 (kept inputs instead of
+/// dropped ones), and no trunk (the heads read the maps).
+#[test]
+fn camera_fast_path_matches_burn_on_other_shapes() {
+    for (convs, hidden, head_hidden, p_conv, image) in [
+        (
+            vec![conv(4, 3, 1), conv(8, 3, 2), conv(6, 2, 1)],
+            vec![16],
+            vec![],
+            0.2,
+            [3, 24, 32],
+        ),
+        (
+            NetworkConfig::default().conv,
+            vec![32],
+            vec![],
+            0.0,
+            [3, 24, 32],
+        ),
+        (
+            vec![conv(5, 3, 2), conv(12, 3, 1)],
+            vec![8],
+            vec![],
+            0.6,
+            [2, 15, 17],
+        ),
+        (
+            vec![conv(4, 3, 2), conv(9, 3, 2)],
+            vec![],
+            vec![8],
+            0.3,
+            [3, 24, 32],
+        ),
+        (vec![conv(4, 3, 2)], vec![], vec![], 0.3, [3, 24, 32]),
+    ] {
+        let config = NetworkConfig {
+            conv: convs,
+            hidden,
+            head_hidden,
+            dropout_conv: p_conv,
+            dropout_fc: 0.5,
+            ..NetworkConfig::default()
+        };
+        let shape = InputShape {
+            features: 3,
+            image: Some(image),
+            actions: 2,
+        };
+        let mut policy =
+            NetworkPolicy::init(config.clone(), shape, ActionConfig::default(), 9).unwrap();
+        assert!(policy.has_fast_path());
+        let obs: Vec<Observation> = (0..3)
+            .map(|i| camera_observation(3, image, i, (3 - i) as u8))
+            .collect();
+        let copies = 6;
+        let masks = policy
+            .plan()
+            .draw(obs.len() * copies, &mut rng_from_seed(4));
+        let fast = policy.forward_masked(&obs, copies, &masks).unwrap();
+        let burn = policy.forward_masked_burn(&obs, copies, &masks).unwrap();
+        assert_close(&fast, &burn);
+        assert!(
+            fast.iter().any(|&v| v != fast[0]),
+            "{config:?}: masks should spread the outputs"
+        );
+    }
+}
+
+/// `sample_each` (one forward pass for all lanes, each lane's masks from
+/// its own generator) gives every lane the very bits `sample` gives it
+/// alone, and leaves every generator where `sample` leaves it.
+fn assert_lanes_equal_single_samples(policy: &mut NetworkPolicy, obs: &[Observation], n: usize) {
+    use uail::rng::rand::Rng;
+    let refs: Vec<&Observation> = obs.iter().collect();
+    let mut lane_rngs: Vec<_> = (0..obs.len())
+        .map(|i| rng_from_seed(100 + i as u64))
+        .collect();
+    let mut rng_refs: Vec<_> = lane_rngs.iter_mut().collect();
+    let lanes = policy.sample_each(&refs, n, &mut rng_refs);
+    assert_eq!(lanes.len(), obs.len());
+    for (i, (o, lane)) in obs.iter().zip(lanes).enumerate() {
+        let mut rng = rng_from_seed(100 + i as u64);
+        let alone = policy.sample(o, n, &mut rng).unwrap();
+        let lane = lane.unwrap();
+        let bits = |s: &uail::samples::Samples| -> Vec<u32> {
+            s.values().iter().map(|v| v.to_bits()).collect()
+        };
+        assert_eq!(bits(&lane), bits(&alone), "lane {i}");
+        assert_eq!(
+            lane_rngs[i].random::<u64>(),
+            rng.random::<u64>(),
+            "lane {i}'s generator"
+        );
+    }
+}
+
+#[test]
+fn batched_forward_equals_one_observation_at_a_time_bit_for_bit() {
+    for (hidden, head_hidden) in [
+        (vec![128, 128], vec![]),
+        (vec![200, 72], vec![40]),
+        (vec![], vec![24]),
+        (vec![64], vec![]),
+    ] {
+        let config = NetworkConfig {
+            hidden,
+            head_hidden,
+            ..NetworkConfig::default()
+        };
+        let shape = InputShape {
+            features: 16,
+            image: None,
+            actions: 2,
+        };
+        let mut policy = NetworkPolicy::init(config, shape, ActionConfig::default(), 12).unwrap();
+        assert_lanes_equal_single_samples(&mut policy, &observations(37, 16, 4), 20);
+    }
+    for (convs, hidden, image, lanes) in [
+        (
+            NetworkConfig::default().conv,
+            vec![128, 128],
+            [3, 64, 64],
+            3,
+        ),
+        // More lanes than one pass of the camera path takes (16).
+        (NetworkConfig::default().conv, vec![32], [3, 24, 32], 19),
+        (
+            vec![conv(4, 3, 1), conv(8, 3, 2), conv(6, 2, 1)],
+            vec![16],
+            [3, 24, 32],
+            5,
+        ),
+    ] {
+        let config = NetworkConfig {
+            conv: convs,
+            hidden,
+            ..NetworkConfig::default()
+        };
+        let shape = InputShape {
+            features: 5,
+            image: Some(image),
+            actions: 2,
+        };
+        let mut policy = NetworkPolicy::init(config, shape, ActionConfig::default(), 13).unwrap();
+        let obs: Vec<Observation> = (0..lanes)
+            .map(|i| camera_observation(5, image, i, (i % 4) as u8))
+            .collect();
+        assert_lanes_equal_single_samples(&mut policy, &obs, 20);
+    }
+}
+
+#[test]
+fn a_bad_lane_gets_its_own_error_and_the_others_their_samples() {
+    let shape = InputShape {
+        features: 16,
+        image: None,
+        actions: 2,
+    };
+    let mut policy =
+        NetworkPolicy::init(NetworkConfig::default(), shape, ActionConfig::default(), 2).unwrap();
+    let mut obs = observations(3, 16, 4);
+    obs[1].features.pop();
+    let refs: Vec<&Observation> = obs.iter().collect();
+    let mut rngs: Vec<_> = (0..3).map(|i| rng_from_seed(i as u64)).collect();
+    let mut rng_refs: Vec<_> = rngs.iter_mut().collect();
+    let lanes = policy.sample_each(&refs, 20, &mut rng_refs);
+    let alone: Vec<_> = obs
+        .iter()
+        .enumerate()
+        .map(|(i, o)| policy.sample(o, 20, &mut rng_from_seed(i as u64)))
+        .collect();
+    assert_eq!(lanes[0].as_ref().unwrap(), alone[0].as_ref().unwrap());
+    assert_eq!(lanes[2].as_ref().unwrap(), alone[2].as_ref().unwrap());
+    assert_eq!(
+        lanes[1].as_ref().unwrap_err().to_string(),
+        alone[1].as_ref().unwrap_err().to_string()
+    );
+}

@@ -76,6 +76,60 @@ fn stream_bits(stream: &[u8], start: usize, len: usize) -> u64 {
     }
 }
 
+/// `out[w]` bit `b` = `draws[64w + b] >= threshold` (`out` holds
+/// `draws.len().div_ceil(64)` words).
+fn pack_at_least(draws: &[u8], threshold: u8, out: &mut [u64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 was detected just above.
+            unsafe { pack_at_least_avx2(draws, threshold, out) };
+            return;
+        }
+    }
+    pack_at_least_scalar(draws, threshold, out);
+}
+
+fn pack_at_least_scalar(draws: &[u8], threshold: u8, out: &mut [u64]) {
+    for (word, chunk) in out.iter_mut().zip(draws.chunks(64)) {
+        *word = chunk
+            .iter()
+            .enumerate()
+            .fold(0, |acc, (b, &d)| acc | (u64::from(d >= threshold) << b));
+    }
+}
+
+/// [`pack_at_least`] 32 bytes per instruction: `d >= t` is `max(d, t) == d`
+/// on unsigned bytes, and the byte mask of the comparison is the word.
+///
+/// # Safety
+///
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn pack_at_least_avx2(draws: &[u8], threshold: u8, out: &mut [u64]) {
+    use std::arch::x86_64::{
+        __m256i, _mm256_cmpeq_epi8, _mm256_loadu_si256, _mm256_max_epu8, _mm256_movemask_epi8,
+        _mm256_set1_epi8,
+    };
+    let t = _mm256_set1_epi8(threshold as i8);
+    let (full, rest) = draws.as_chunks::<64>();
+    for (word, chunk) in out.iter_mut().zip(full) {
+        let p = chunk.as_ptr().cast::<__m256i>();
+        // SAFETY: `chunk` is 64 bytes long, so both 32-byte unaligned loads
+        // (bytes 0..32 and 32..64) are in bounds.
+        let (lo, hi) = unsafe { (_mm256_loadu_si256(p), _mm256_loadu_si256(p.add(1))) };
+        let lo = _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(lo, t), lo)) as u32;
+        let hi = _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_max_epu8(hi, t), hi)) as u32;
+        *word = u64::from(lo) | (u64::from(hi) << 32);
+    }
+    if !rest.is_empty() {
+        if let Some(word) = out.get_mut(full.len()..) {
+            pack_at_least_scalar(rest, threshold, word);
+        }
+    }
+}
+
 impl DropoutPlan {
     /// A plan from `(width, rate)` pairs; rates in [0, 1).
     pub fn new(sites: &[(usize, f64)]) -> Result<Self> {
@@ -128,6 +182,13 @@ impl DropoutPlan {
     /// order: at `p = 1/2` bit `b` of byte `v` decides unit `8v + b`, otherwise
     /// byte `u` decides unit `u` (dropped when below the rate's threshold).
     pub fn draw_into(&self, rows: usize, rng: &mut UailRng, masks: &mut Masks) {
+        self.prepare(rows, masks);
+        self.draw_rows(masks, 0, rows, rng);
+    }
+
+    /// Shapes `masks` for `rows` rows of this plan (bits to be drawn by
+    /// [`draw_rows`](Self::draw_rows)).
+    pub(crate) fn prepare(&self, rows: usize, masks: &mut Masks) {
         masks.rows = rows;
         masks.sites.resize_with(self.sites.len(), SiteMask::default);
         for (site, mask) in self.sites.iter().zip(masks.sites.iter_mut()) {
@@ -138,20 +199,33 @@ impl DropoutPlan {
                 mask.scale = 1.0;
                 continue;
             }
+            mask.kept.resize(rows * words(site.width), 0);
+        }
+    }
+
+    /// Draws rows `row0 .. row0 + rows` of `masks` (shaped by
+    /// [`prepare`](Self::prepare)) from `rng`: the same bits, and the same
+    /// generator state after, as `draw(rows, rng)` gives its rows
+    /// `0 .. rows`. Several generators can so fill one set of masks.
+    pub(crate) fn draw_rows(&self, masks: &mut Masks, row0: usize, rows: usize, rng: &mut UailRng) {
+        for (site, mask) in self.sites.iter().zip(masks.sites.iter_mut()) {
+            if site.threshold == 0 {
+                continue;
+            }
             let (width, per_row) = (site.width, words(site.width));
             let units = rows * width;
-            mask.kept.resize(rows * per_row, 0);
+            let kept = &mut mask.kept[row0 * per_row..(row0 + rows) * per_row];
             if site.threshold == 128 {
                 // p = 1/2: one bit per unit is an exact coin.
                 if width % 64 == 0 {
                     // Rows fill whole words: the words are the stream itself
                     // (rand fills integer slices as little-endian bytes).
-                    rng.fill(mask.kept.as_mut_slice());
+                    rng.fill(kept);
                     continue;
                 }
                 masks.draws.resize(units.div_ceil(8), 0);
                 rng.fill(masks.draws.as_mut_slice());
-                for (r, row) in mask.kept.chunks_exact_mut(per_row).enumerate() {
+                for (r, row) in kept.chunks_exact_mut(per_row).enumerate() {
                     for (w, word) in row.iter_mut().enumerate() {
                         let start = 64 * w;
                         let len = (width - start).min(64);
@@ -162,17 +236,11 @@ impl DropoutPlan {
                 masks.draws.resize(units, 0);
                 rng.fill(masks.draws.as_mut_slice());
                 let threshold = site.threshold as u8;
-                for (row, draws) in mask
-                    .kept
+                for (row, draws) in kept
                     .chunks_exact_mut(per_row)
                     .zip(masks.draws.chunks_exact(width))
                 {
-                    for (word, chunk) in row.iter_mut().zip(draws.chunks(64)) {
-                        *word = chunk
-                            .iter()
-                            .enumerate()
-                            .fold(0, |acc, (b, &d)| acc | (u64::from(d >= threshold) << b));
-                    }
+                    pack_at_least(draws, threshold, row);
                 }
             }
         }

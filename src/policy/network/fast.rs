@@ -40,7 +40,7 @@ pub struct FastMlp {
 }
 
 #[derive(Debug, Clone, PartialEq)]
-struct Dense {
+pub(super) struct Dense {
     n_in: usize,
     n_out: usize,
     /// `[n_in][n_out]`, row `i` = the weights leaving input `i` (burn's layout).
@@ -85,7 +85,7 @@ struct FastHead {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Simd {
+pub(super) enum Simd {
     Generic,
     #[cfg(target_arch = "x86_64")]
     Avx2,
@@ -96,7 +96,7 @@ enum Simd {
 impl Simd {
     /// Output columns per weight block: two samples × `tile` accumulators
     /// fill half the vector registers.
-    fn tile(self) -> usize {
+    pub(super) fn tile(self) -> usize {
         match self {
             Simd::Generic => 16,
             #[cfg(target_arch = "x86_64")]
@@ -108,7 +108,7 @@ impl Simd {
 
     /// Every variant this CPU can run (for tests).
     #[cfg(test)]
-    fn available() -> Vec<Self> {
+    pub(super) fn available() -> Vec<Self> {
         let mut all = vec![Simd::Generic];
         #[cfg(target_arch = "x86_64")]
         {
@@ -124,7 +124,7 @@ impl Simd {
         all
     }
 
-    fn detect() -> Self {
+    pub(super) fn detect() -> Self {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f")
@@ -154,12 +154,46 @@ pub struct FastScratch {
     next: Vec<f32>,
     masked: Vec<f32>,
     /// The active inputs of every sample, sample `r` at `offsets[r]..offsets[r + 1]`.
-    active: Vec<(u32, f32)>,
-    offsets: Vec<usize>,
+    pub(super) active: Vec<(u32, f32)>,
+    pub(super) offsets: Vec<usize>,
+    /// Per-row positions in `active` of [`sparse_layer_blocked`].
+    cursor: Vec<usize>,
+    ends: Vec<usize>,
 }
 
-fn dense<B: Backend>(l: &burn::nn::Linear<B>, tile: usize) -> Result<Dense> {
+/// A layer's weights with its input rows reordered: new row `i` is old row
+/// `perm[i]`, or zeros where `perm[i]` is `u32::MAX` (padding).
+pub(super) type RowOrder<'a> = Option<&'a [u32]>;
+
+fn dense<B: Backend>(l: &burn::nn::Linear<B>, tile: usize, perm: RowOrder) -> Result<Dense> {
     let ([n_in, n_out], w, b) = linear_values("FastMlp", l)?;
+    let Some(perm) = perm else {
+        return Ok(dense_from_values(n_in, n_out, w, b, tile));
+    };
+    let mut permuted = vec![0.0; perm.len() * n_out];
+    for (row, &old) in permuted.chunks_exact_mut(n_out).zip(perm) {
+        if old != u32::MAX {
+            let old = old as usize;
+            if old >= n_in {
+                return Err(Error::Model {
+                    what: "FastMlp",
+                    reason: format!("input row {old} of a layer with {n_in} inputs"),
+                });
+            }
+            row.copy_from_slice(&w[old * n_out..(old + 1) * n_out]);
+        }
+    }
+    Ok(dense_from_values(perm.len(), n_out, permuted, b, tile))
+}
+
+/// A [`Dense`] layer from burn-layout weights (`[n_in][n_out]`) and its bias.
+pub(super) fn dense_from_values(
+    n_in: usize,
+    n_out: usize,
+    w: Vec<f32>,
+    b: Vec<f32>,
+    tile: usize,
+) -> Dense {
     let mut flat = Vec::with_capacity(w.len().next_multiple_of(16));
     for start in (0..n_out).step_by(tile) {
         let end = (start + tile).min(n_out);
@@ -176,13 +210,44 @@ fn dense<B: Backend>(l: &burn::nn::Linear<B>, tile: usize) -> Result<Dense> {
             line
         })
         .collect();
-    Ok(Dense {
+    Dense {
         n_in,
         n_out,
         w,
         blocks,
         tile,
         b,
+    }
+}
+
+/// A head from its burn layers: hidden layers blocked, the output layer transposed.
+/// `perm` reorders the input rows of the head's first layer.
+fn head_from_layers<B: Backend>(
+    layers: &[burn::nn::Linear<B>],
+    tile: usize,
+    perm: RowOrder,
+) -> Result<FastHead> {
+    let (last, hidden) = layers.split_last().ok_or_else(|| Error::Model {
+        what: "FastMlp",
+        reason: "a head without layers".into(),
+    })?;
+    let hidden = hidden
+        .iter()
+        .enumerate()
+        .map(|(i, l)| dense(l, tile, if i == 0 { perm } else { None }))
+        .collect::<Result<Vec<_>>>()?;
+    let out = dense(last, tile, if hidden.is_empty() { perm } else { None })?;
+    let mut out_t = vec![0.0; out.n_in * out.n_out];
+    for i in 0..out.n_in {
+        for k in 0..out.n_out {
+            out_t[k * out.n_in + i] = out.w[i * out.n_out + k];
+        }
+    }
+    Ok(FastHead {
+        hidden,
+        n_in: out.n_in,
+        out_t,
+        out_b: out.b,
     })
 }
 
@@ -193,38 +258,34 @@ impl FastMlp {
     }
 
     fn with_simd<B: Backend>(net: &BranchedNet<B>, simd: Simd) -> Result<Self> {
-        let tile = simd.tile();
-        let dense = |l: &burn::nn::Linear<B>| dense(l, tile);
         if !net.convs.is_empty() {
             return Err(Error::Model {
                 what: "FastMlp",
                 reason: "a camera network has no fast path".into(),
             });
         }
-        let trunk = net.trunk.iter().map(&dense).collect::<Result<Vec<_>>>()?;
+        Self::from_layers(net, simd, None)
+    }
+
+    /// The trunk and heads of `net` (convolutions aside), the first dense
+    /// layer's input rows reordered by `perm`.
+    pub(super) fn from_layers<B: Backend>(
+        net: &BranchedNet<B>,
+        simd: Simd,
+        perm: RowOrder,
+    ) -> Result<Self> {
+        let tile = simd.tile();
+        let trunk = net
+            .trunk
+            .iter()
+            .enumerate()
+            .map(|(i, l)| dense(l, tile, if i == 0 { perm } else { None }))
+            .collect::<Result<Vec<_>>>()?;
+        let head_perm = if trunk.is_empty() { perm } else { None };
         let heads = net
             .heads
             .iter()
-            .map(|h| {
-                let (last, hidden) = h.layers.split_last().ok_or_else(|| Error::Model {
-                    what: "FastMlp",
-                    reason: "a head without layers".into(),
-                })?;
-                let hidden = hidden.iter().map(&dense).collect::<Result<Vec<_>>>()?;
-                let out = dense(last)?;
-                let mut out_t = vec![0.0; out.n_in * out.n_out];
-                for i in 0..out.n_in {
-                    for k in 0..out.n_out {
-                        out_t[k * out.n_in + i] = out.w[i * out.n_out + k];
-                    }
-                }
-                Ok(FastHead {
-                    hidden,
-                    n_in: out.n_in,
-                    out_t,
-                    out_b: out.b,
-                })
-            })
+            .map(|h| head_from_layers(&h.layers, tile, head_perm))
             .collect::<Result<Vec<_>>>()?;
         let first = heads.first().ok_or_else(|| Error::Model {
             what: "FastMlp",
@@ -260,6 +321,53 @@ impl FastMlp {
         self.trunk.len() + self.heads.first().map_or(0, |h| h.hidden.len())
     }
 
+    /// The tile width of the weight blocks (the instruction set's).
+    pub(super) fn simd(&self) -> Simd {
+        self.simd
+    }
+
+    /// Output widths of the per-site layers, site by site.
+    fn site_widths(&self) -> impl Iterator<Item = usize> + '_ {
+        self.trunk
+            .iter()
+            .chain(&self.heads[0].hidden)
+            .map(|d| d.n_out)
+    }
+
+    /// Checks `masks` (sites from `site0` on), rows `row0 .. row0 + rows`, and the commands.
+    pub(super) fn check_masks(
+        &self,
+        masks: &Masks,
+        site0: usize,
+        row0: usize,
+        rows: usize,
+        commands: &[usize],
+    ) -> Result<()> {
+        crate::error::check_len(
+            || "FastMlp mask sites".into(),
+            site0 + self.sites(),
+            masks.len(),
+        )?;
+        for (site, w) in self.site_widths().enumerate() {
+            crate::error::check_len(
+                || format!("FastMlp mask width at site {}", site0 + site),
+                w,
+                masks.width(site0 + site),
+            )?;
+        }
+        if let Some(&command) = commands.iter().find(|&&c| c >= self.heads.len()) {
+            return Err(Error::invalid("command", command, "has no head"));
+        }
+        if row0 + rows > masks.rows() {
+            return Err(Error::DimensionMismatch {
+                what: "FastMlp mask rows".into(),
+                expected: row0 + rows,
+                got: masks.rows(),
+            });
+        }
+        Ok(())
+    }
+
     /// Writes `copies` rows of outputs for one normalised input `x` and
     /// command into `out` (`copies * actions` values), using rows
     /// `row0 .. row0 + copies` of `masks`. Inputs are checked by the caller
@@ -276,58 +384,66 @@ impl FastMlp {
         scratch: &mut FastScratch,
     ) -> Result<()> {
         crate::error::check_len(|| "FastMlp input".into(), self.inputs, x.len())?;
+        self.forward_many(x, &[command], copies, masks, row0, out, scratch)
+    }
+
+    /// [`forward`](Self::forward) for several observations in one pass:
+    /// `xs` holds `commands.len()` normalised inputs back to back, and
+    /// observation `m` uses mask rows `row0 + m · copies ..` and writes
+    /// `out[m · copies · actions ..]`. Each weight block is applied to every
+    /// row of every observation before the next block is read; every output
+    /// is summed in the same order as [`forward`](Self::forward) sums it, so
+    /// the results are the same bits.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_many(
+        &self,
+        xs: &[f32],
+        commands: &[usize],
+        copies: usize,
+        masks: &Masks,
+        row0: usize,
+        out: &mut [f32],
+        scratch: &mut FastScratch,
+    ) -> Result<()> {
+        let m = commands.len();
+        crate::error::check_len(|| "FastMlp inputs".into(), m * self.inputs, xs.len())?;
         crate::error::check_len(
             || "FastMlp output buffer".into(),
-            copies * self.actions,
+            m * copies * self.actions,
             out.len(),
         )?;
-        crate::error::check_len(|| "FastMlp mask sites".into(), self.sites(), masks.len())?;
-        let widths = self
-            .trunk
-            .iter()
-            .chain(&self.heads[0].hidden)
-            .map(|d| d.n_out);
-        for (site, w) in widths.enumerate() {
-            crate::error::check_len(
-                || format!("FastMlp mask width at site {site}"),
-                w,
-                masks.width(site),
-            )?;
-        }
-        if command >= self.heads.len() {
-            return Err(Error::invalid("command", command, "has no head"));
-        }
-        if row0 + copies > masks.rows() {
-            return Err(Error::DimensionMismatch {
-                what: "FastMlp mask rows".into(),
-                expected: row0 + copies,
-                got: masks.rows(),
-            });
+        self.check_masks(masks, 0, row0, m * copies, commands)?;
+        if m == 0 || copies == 0 {
+            return Ok(());
         }
         match self.simd {
             // SAFETY: the variant is only chosen after runtime detection of the features.
             #[cfg(target_arch = "x86_64")]
             Simd::Avx512 => unsafe {
-                self.forward_avx512(x, command, copies, masks, row0, out, scratch)
+                self.forward_avx512(xs, commands, copies, masks, row0, out, scratch)
             },
+            // SAFETY: as above (AVX2 and FMA detected).
             #[cfg(target_arch = "x86_64")]
             Simd::Avx2 => unsafe {
-                self.forward_avx2(x, command, copies, masks, row0, out, scratch)
+                self.forward_avx2(xs, commands, copies, masks, row0, out, scratch)
             },
             Simd::Generic => {
-                self.forward_impl::<false, 16>(x, command, copies, masks, row0, out, scratch)
+                self.forward_impl::<false, 16>(xs, commands, copies, masks, row0, out, scratch)
             }
         }
         Ok(())
     }
 
+    /// # Safety
+    ///
+    /// The CPU must support AVX-512F, AVX2 and FMA.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx2,fma")]
     #[allow(clippy::too_many_arguments)]
     unsafe fn forward_avx512(
         &self,
-        x: &[f32],
-        command: usize,
+        xs: &[f32],
+        commands: &[usize],
         copies: usize,
         masks: &Masks,
         row0: usize,
@@ -335,16 +451,19 @@ impl FastMlp {
         scratch: &mut FastScratch,
     ) {
         // Two samples × 64 accumulators = 8 zmm registers: 8 independent FMA chains.
-        self.forward_impl::<true, 64>(x, command, copies, masks, row0, out, scratch)
+        self.forward_impl::<true, 64>(xs, commands, copies, masks, row0, out, scratch)
     }
 
+    /// # Safety
+    ///
+    /// The CPU must support AVX2 and FMA.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     #[allow(clippy::too_many_arguments)]
     unsafe fn forward_avx2(
         &self,
-        x: &[f32],
-        command: usize,
+        xs: &[f32],
+        commands: &[usize],
         copies: usize,
         masks: &Masks,
         row0: usize,
@@ -352,110 +471,213 @@ impl FastMlp {
         scratch: &mut FastScratch,
     ) {
         // Two samples × 32 accumulators = 8 of the 16 ymm registers.
-        self.forward_impl::<true, 32>(x, command, copies, masks, row0, out, scratch)
+        self.forward_impl::<true, 32>(xs, commands, copies, masks, row0, out, scratch)
     }
 
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn forward_impl<const FMA: bool, const TILE: usize>(
         &self,
-        x: &[f32],
-        command: usize,
+        xs: &[f32],
+        commands: &[usize],
         copies: usize,
         masks: &Masks,
         row0: usize,
         out: &mut [f32],
         s: &mut FastScratch,
     ) {
-        let head = &self.heads[command];
-        let trunk_sites = self.trunk.len();
-        // The input of the first per-sample layer before its mask: layer 0's
-        // output (the same for every sample, so computed once), or `x` itself.
+        let m = commands.len();
+        // The input of the first per-sample layer before its mask, per
+        // observation: layer 0's output (the same for every sample, so
+        // computed once), or `x` itself.
         s.pre.clear();
-        let mut input_site = match self.trunk.first() {
+        let input_site = match self.trunk.first() {
             None => {
-                s.pre.extend_from_slice(x);
+                s.pre.extend_from_slice(xs);
                 None
             }
             Some(first) => {
-                s.pre.extend_from_slice(&first.b);
-                for (i, &xi) in x.iter().enumerate() {
-                    if xi != 0.0 {
-                        axpy::<FMA>(
-                            &mut s.pre,
-                            xi,
-                            &first.w[i * first.n_out..(i + 1) * first.n_out],
-                        );
+                for x in xs.chunks_exact(self.inputs) {
+                    let start = s.pre.len();
+                    s.pre.extend_from_slice(&first.b);
+                    let pre = &mut s.pre[start..];
+                    for (i, &xi) in x.iter().enumerate() {
+                        if xi != 0.0 {
+                            axpy::<FMA>(pre, xi, &first.w[i * first.n_out..(i + 1) * first.n_out]);
+                        }
                     }
+                    relu(pre);
                 }
-                relu(&mut s.pre);
                 Some(0)
             }
         };
+        let width = s.pre.len() / m;
+        let words = width.div_ceil(64);
         s.pre_nonzero.clear();
-        nonzero_bits(&s.pre, &mut s.pre_nonzero);
-        let per_sample = self.trunk.iter().enumerate().skip(1).chain(
-            head.hidden
-                .iter()
-                .enumerate()
-                .map(|(i, d)| (trunk_sites + i, d)),
-        );
-        // Layer by layer over all samples; the current input is `s.pre` for
-        // every sample, or row `r` of `s.h`, under the mask of `input_site`.
-        let mut shared = true;
-        let mut width = s.pre.len();
-        let mut per_sample = per_sample.peekable();
-        while let Some((site, layer)) = per_sample.next() {
-            // At most `width` active inputs per sample.
-            s.active.resize(copies * width, (0, 0.0));
-            s.offsets.clear();
-            s.offsets.push(0);
-            let words = width.div_ceil(64);
-            for r in 0..copies {
-                let (values, nonzero) = if shared {
-                    (&s.pre[..], &s.pre_nonzero[..])
-                } else {
-                    (
-                        &s.h[r * width..(r + 1) * width],
-                        &s.h_nonzero[r * words..(r + 1) * words],
-                    )
-                };
-                let mask = input_site.map(|k| (masks, k, row0 + r));
-                let start = s.offsets[r];
-                let count = list_active(values, nonzero, mask, &mut s.active[start..]);
-                s.offsets.push(start + count);
-            }
-            s.next.resize(copies * layer.n_out, 0.0);
-            sparse_layer::<FMA, TILE>(&s.active, &s.offsets, layer, &mut s.next);
-            relu(&mut s.next);
-            std::mem::swap(&mut s.h, &mut s.next);
-            width = layer.n_out;
-            s.h_nonzero.clear();
-            // The output layer reads dense rows; only a next hidden layer needs the bits.
-            if per_sample.peek().is_some() {
-                for row in s.h.chunks_exact(width) {
-                    nonzero_bits(row, &mut s.h_nonzero);
+        for pre in s.pre.chunks_exact(width) {
+            nonzero_bits(pre, &mut s.pre_nonzero);
+        }
+        let start = usize::from(!self.trunk.is_empty());
+        if start == self.trunk.len() + self.heads[0].hidden.len() {
+            // No per-sample layer: the output layer reads the shared input.
+            for (o, &command) in commands.iter().enumerate() {
+                let values = &s.pre[o * width..(o + 1) * width];
+                for r in 0..copies {
+                    let row = o * copies + r;
+                    let mask = input_site.map(|k| (masks, k, row0 + row));
+                    apply_mask(values, mask, &mut s.masked);
+                    self.output_row::<FMA>(command, &s.masked, &mut out[row * self.actions..]);
                 }
             }
-            input_site = Some(site);
-            shared = false;
+            return;
         }
-        let n_in = head.n_in;
-        for r in 0..copies {
-            let values = if shared {
-                &s.pre[..]
-            } else {
-                &s.h[r * width..(r + 1) * width]
-            };
-            apply_mask(
-                values,
-                input_site.map(|k| (masks, k, row0 + r)),
-                &mut s.masked,
-            );
-            for k in 0..self.actions {
-                out[r * self.actions + k] =
-                    head.out_b[k] + dot::<FMA>(&s.masked, &head.out_t[k * n_in..(k + 1) * n_in]);
+        // At most `width` active inputs per sample.
+        s.active.resize(m * copies * width, (0, 0.0));
+        s.offsets.clear();
+        s.offsets.push(0);
+        for o in 0..m {
+            let values = &s.pre[o * width..(o + 1) * width];
+            let nonzero = &s.pre_nonzero[o * words..(o + 1) * words];
+            for r in 0..copies {
+                let mask = input_site.map(|k| (masks, k, row0 + o * copies + r));
+                let at = s.offsets[o * copies + r];
+                let count = list_active(values, nonzero, mask, &mut s.active[at..]);
+                s.offsets.push(at + count);
             }
+        }
+        self.run_lists::<FMA, TILE>(start, 0, commands, copies, masks, row0, out, s, false);
+    }
+
+    /// Runs the per-sample layers from chain position `start` (trunk layers,
+    /// then the heads' hidden layers) to the output, for `commands.len() ·
+    /// copies` rows whose active inputs to layer `start` are already in
+    /// `s.active` / `s.offsets`. This chain's site `k` is mask site
+    /// `site0 + k`. `blocked`: the first layer is read in blocks of input
+    /// rows that stay in L1 while every row uses them (for layers whose
+    /// weights do not fit in L1; the sums are the same either way).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn run_lists<const FMA: bool, const TILE: usize>(
+        &self,
+        start: usize,
+        site0: usize,
+        commands: &[usize],
+        copies: usize,
+        masks: &Masks,
+        row0: usize,
+        out: &mut [f32],
+        s: &mut FastScratch,
+        blocked: bool,
+    ) {
+        let trunk_sites = self.trunk.len();
+        let total = trunk_sites + self.heads[0].hidden.len();
+        let rows = commands.len() * copies;
+        if start == total {
+            // The output layer reads the lists (only a camera network
+            // without hidden layers gets here).
+            for (o, &command) in commands.iter().enumerate() {
+                let head = &self.heads[command];
+                for r in 0..copies {
+                    let row = o * copies + r;
+                    let list = &s.active[s.offsets[row]..s.offsets[row + 1]];
+                    for k in 0..self.actions {
+                        let w = &head.out_t[k * head.n_in..(k + 1) * head.n_in];
+                        let mut sum = head.out_b[k];
+                        for &(i, v) in list {
+                            sum = fmadd::<FMA>(v, w[i as usize], sum);
+                        }
+                        out[row * self.actions + k] = sum;
+                    }
+                }
+            }
+            return;
+        }
+        let mut pos = start;
+        let mut width;
+        loop {
+            let n_out = if pos < trunk_sites {
+                self.trunk[pos].n_out
+            } else {
+                self.heads[0].hidden[pos - trunk_sites].n_out
+            };
+            s.next.resize(rows * n_out, 0.0);
+            let first = blocked && pos == start;
+            if pos < trunk_sites {
+                let layer = &self.trunk[pos];
+                apply_layer::<FMA, TILE>(
+                    &s.active,
+                    &s.offsets,
+                    layer,
+                    &mut s.next,
+                    first,
+                    &mut s.cursor,
+                    &mut s.ends,
+                );
+            } else {
+                for (o, &command) in commands.iter().enumerate() {
+                    let layer = &self.heads[command].hidden[pos - trunk_sites];
+                    let offsets = &s.offsets[o * copies..=(o + 1) * copies];
+                    let next = &mut s.next[o * copies * n_out..(o + 1) * copies * n_out];
+                    apply_layer::<FMA, TILE>(
+                        &s.active,
+                        offsets,
+                        layer,
+                        next,
+                        first,
+                        &mut s.cursor,
+                        &mut s.ends,
+                    );
+                }
+            }
+            relu(&mut s.next);
+            std::mem::swap(&mut s.h, &mut s.next);
+            width = n_out;
+            pos += 1;
+            if pos == total {
+                break;
+            }
+            // The next layer's lists, under this layer's mask.
+            let words = width.div_ceil(64);
+            s.h_nonzero.clear();
+            for row in s.h.chunks_exact(width) {
+                nonzero_bits(row, &mut s.h_nonzero);
+            }
+            s.active.resize(rows * width, (0, 0.0));
+            s.offsets.clear();
+            s.offsets.push(0);
+            for r in 0..rows {
+                let mask = Some((masks, site0 + pos - 1, row0 + r));
+                let at = s.offsets[r];
+                let count = list_active(
+                    &s.h[r * width..(r + 1) * width],
+                    &s.h_nonzero[r * words..(r + 1) * words],
+                    mask,
+                    &mut s.active[at..],
+                );
+                s.offsets.push(at + count);
+            }
+        }
+        let site = site0 + total - 1;
+        for (o, &command) in commands.iter().enumerate() {
+            for r in 0..copies {
+                let row = o * copies + r;
+                apply_mask(
+                    &s.h[row * width..(row + 1) * width],
+                    Some((masks, site, row0 + row)),
+                    &mut s.masked,
+                );
+                self.output_row::<FMA>(command, &s.masked, &mut out[row * self.actions..]);
+            }
+        }
+    }
+
+    /// The output layer of `command`'s head on one dense, masked row.
+    #[inline(always)]
+    fn output_row<const FMA: bool>(&self, command: usize, masked: &[f32], out: &mut [f32]) {
+        let head = &self.heads[command];
+        let n_in = head.n_in;
+        for (k, o) in out.iter_mut().take(self.actions).enumerate() {
+            *o = head.out_b[k] + dot::<FMA>(masked, &head.out_t[k * n_in..(k + 1) * n_in]);
         }
     }
 }
@@ -519,7 +741,7 @@ fn apply_mask(values: &[f32], mask: RowMask, masked: &mut Vec<f32>) {
 }
 
 #[inline(always)]
-fn fmadd<const FMA: bool>(a: f32, b: f32, acc: f32) -> f32 {
+pub(super) fn fmadd<const FMA: bool>(a: f32, b: f32, acc: f32) -> f32 {
     if FMA {
         a.mul_add(b, acc)
     } else {
@@ -528,14 +750,14 @@ fn fmadd<const FMA: bool>(a: f32, b: f32, acc: f32) -> f32 {
 }
 
 #[inline(always)]
-fn relu(v: &mut [f32]) {
+pub(super) fn relu(v: &mut [f32]) {
     for x in v {
         *x = x.max(0.0);
     }
 }
 
 #[inline(always)]
-fn axpy<const FMA: bool>(acc: &mut [f32], a: f32, w: &[f32]) {
+pub(super) fn axpy<const FMA: bool>(acc: &mut [f32], a: f32, w: &[f32]) {
     for (o, &wi) in acc.iter_mut().zip(w) {
         *o = fmadd::<FMA>(a, wi, *o);
     }
@@ -580,16 +802,7 @@ fn sparse_layer<const FMA: bool, const TILE: usize>(
             let mut acc_b = [0.0f32; TILE];
             acc_a.copy_from_slice(bias);
             acc_b.copy_from_slice(bias);
-            let common = a.len().min(b.len());
-            for (&(ia, va), &(ib, vb)) in a[..common].iter().zip(&b[..common]) {
-                let (wa, wb) = (&weights[ia as usize], &weights[ib as usize]);
-                for j in 0..TILE {
-                    acc_a[j] = fmadd::<FMA>(va, wa[j], acc_a[j]);
-                    acc_b[j] = fmadd::<FMA>(vb, wb[j], acc_b[j]);
-                }
-            }
-            accumulate::<FMA, TILE>(&mut acc_a, &a[common..], weights);
-            accumulate::<FMA, TILE>(&mut acc_b, &b[common..], weights);
+            accumulate_pair::<FMA, TILE>(&mut acc_a, &mut acc_b, a, b, weights);
             out[r * n + start..][..TILE].copy_from_slice(&acc_a);
             out[(r + 1) * n + start..][..TILE].copy_from_slice(&acc_b);
             r += 2;
@@ -601,6 +814,230 @@ fn sparse_layer<const FMA: bool, const TILE: usize>(
             out[r * n + start..][..TILE].copy_from_slice(&acc);
         }
     }
+}
+
+/// [`sparse_layer`], or for a `blocked` layer wider than one block of input
+/// rows, [`sparse_layer_blocked`] (the same sums, another loop order).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn apply_layer<const FMA: bool, const TILE: usize>(
+    active: &[(u32, f32)],
+    offsets: &[usize],
+    layer: &Dense,
+    out: &mut [f32],
+    blocked: bool,
+    cursor: &mut Vec<usize>,
+    ends: &mut Vec<usize>,
+) {
+    if blocked && layer.n_in > input_chunk(TILE) {
+        sparse_layer_blocked::<FMA, TILE>(active, offsets, layer, out, cursor, ends);
+    } else {
+        sparse_layer::<FMA, TILE>(active, offsets, layer, out);
+    }
+}
+
+/// Input rows per chunk of [`sparse_layer_blocked`]: 16 KiB of a `tile`-wide block.
+const fn input_chunk(tile: usize) -> usize {
+    4096 / tile
+}
+
+/// [`sparse_layer`] for a layer too large for the cache (a camera network's
+/// first dense layer reads 6,000+ inputs): the inputs in chunks of
+/// [`input_chunk`] rows, and within a chunk block by block, every row before
+/// the next block, so each chunk of a block is read from memory once per
+/// call and then from L1 by every row. The accumulators go to `out` between
+/// chunks and come back unchanged, so every output is still the bias plus
+/// its active inputs in ascending order, as in [`sparse_layer`].
+#[inline(always)]
+fn sparse_layer_blocked<const FMA: bool, const TILE: usize>(
+    active: &[(u32, f32)],
+    offsets: &[usize],
+    layer: &Dense,
+    out: &mut [f32],
+    cursor: &mut Vec<usize>,
+    ends: &mut Vec<usize>,
+) {
+    debug_assert_eq!(layer.tile, TILE);
+    let n = layer.n_out;
+    let rows = offsets.len() - 1;
+    cursor.clear();
+    cursor.extend_from_slice(&offsets[..rows]);
+    ends.clear();
+    ends.resize(rows, 0);
+    let chunk = input_chunk(TILE);
+    let mut lo = 0;
+    while lo < layer.n_in {
+        let hi = (lo + chunk).min(layer.n_in);
+        for r in 0..rows {
+            let (mut e, end) = (cursor[r], offsets[r + 1]);
+            while e < end && (active[e].0 as usize) < hi {
+                e += 1;
+            }
+            ends[r] = e;
+        }
+        let fresh = lo == 0;
+        let list = |r: usize| &active[cursor[r]..ends[r]];
+        for k in 0..layer.num_blocks() {
+            let (start, width, block) = layer.block(k);
+            let bias = &layer.b[start..start + width];
+            if width < TILE {
+                for r in 0..rows {
+                    let o = &mut out[r * n + start..r * n + start + width];
+                    if fresh {
+                        o.copy_from_slice(bias);
+                    }
+                    for &(i, a) in list(r) {
+                        axpy::<FMA>(o, a, &block[i as usize * width..][..width]);
+                    }
+                }
+                continue;
+            }
+            #[cfg(target_arch = "x86_64")]
+            if FMA && TILE == 32 {
+                let (weights, _) = block.as_chunks::<32>();
+                let mut r = 0;
+                while r < rows {
+                    let pair = r + 1 < rows;
+                    let mut acc = [[0.0f32; 32]; 2];
+                    for (k, acc) in acc.iter_mut().enumerate().take(1 + usize::from(pair)) {
+                        acc.copy_from_slice(if fresh {
+                            bias
+                        } else {
+                            &out[(r + k) * n + start..][..32]
+                        });
+                    }
+                    let b = if pair { list(r + 1) } else { &[] };
+                    let [acc_a, acc_b] = &mut acc;
+                    // SAFETY: `FMA` is true only in the passes entered after
+                    // runtime detection of AVX2 and FMA (`forward_avx2`,
+                    // `forward_avx512` and their camera counterparts).
+                    unsafe { accumulate_pair_32(acc_a, acc_b, list(r), b, weights) };
+                    for (k, acc) in acc.iter().enumerate().take(1 + usize::from(pair)) {
+                        out[(r + k) * n + start..][..32].copy_from_slice(acc);
+                    }
+                    r += 2;
+                }
+                continue;
+            }
+            let (weights, _) = block.as_chunks::<TILE>();
+            let mut r = 0;
+            while r + 2 <= rows {
+                let (a, b) = (list(r), list(r + 1));
+                let mut acc_a = [0.0f32; TILE];
+                let mut acc_b = [0.0f32; TILE];
+                if fresh {
+                    acc_a.copy_from_slice(bias);
+                    acc_b.copy_from_slice(bias);
+                } else {
+                    acc_a.copy_from_slice(&out[r * n + start..][..TILE]);
+                    acc_b.copy_from_slice(&out[(r + 1) * n + start..][..TILE]);
+                }
+                accumulate_pair::<FMA, TILE>(&mut acc_a, &mut acc_b, a, b, weights);
+                out[r * n + start..][..TILE].copy_from_slice(&acc_a);
+                out[(r + 1) * n + start..][..TILE].copy_from_slice(&acc_b);
+                r += 2;
+            }
+            if r < rows {
+                let mut acc = [0.0f32; TILE];
+                if fresh {
+                    acc.copy_from_slice(bias);
+                } else {
+                    acc.copy_from_slice(&out[r * n + start..][..TILE]);
+                }
+                accumulate::<FMA, TILE>(&mut acc, list(r), weights);
+                out[r * n + start..][..TILE].copy_from_slice(&acc);
+            }
+        }
+        cursor.copy_from_slice(ends);
+        lo = hi;
+    }
+}
+
+/// Two rows' sums over one 32-wide weight block on AVX2 + FMA, accumulators
+/// in registers: `acc_x += Σ_{(i, v) ∈ x} v · weights[i]`, each row's inputs
+/// in order, one fused multiply-add per product, as the portable FMA loop
+/// computes them (so the same bits).
+///
+/// # Safety
+///
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn accumulate_pair_32(
+    acc_a: &mut [f32; 32],
+    acc_b: &mut [f32; 32],
+    a: &[(u32, f32)],
+    b: &[(u32, f32)],
+    weights: &[[f32; 32]],
+) {
+    use std::arch::x86_64::{
+        __m256, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_storeu_ps,
+    };
+    // SAFETY (every load and store below): each pointer is the start of a
+    // `[f32; 32]` (an accumulator or a weight row) plus 0, 8, 16 or 24, so
+    // each 8-lane unaligned access stays inside those 32 floats.
+    let load4 = |p: *const f32| -> [__m256; 4] {
+        unsafe {
+            [
+                _mm256_loadu_ps(p),
+                _mm256_loadu_ps(p.add(8)),
+                _mm256_loadu_ps(p.add(16)),
+                _mm256_loadu_ps(p.add(24)),
+            ]
+        }
+    };
+    let mut x = load4(acc_a.as_ptr());
+    let mut y = load4(acc_b.as_ptr());
+    let common = a.len().min(b.len());
+    for (&(ia, va), &(ib, vb)) in a[..common].iter().zip(&b[..common]) {
+        let (wa, wb) = (weights[ia as usize].as_ptr(), weights[ib as usize].as_ptr());
+        let (va, vb) = (_mm256_set1_ps(va), _mm256_set1_ps(vb));
+        for k in 0..4 {
+            unsafe {
+                x[k] = _mm256_fmadd_ps(va, _mm256_loadu_ps(wa.add(8 * k)), x[k]);
+                y[k] = _mm256_fmadd_ps(vb, _mm256_loadu_ps(wb.add(8 * k)), y[k]);
+            }
+        }
+    }
+    for (acc, list) in [(&mut x, &a[common..]), (&mut y, &b[common..])] {
+        for &(i, v) in list {
+            let (w, v) = (weights[i as usize].as_ptr(), _mm256_set1_ps(v));
+            for (k, acc) in acc.iter_mut().enumerate() {
+                unsafe { *acc = _mm256_fmadd_ps(v, _mm256_loadu_ps(w.add(8 * k)), *acc) };
+            }
+        }
+    }
+    for k in 0..4 {
+        unsafe {
+            _mm256_storeu_ps(acc_a.as_mut_ptr().add(8 * k), x[k]);
+            _mm256_storeu_ps(acc_b.as_mut_ptr().add(8 * k), y[k]);
+        }
+    }
+}
+
+/// [`accumulate`] for two rows at once: their common prefix interleaved, so
+/// that two independent FMA chains hide each other's latency, then each
+/// row's rest. Every sum keeps its order (the bias, then the row's active
+/// inputs in order).
+#[inline(always)]
+fn accumulate_pair<const FMA: bool, const TILE: usize>(
+    acc_a: &mut [f32; TILE],
+    acc_b: &mut [f32; TILE],
+    a: &[(u32, f32)],
+    b: &[(u32, f32)],
+    weights: &[[f32; TILE]],
+) {
+    let common = a.len().min(b.len());
+    for (&(ia, va), &(ib, vb)) in a[..common].iter().zip(&b[..common]) {
+        let (wa, wb) = (&weights[ia as usize], &weights[ib as usize]);
+        for j in 0..TILE {
+            acc_a[j] = fmadd::<FMA>(va, wa[j], acc_a[j]);
+            acc_b[j] = fmadd::<FMA>(vb, wb[j], acc_b[j]);
+        }
+    }
+    accumulate::<FMA, TILE>(acc_a, &a[common..], weights);
+    accumulate::<FMA, TILE>(acc_b, &b[common..], weights);
 }
 
 /// `acc += Σ_{(i, v) ∈ active} v · weights[i]`, in order.

@@ -1,24 +1,50 @@
-//! The MC-Dropout sampling pass of a camera (CNN-trunk) [`BranchedNet`], on
-//! matrix products instead of burn's direct convolution.
+//! The MC-Dropout sampling pass of a camera (CNN-trunk) [`BranchedNet`].
 //!
 //! burn's ndarray backend convolves directly, one output at a time: 20
 //! samples of the default camera network took about 18 ms there. This path
-//! copies the trained weights once and runs every convolution as one matrix
-//! product over patches (im2col), all samples side by side, with ndarray's
-//! `dot` (matrixmultiply's sgemm). The first convolution precedes any dropout
-//! and runs once per observation; only the observation's own head runs.
-//! Activations stay in burn's channel-major order, so a unit's mask bit and
-//! the flattening into the fully connected trunk are burn's. Results equal
-//! burn's pass on the same masks up to float rounding
-//! (`tests/it/nn_fast_path.rs`).
+//! copies the trained weights once and computes the same function with
+//! shortcuts that are exact up to float rounding:
+//!
+//! - The first convolution precedes any dropout and runs once per
+//!   observation, as one matrix product over its image patches (im2col, the
+//!   `gemm` crate).
+//! - The second convolution's input is that shared map under each sample's
+//!   mask. Its full, unmasked product runs once per observation (im2col and
+//!   `gemm`); each sample then only corrects it for the units its mask
+//!   dropped (`y = b + s · (W * z − W * (dropped ⊙ z))`, with `s` the kept
+//!   scale), about 10 % of the inputs at the default rate 0.2 after a ReLU,
+//!   instead of convolving the 40 % it kept. The correction is a scatter:
+//!   every dropped non-zero input adds its weight row (all output channels,
+//!   contiguous) to the outputs it reaches. Later convolutions (none by
+//!   default) scatter their kept non-zero inputs.
+//! - Maps are stored position-major (`[position][channel]`, channels padded
+//!   to a multiple of 8), so a scatter step is a few vector FMAs. Mask bits
+//!   stay in burn's channel-major order; a map's bits are transposed to the
+//!   position-major order in 8 × 8 blocks.
+//! - The first dense layer reads only the inputs ReLU and dropout left
+//!   non-zero (about 40 %), its rows reordered to the maps' order, in chunks
+//!   of input rows that stay in L1 while every sample (of every observation
+//!   in the call) uses them; the rest of the trunk and the heads run on
+//!   [`FastMlp`]'s kernels, and only an observation's own head runs.
+//!
+//! Every output is summed in an order fixed by the network, the masks and
+//! the inputs alone, so a seed gives the same samples on every call and
+//! whether an observation is passed alone or with others; the order differs
+//! from burn's, so results equal burn's pass on the same masks up to float
+//! rounding (`tests/it/nn_fast_path.rs`).
 
 use burn::tensor::backend::Backend;
-use ndarray::{s, Array2, ArrayView2, Axis};
 
-use super::weights::{bias_values, linear_values, tensor_values};
+use super::fast::{fmadd, relu, FastMlp, FastScratch, Simd};
+use super::gemm::{sgemm, View};
+use super::weights::{bias_values, tensor_values};
 use super::{BranchedNet, Masks};
 use crate::error::check_len;
 use crate::{Error, Result};
+
+/// Observations per pass of [`FastCnn::forward_many`]: bounds the active
+/// lists kept for the first dense layer (about 2,500 entries per sample).
+const OBSERVATIONS_PER_PASS: usize = 16;
 
 /// The sampling forward pass of a camera [`BranchedNet`].
 #[derive(Debug, Clone, PartialEq)]
@@ -27,40 +53,388 @@ pub struct FastCnn {
     features: usize,
     actions: usize,
     convs: Vec<Conv>,
-    trunk: Vec<Linear>,
-    heads: Vec<Vec<Linear>>,
+    /// The trunk and heads; the first dense layer's inputs in this path's
+    /// order: `position · padded channels + channel` of the last map, then
+    /// the features.
+    tail: FastMlp,
 }
 
 #[derive(Debug, Clone, PartialEq)]
 struct Conv {
-    /// `[out, in · k · k]`, burn's `[out, in, kh, kw]` flattened.
-    w: Array2<f32>,
-    b: Vec<f32>,
     kernel: usize,
     stride: usize,
     /// `[channels, height, width]` of the input and of the output.
     input: [usize; 3],
     output: [usize; 3],
+    /// Channels per position of the position-major input (conv 0 reads the
+    /// channel-major image instead) and output maps: multiples of 8.
+    in_pad: usize,
+    out_pad: usize,
+    /// `[patch][out_pad]` for the matrix product: patch order `(ci, ky, kx)`
+    /// for the image, `(ky, kx, ci < in_pad)` for position-major input.
+    gemm_w: Vec<f32>,
+    /// `[ci][ky · k + kx][out_pad]` for the scatter.
+    scatter_w: Vec<f32>,
+    /// `out_pad` values (zero for padding channels).
+    bias: Vec<f32>,
+    /// For input position `p`, `taps[tap_start[p]..tap_start[p + 1]]` lists
+    /// `(output offset, weight offset)`: every output position it reaches
+    /// (`· out_pad`) and the kernel tap it reaches it through (`· out_pad`).
+    tap_start: Vec<u32>,
+    taps: Vec<(u32, u32)>,
 }
 
-#[derive(Debug, Clone, PartialEq)]
-struct Linear {
-    /// `[in, out]` (burn's layout).
-    w: Array2<f32>,
-    b: Vec<f32>,
+/// Reusable buffers of [`FastCnn::forward_many`].
+#[derive(Debug, Clone, Default)]
+pub struct FastCnnScratch {
+    patches: Vec<f32>,
+    /// The first convolution's output (shared by all samples), position-major.
+    z: Vec<f32>,
+    /// Its non-zero units as bits in burn's (channel-major) order.
+    nonzero: Vec<u64>,
+    /// The second convolution's start value before a sample's correction.
+    base: Vec<f32>,
+    acc: Vec<f32>,
+    next: Vec<f32>,
+    /// One sample's mask of one map, position-major bytes.
+    kept: Vec<u8>,
+    /// One sample's active inputs to the first dense layer.
+    row: Vec<(u32, f32)>,
+    mlp: FastScratch,
 }
 
-fn shape_error(e: ndarray::ShapeError) -> Error {
+fn shape_error(what: &str) -> Error {
     Error::Model {
         what: "FastCnn",
-        reason: format!("weight shape: {e}"),
+        reason: format!("weight shape: {what}"),
     }
 }
 
-fn linear<B: Backend>(l: &burn::nn::Linear<B>) -> Result<Linear> {
-    let ([n_in, n_out], w, b) = linear_values("FastCnn", l)?;
-    let w = Array2::from_shape_vec((n_in, n_out), w).map_err(shape_error)?;
-    Ok(Linear { w, b })
+impl Conv {
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        w: &[f32],
+        b: Vec<f32>,
+        kernel: usize,
+        stride: usize,
+        input: [usize; 3],
+        output: [usize; 3],
+        in_pad: usize,
+        image_input: bool,
+    ) -> Result<Self> {
+        let [c_in, ih, iw] = input;
+        let [c_out, oh, ow] = output;
+        let k = kernel;
+        if w.len() != c_out * c_in * k * k || b.len() != c_out {
+            return Err(shape_error("convolution"));
+        }
+        let out_pad = c_out.next_multiple_of(8);
+        let weight =
+            |co: usize, ci: usize, ky: usize, kx: usize| w[((co * c_in + ci) * k + ky) * k + kx];
+        let patch = if image_input {
+            c_in * k * k
+        } else {
+            k * k * in_pad
+        };
+        let mut gemm_w = vec![0.0; patch * out_pad];
+        let mut scatter_w = vec![0.0; c_in * k * k * out_pad];
+        for ci in 0..c_in {
+            for ky in 0..k {
+                for kx in 0..k {
+                    let row = if image_input {
+                        (ci * k + ky) * k + kx
+                    } else {
+                        (ky * k + kx) * in_pad + ci
+                    };
+                    for co in 0..c_out {
+                        gemm_w[row * out_pad + co] = weight(co, ci, ky, kx);
+                        scatter_w[(ci * k * k + ky * k + kx) * out_pad + co] =
+                            weight(co, ci, ky, kx);
+                    }
+                }
+            }
+        }
+        let mut bias = b;
+        bias.resize(out_pad, 0.0);
+        let mut tap_start = Vec::with_capacity(ih * iw + 1);
+        let mut taps = Vec::new();
+        let reach = |v: usize, kv: usize, n: usize| {
+            (v >= kv && (v - kv).is_multiple_of(stride) && (v - kv) / stride < n)
+                .then(|| (v - kv) / stride)
+        };
+        for y in 0..ih {
+            for x in 0..iw {
+                tap_start.push(taps.len() as u32);
+                for ky in 0..k {
+                    let Some(oy) = reach(y, ky, oh) else { continue };
+                    for kx in 0..k {
+                        let Some(ox) = reach(x, kx, ow) else { continue };
+                        taps.push((
+                            ((oy * ow + ox) * out_pad) as u32,
+                            ((ky * k + kx) * out_pad) as u32,
+                        ));
+                    }
+                }
+            }
+        }
+        tap_start.push(taps.len() as u32);
+        Ok(Conv {
+            kernel,
+            stride,
+            input,
+            output,
+            in_pad,
+            out_pad,
+            gemm_w,
+            scatter_w,
+            bias,
+            tap_start,
+            taps,
+        })
+    }
+
+    fn positions(&self) -> usize {
+        self.output[1] * self.output[2]
+    }
+
+    /// `ReLU(b + W * image)` of a channel-major image, position-major into `out`.
+    fn image_product(&self, image: &[f32], patches: &mut Vec<f32>, out: &mut Vec<f32>) {
+        let [c_in, ih, iw] = self.input;
+        let [_, oh, ow] = self.output;
+        let (k, st) = (self.kernel, self.stride);
+        let patch = c_in * k * k;
+        patches.resize(oh * ow * patch, 0.0);
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let row = &mut patches[(oy * ow + ox) * patch..][..patch];
+                let mut t = 0;
+                for ci in 0..c_in {
+                    for ky in 0..k {
+                        let src = &image[ci * ih * iw + (oy * st + ky) * iw + ox * st..][..k];
+                        copy_run(&mut row[t..t + k], src);
+                        t += k;
+                    }
+                }
+            }
+        }
+        self.product(patch, patches, out, true);
+    }
+
+    /// `W * x` (no bias, no ReLU) of a position-major map `x` (`in_pad`
+    /// channels per position), position-major into `out`.
+    fn map_product(&self, x: &[f32], patches: &mut Vec<f32>, out: &mut Vec<f32>) {
+        let [_, _, iw] = self.input;
+        let [_, oh, ow] = self.output;
+        let (k, st, pad) = (self.kernel, self.stride, self.in_pad);
+        let patch = k * k * pad;
+        patches.resize(oh * ow * patch, 0.0);
+        for oy in 0..oh {
+            for ox in 0..ow {
+                let row = &mut patches[(oy * ow + ox) * patch..][..patch];
+                let mut t = 0;
+                for ky in 0..k {
+                    for kx in 0..k {
+                        let at = ((oy * st + ky) * iw + ox * st + kx) * pad;
+                        copy8(&mut row[t..t + pad], &x[at..at + pad]);
+                        t += pad;
+                    }
+                }
+            }
+        }
+        self.product(patch, patches, out, false);
+    }
+
+    fn product(&self, patch: usize, patches: &[f32], out: &mut Vec<f32>, bias_relu: bool) {
+        let positions = self.positions();
+        out.resize(positions * self.out_pad, 0.0);
+        sgemm(
+            positions,
+            patch,
+            self.out_pad,
+            View::rows(patches, patch),
+            View::rows(&self.gemm_w, self.out_pad),
+            out,
+            self.out_pad,
+            false,
+        );
+        if bias_relu {
+            for row in out.chunks_exact_mut(self.out_pad) {
+                for (v, &b) in row.iter_mut().zip(&self.bias) {
+                    *v = (*v + b).max(0.0);
+                }
+            }
+        }
+    }
+
+    /// Adds `coef ·` the weights of input channel `ci` at input position `p`
+    /// to every output they reach.
+    #[inline(always)]
+    fn scatter<const FMA: bool>(&self, acc: &mut [f32], ci: usize, p: usize, coef: f32) {
+        let pad = self.out_pad;
+        let k2 = self.kernel * self.kernel;
+        let w = &self.scatter_w[ci * k2 * pad..(ci + 1) * k2 * pad];
+        let taps = &self.taps[self.tap_start[p] as usize..self.tap_start[p + 1] as usize];
+        for &(o, t) in taps {
+            axpy8::<FMA>(&mut acc[o as usize..][..pad], coef, &w[t as usize..][..pad]);
+        }
+    }
+}
+
+/// `dst = src` for short runs (a kernel row): fixed-size copies for the
+/// common kernels, so no `memcpy` call per run.
+#[inline(always)]
+fn copy_run(dst: &mut [f32], src: &[f32]) {
+    match dst.len() {
+        3 => dst.copy_from_slice(&src[..3]),
+        5 => dst.copy_from_slice(&src[..5]),
+        _ => dst.copy_from_slice(src),
+    }
+}
+
+/// `dst = src`, both a multiple of 8 long.
+#[inline(always)]
+fn copy8(dst: &mut [f32], src: &[f32]) {
+    for (d, s) in dst
+        .as_chunks_mut::<8>()
+        .0
+        .iter_mut()
+        .zip(src.as_chunks::<8>().0)
+    {
+        *d = *s;
+    }
+}
+
+/// `acc += a · w`, both a multiple of 8 long.
+///
+/// `FMA` is true only in the passes entered after runtime detection of
+/// AVX2 and FMA ([`FastCnn::pass_avx2`], [`FastCnn::pass_avx512`]); there
+/// one 8-lane FMA per chunk (LLVM's own vectorisation of this loop falls
+/// back to scalar code for rows of fewer than 64 values).
+#[inline(always)]
+fn axpy8<const FMA: bool>(acc: &mut [f32], a: f32, w: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: see above: this instantiation only runs where AVX2 and
+        // FMA were detected.
+        unsafe { axpy8_avx2(acc, a, w) };
+        return;
+    }
+    for (x, y) in acc
+        .as_chunks_mut::<8>()
+        .0
+        .iter_mut()
+        .zip(w.as_chunks::<8>().0)
+    {
+        for j in 0..8 {
+            x[j] = fmadd::<FMA>(a, y[j], x[j]);
+        }
+    }
+}
+
+/// [`axpy8`] on AVX2 + FMA: `acc[i] = fma(a, w[i], acc[i])`, 8 lanes at a time.
+///
+/// # Safety
+///
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn axpy8_avx2(acc: &mut [f32], a: f32, w: &[f32]) {
+    use std::arch::x86_64::{_mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_storeu_ps};
+    let a = _mm256_set1_ps(a);
+    for (x, y) in acc
+        .as_chunks_mut::<8>()
+        .0
+        .iter_mut()
+        .zip(w.as_chunks::<8>().0)
+    {
+        // SAFETY: `x` and `y` are 8 floats each, so the unaligned 8-lane
+        // loads and the store stay inside them.
+        unsafe {
+            let v = _mm256_fmadd_ps(a, _mm256_loadu_ps(y.as_ptr()), _mm256_loadu_ps(x.as_ptr()));
+            _mm256_storeu_ps(x.as_mut_ptr(), v);
+        }
+    }
+}
+
+/// Bit `j` set where `v[j] > 0`.
+#[inline(always)]
+fn positive_byte(v: &[f32; 8]) -> u8 {
+    let mut b = 0u8;
+    for (j, &x) in v.iter().enumerate() {
+        b |= u8::from(x > 0.0) << j;
+    }
+    b
+}
+
+/// Bits `u .. u + 8` of a bit array (bit `i % 64` of word `i / 64`), zeros past its end.
+#[inline(always)]
+fn bits8(bits: &[u64], u: usize) -> u8 {
+    let (w, s) = (u / 64, u % 64);
+    let lo = bits.get(w).map_or(0, |&x| x >> s);
+    let hi = if s > 56 {
+        bits.get(w + 1).map_or(0, |&x| x << (64 - s))
+    } else {
+        0
+    };
+    (lo | hi) as u8
+}
+
+/// Transposes an 8 × 8 bit matrix held as 8 bytes (byte `i`, bit `j`) to
+/// byte `j`, bit `i` (Hacker's Delight, 7-3).
+#[inline(always)]
+fn transpose8(mut x: u64) -> u64 {
+    let t = (x ^ (x >> 7)) & 0x00AA_00AA_00AA_00AA;
+    x ^= t ^ (t << 7);
+    let t = (x ^ (x >> 14)) & 0x0000_CCCC_0000_CCCC;
+    x ^= t ^ (t << 14);
+    let t = (x ^ (x >> 28)) & 0x0000_0000_F0F0_F0F0;
+    x ^= t ^ (t << 28);
+    x
+}
+
+/// The kept bits of row `row` at `site` (a map of `channels × positions`
+/// units in burn's order) as position-major bytes: byte `p · pad / 8 + g`
+/// holds channels `8g .. 8g + 8` at position `p`. A site without dropout
+/// keeps every real channel.
+fn kept_by_position(
+    masks: &Masks,
+    site: usize,
+    row: usize,
+    channels: usize,
+    positions: usize,
+    pad: usize,
+    out: &mut Vec<u8>,
+) {
+    let groups = pad / 8;
+    out.clear();
+    out.resize(positions * groups, 0);
+    let Some(bits) = masks.kept(site, row) else {
+        for bytes in out.chunks_exact_mut(groups) {
+            for (g, b) in bytes.iter_mut().enumerate() {
+                let real = channels.saturating_sub(8 * g).min(8);
+                *b = ((1u16 << real) - 1) as u8;
+            }
+        }
+        return;
+    };
+    for p0 in (0..positions).step_by(8) {
+        let valid = (positions - p0).min(8);
+        let keep = ((1u16 << valid) - 1) as u8;
+        for g in 0..groups {
+            let mut m = 0u64;
+            for i in 0..8 {
+                let c = 8 * g + i;
+                if c < channels {
+                    m |= u64::from(bits8(bits, c * positions + p0) & keep) << (8 * i);
+                }
+            }
+            let t = transpose8(m);
+            for j in 0..valid {
+                out[(p0 + j) * groups + g] = (t >> (8 * j)) as u8;
+            }
+        }
+    }
 }
 
 impl FastCnn {
@@ -71,6 +445,15 @@ impl FastCnn {
         image: [usize; 3],
         features: usize,
     ) -> Result<Self> {
+        Self::with_simd(net, image, features, Simd::detect())
+    }
+
+    fn with_simd<B: Backend>(
+        net: &BranchedNet<B>,
+        image: [usize; 3],
+        features: usize,
+        simd: Simd,
+    ) -> Result<Self> {
         if net.convs.is_empty() {
             return Err(Error::Model {
                 what: "FastCnn",
@@ -78,8 +461,9 @@ impl FastCnn {
             });
         }
         let mut input = image;
+        let mut in_pad = 0;
         let mut convs = Vec::with_capacity(net.convs.len());
-        for conv in &net.convs {
+        for (i, conv) in net.convs.iter().enumerate() {
             let [out, c_in, kh, kw] = conv.weight.val().dims();
             let stride = conv.stride[0];
             let valid = kh == kw
@@ -96,50 +480,46 @@ impl FastCnn {
                 });
             }
             let w = tensor_values("FastCnn", conv.weight.val())?;
-            let w = Array2::from_shape_vec((out, c_in * kh * kw), w).map_err(shape_error)?;
             let b = bias_values("FastCnn", &conv.bias, out)?;
             let output = [
                 out,
                 (input[1] - kh) / stride + 1,
                 (input[2] - kw) / stride + 1,
             ];
-            convs.push(Conv {
-                w,
-                b,
-                kernel: kh,
-                stride,
-                input,
-                output,
-            });
+            let c = Conv::new(&w, b, kh, stride, input, output, in_pad, i == 0)?;
+            in_pad = c.out_pad;
+            convs.push(c);
             input = output;
         }
-        let trunk = net.trunk.iter().map(linear).collect::<Result<Vec<_>>>()?;
-        let heads = net
-            .heads
-            .iter()
-            .map(|h| h.layers.iter().map(linear).collect::<Result<Vec<_>>>())
-            .collect::<Result<Vec<_>>>()?;
-        let actions = heads
-            .first()
-            .and_then(|h| h.last())
-            .map(|l| l.b.len())
-            .ok_or_else(|| Error::Model {
-                what: "FastCnn",
-                reason: "a network without heads".into(),
-            })?;
+        // The first dense layer's rows in position-major order, then the features.
+        let last = &convs[convs.len() - 1];
+        let [channels, oh, ow] = last.output;
+        let positions = oh * ow;
+        let mut perm = Vec::with_capacity(positions * last.out_pad + features);
+        for p in 0..positions {
+            for c in 0..last.out_pad {
+                perm.push(if c < channels {
+                    (c * positions + p) as u32
+                } else {
+                    u32::MAX
+                });
+            }
+        }
+        perm.extend((0..features).map(|f| (channels * positions + f) as u32));
+        let tail = FastMlp::from_layers(net, simd, Some(perm.as_slice()))?;
+        let actions = tail.actions();
         Ok(FastCnn {
             image,
             features,
             actions,
             convs,
-            trunk,
-            heads,
+            tail,
         })
     }
 
     /// Number of dropout sites the masks must have.
     pub fn sites(&self) -> usize {
-        self.convs.len() + self.trunk.len() + self.heads.first().map_or(0, |h| h.len() - 1)
+        self.convs.len() + self.tail.sites()
     }
 
     /// Writes `copies` rows of outputs for one observation — `pixels`
@@ -158,167 +538,385 @@ impl FastCnn {
         row0: usize,
         out: &mut [f32],
     ) -> Result<()> {
+        let mut scratch = FastCnnScratch::default();
+        self.forward_many(
+            pixels,
+            features,
+            &[command],
+            copies,
+            masks,
+            row0,
+            out,
+            &mut scratch,
+        )
+    }
+
+    /// [`forward`](Self::forward) for `commands.len()` observations, their
+    /// pixels and features back to back: observation `m` uses mask rows
+    /// `row0 + m · copies ..` and writes `out[m · copies · actions ..]`. The
+    /// first dense layer's weights are read once per pass for all rows;
+    /// every output gets the same bits as from [`forward`](Self::forward).
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_many(
+        &self,
+        pixels: &[f32],
+        features: &[f32],
+        commands: &[usize],
+        copies: usize,
+        masks: &Masks,
+        row0: usize,
+        out: &mut [f32],
+        scratch: &mut FastCnnScratch,
+    ) -> Result<()> {
         let [c, h, w] = self.image;
-        check_len(|| "FastCnn image".into(), c * h * w, pixels.len())?;
-        check_len(|| "FastCnn features".into(), self.features, features.len())?;
+        let m = commands.len();
+        let image = c * h * w;
+        check_len(|| "FastCnn images".into(), m * image, pixels.len())?;
+        check_len(
+            || "FastCnn features".into(),
+            m * self.features,
+            features.len(),
+        )?;
         check_len(
             || "FastCnn output buffer".into(),
-            copies * self.actions,
+            m * copies * self.actions,
             out.len(),
         )?;
         check_len(|| "FastCnn mask sites".into(), self.sites(), masks.len())?;
-        let head = self
-            .heads
-            .get(command)
-            .ok_or_else(|| Error::invalid("command", command, "has no head"))?;
-        let widths = self
-            .convs
-            .iter()
-            .map(|c| c.output.iter().product())
-            .chain(self.trunk.iter().map(|l| l.b.len()))
-            .chain(head.iter().rev().skip(1).rev().map(|l| l.b.len()));
-        for (site, width) in widths.enumerate() {
+        for (site, conv) in self.convs.iter().enumerate() {
             check_len(
                 || format!("FastCnn mask width at site {site}"),
-                width,
+                conv.output.iter().product(),
                 masks.width(site),
             )?;
         }
-        if row0 + copies > masks.rows() {
-            return Err(Error::DimensionMismatch {
-                what: "FastCnn mask rows".into(),
-                expected: row0 + copies,
-                got: masks.rows(),
-            });
+        self.tail
+            .check_masks(masks, self.convs.len(), row0, m * copies, commands)?;
+        if copies == 0 {
+            return Ok(());
         }
-        // Maps of every copy side by side: `[channels, copies · positions]`.
-        let first = &self.convs[0];
-        let shared = first.apply(
-            ArrayView2::from_shape((c, h * w), pixels).map_err(shape_error)?,
-            1,
-        )?;
-        let mut maps = Array2::zeros((shared.nrows(), copies * shared.ncols()));
-        for r in 0..copies {
-            maps.slice_mut(s![.., r * shared.ncols()..(r + 1) * shared.ncols()])
-                .assign(&shared);
-        }
-        for (site, conv) in self.convs.iter().enumerate() {
-            if site > 0 {
-                maps = conv.apply(maps.view(), copies)?;
-            }
-            let [_, oh, ow] = conv.output;
-            mask_maps(&mut maps, oh * ow, masks, site, row0);
-        }
-        // Flatten channel-major per copy (burn's `flatten(1, 3)`), then the features.
-        let [oc, oh, ow] = self.convs[self.convs.len() - 1].output;
-        let positions = oh * ow;
-        let mut x = Array2::zeros((copies, oc * positions + self.features));
-        for r in 0..copies {
-            let mut row = x.row_mut(r);
-            for ch in 0..oc {
-                row.slice_mut(s![ch * positions..(ch + 1) * positions])
-                    .assign(&maps.slice(s![ch, r * positions..(r + 1) * positions]));
-            }
-            for (slot, &f) in row.iter_mut().skip(oc * positions).zip(features) {
-                *slot = f;
-            }
-        }
-        let mut site = self.convs.len();
-        for layer in &self.trunk {
-            x = layer.apply(x.view(), true);
-            mask_rows(&mut x, masks, site, row0);
-            site += 1;
-        }
-        let (last, hidden) = head.split_last().ok_or_else(|| Error::Model {
-            what: "FastCnn",
-            reason: "a head without layers".into(),
-        })?;
-        for layer in hidden {
-            x = layer.apply(x.view(), true);
-            mask_rows(&mut x, masks, site, row0);
-            site += 1;
-        }
-        let y = last.apply(x.view(), false);
-        for (o, v) in out.iter_mut().zip(y.iter()) {
-            *o = *v;
-        }
-        Ok(())
-    }
-}
-
-impl Conv {
-    /// ReLU of the convolution of `copies` inputs laid side by side
-    /// (`[in_channels, copies · in_positions]`), as `[out, copies · out_positions]`.
-    fn apply(&self, input: ArrayView2<f32>, copies: usize) -> Result<Array2<f32>> {
-        let [c_in, ih, iw] = self.input;
-        let [_, oh, ow] = self.output;
-        let (k, stride) = (self.kernel, self.stride);
-        let (in_positions, out_positions) = (ih * iw, oh * ow);
-        // Patches as columns: row (ci, ky, kx), column (copy, oy, ox).
-        let columns = copies * out_positions;
-        let mut patches = vec![0.0f32; c_in * k * k * columns];
-        let input = input.as_standard_layout();
-        let input = input.as_slice().unwrap_or_default();
-        let in_row = copies * in_positions;
-        for ci in 0..c_in {
-            let channel = &input[ci * in_row..(ci + 1) * in_row];
-            for ky in 0..k {
-                for kx in 0..k {
-                    let row = (ci * k + ky) * k + kx;
-                    let row = &mut patches[row * columns..(row + 1) * columns];
-                    for (r, out) in row.chunks_exact_mut(out_positions).enumerate() {
-                        let map = &channel[r * in_positions..(r + 1) * in_positions];
-                        for (oy, line) in out.chunks_exact_mut(ow).enumerate() {
-                            let src = &map[(oy * stride + ky) * iw + kx..];
-                            for (ox, v) in line.iter_mut().enumerate() {
-                                *v = src[ox * stride];
-                            }
-                        }
-                    }
+        let per = OBSERVATIONS_PER_PASS;
+        for start in (0..m).step_by(per) {
+            let end = (start + per).min(m);
+            let (pixels, features) = (
+                &pixels[start * image..end * image],
+                &features[start * self.features..end * self.features],
+            );
+            let commands = &commands[start..end];
+            let out = &mut out[start * copies * self.actions..end * copies * self.actions];
+            let row0 = row0 + start * copies;
+            let s = &mut *scratch;
+            match self.tail.simd() {
+                // SAFETY: the variant is only chosen after runtime detection of the features.
+                #[cfg(target_arch = "x86_64")]
+                Simd::Avx512 => unsafe {
+                    self.pass_avx512(pixels, features, commands, copies, masks, row0, out, s)
+                },
+                // SAFETY: as above (AVX2 and FMA detected).
+                #[cfg(target_arch = "x86_64")]
+                Simd::Avx2 => unsafe {
+                    self.pass_avx2(pixels, features, commands, copies, masks, row0, out, s)
+                },
+                Simd::Generic => {
+                    self.pass::<false, 16>(pixels, features, commands, copies, masks, row0, out, s)
                 }
             }
         }
-        let patches =
-            Array2::from_shape_vec((c_in * k * k, columns), patches).map_err(shape_error)?;
-        let mut z = self.w.dot(&patches);
-        for (mut row, &b) in z.axis_iter_mut(Axis(0)).zip(&self.b) {
-            row.mapv_inplace(|v| (v + b).max(0.0));
-        }
-        Ok(z)
+        Ok(())
     }
-}
 
-impl Linear {
-    /// `x · W + b`, with ReLU when `relu`.
-    fn apply(&self, x: ArrayView2<f32>, relu: bool) -> Array2<f32> {
-        let mut z = x.dot(&self.w);
-        for mut row in z.axis_iter_mut(Axis(0)) {
-            for (v, &b) in row.iter_mut().zip(&self.b) {
-                *v = if relu { (*v + b).max(0.0) } else { *v + b };
+    /// # Safety
+    ///
+    /// The CPU must support AVX-512F, AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn pass_avx512(
+        &self,
+        pixels: &[f32],
+        features: &[f32],
+        commands: &[usize],
+        copies: usize,
+        masks: &Masks,
+        row0: usize,
+        out: &mut [f32],
+        s: &mut FastCnnScratch,
+    ) {
+        self.pass::<true, 64>(pixels, features, commands, copies, masks, row0, out, s)
+    }
+
+    /// # Safety
+    ///
+    /// The CPU must support AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn pass_avx2(
+        &self,
+        pixels: &[f32],
+        features: &[f32],
+        commands: &[usize],
+        copies: usize,
+        masks: &Masks,
+        row0: usize,
+        out: &mut [f32],
+        s: &mut FastCnnScratch,
+    ) {
+        self.pass::<true, 32>(pixels, features, commands, copies, masks, row0, out, s)
+    }
+
+    /// One pass over the observations of `commands` (checked by the caller).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn pass<const FMA: bool, const TILE: usize>(
+        &self,
+        pixels: &[f32],
+        features: &[f32],
+        commands: &[usize],
+        copies: usize,
+        masks: &Masks,
+        row0: usize,
+        out: &mut [f32],
+        s: &mut FastCnnScratch,
+    ) {
+        let image = pixels.len() / commands.len();
+        s.mlp.active.clear();
+        s.mlp.offsets.clear();
+        s.mlp.offsets.push(0);
+        let last = self.convs.len() - 1;
+        for o in 0..commands.len() {
+            let px = &pixels[o * image..(o + 1) * image];
+            let feats = &features[o * self.features..(o + 1) * self.features];
+            let first = &self.convs[0];
+            first.image_product(px, &mut s.patches, &mut s.z);
+            let orow = row0 + o * copies;
+            if last == 0 {
+                for r in 0..copies {
+                    push_inputs(
+                        first,
+                        &s.z,
+                        0,
+                        masks,
+                        orow + r,
+                        feats,
+                        &mut s.kept,
+                        &mut s.row,
+                        &mut s.mlp,
+                    );
+                }
+                continue;
+            }
+            let second = &self.convs[1];
+            nonzero_by_channel(first, &s.z, &mut s.nonzero);
+            second.map_product(&s.z, &mut s.patches, &mut s.base);
+            // The start value of every sample's second map: `b + W * z`
+            // (no dropout), `b + s · W * z` corrected by the dropped inputs
+            // (rates below 1/2), or `b` plus the kept inputs.
+            let active = masks.is_active(0);
+            let scale = masks.scale(0);
+            let dropped = active && scale < 2.0;
+            for row in s.base.chunks_exact_mut(second.out_pad) {
+                for (v, &b) in row.iter_mut().zip(&second.bias) {
+                    *v = match (active, dropped) {
+                        (false, _) => b + *v,
+                        (true, true) => fmadd::<FMA>(scale, *v, b),
+                        (true, false) => b,
+                    };
+                }
+            }
+            for r in 0..copies {
+                s.acc.clear();
+                s.acc.extend_from_slice(&s.base);
+                if let Some(kept) = masks.kept(0, orow + r) {
+                    correct_shared::<FMA>(
+                        first, second, &s.z, &s.nonzero, kept, dropped, scale, &mut s.acc,
+                    );
+                }
+                relu(&mut s.acc);
+                for j in 2..self.convs.len() {
+                    let (prev, conv) = (&self.convs[j - 1], &self.convs[j]);
+                    s.next.clear();
+                    for _ in 0..conv.positions() {
+                        s.next.extend_from_slice(&conv.bias);
+                    }
+                    let [channels, _, _] = prev.output;
+                    kept_by_position(
+                        masks,
+                        j - 1,
+                        orow + r,
+                        channels,
+                        prev.positions(),
+                        prev.out_pad,
+                        &mut s.kept,
+                    );
+                    let scale = masks.scale(j - 1);
+                    let groups = prev.out_pad / 8;
+                    for p in 0..prev.positions() {
+                        let values = &s.acc[p * prev.out_pad..(p + 1) * prev.out_pad];
+                        for (g, v8) in values.as_chunks::<8>().0.iter().enumerate() {
+                            let mut bits = positive_byte(v8) & s.kept[p * groups + g];
+                            while bits != 0 {
+                                let c = bits.trailing_zeros() as usize;
+                                bits &= bits - 1;
+                                conv.scatter::<FMA>(&mut s.next, 8 * g + c, p, v8[c] * scale);
+                            }
+                        }
+                    }
+                    relu(&mut s.next);
+                    std::mem::swap(&mut s.acc, &mut s.next);
+                }
+                let conv = &self.convs[last];
+                push_inputs(
+                    conv,
+                    &s.acc,
+                    last,
+                    masks,
+                    orow + r,
+                    feats,
+                    &mut s.kept,
+                    &mut s.row,
+                    &mut s.mlp,
+                );
             }
         }
-        z
+        self.tail.run_lists::<FMA, TILE>(
+            0,
+            self.convs.len(),
+            commands,
+            copies,
+            masks,
+            row0,
+            out,
+            &mut s.mlp,
+            true,
+        );
     }
 }
 
-/// Applies `site`'s masks to maps `[channels, copies · positions]`: unit
-/// `channel · positions + p` of row `row0 + r` for column `r · positions + p`.
-fn mask_maps(maps: &mut Array2<f32>, positions: usize, masks: &Masks, site: usize, row0: usize) {
-    if !masks.is_active(site) {
-        return;
+/// Non-zero bits of a position-major map in burn's channel-major unit order.
+fn nonzero_by_channel(conv: &Conv, z: &[f32], bits: &mut Vec<u64>) {
+    let [channels, _, _] = conv.output;
+    let positions = conv.positions();
+    bits.clear();
+    bits.resize((channels * positions).div_ceil(64), 0);
+    for c in 0..channels {
+        for p in 0..positions {
+            if z[p * conv.out_pad + c] > 0.0 {
+                let u = c * positions + p;
+                bits[u / 64] |= 1 << (u % 64);
+            }
+        }
     }
+}
+
+/// One sample's correction of the second map: for every non-zero unit of
+/// the shared first map `z` that the sample's mask `kept` dropped
+/// (`dropped`), or kept, `∓ scale · z` times its weights is added to `acc`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn correct_shared<const FMA: bool>(
+    first: &Conv,
+    second: &Conv,
+    z: &[f32],
+    nonzero: &[u64],
+    kept: &[u64],
+    dropped: bool,
+    scale: f32,
+    acc: &mut [f32],
+) {
+    let [channels, _, _] = first.output;
+    let positions = first.positions();
+    let pad = first.out_pad;
+    let sign = if dropped { -scale } else { scale };
+    let (out_pad, k2) = (second.out_pad, second.kernel * second.kernel);
+    let (taps, tap_start, weights) = (
+        &second.taps[..],
+        &second.tap_start[..],
+        &second.scatter_w[..],
+    );
+    for c in 0..channels {
+        let (lo, hi) = (c * positions, (c + 1) * positions);
+        for w in lo / 64..hi.div_ceil(64) {
+            let mut bits = nonzero[w] & if dropped { !kept[w] } else { kept[w] };
+            let at = 64 * w;
+            if at < lo {
+                bits &= !0u64 << (lo - at);
+            }
+            if at + 64 > hi {
+                bits &= (1u64 << (hi - at)) - 1;
+            }
+            while bits != 0 {
+                let p = at + bits.trailing_zeros() as usize - lo;
+                bits &= bits - 1;
+                let coef = sign * z[p * pad + c];
+                let w = &weights[c * k2 * out_pad..(c + 1) * k2 * out_pad];
+                for &(o, t) in &taps[tap_start[p] as usize..tap_start[p + 1] as usize] {
+                    axpy8::<FMA>(
+                        &mut acc[o as usize..][..out_pad],
+                        coef,
+                        &w[t as usize..][..out_pad],
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// Appends one sample's active inputs to the first dense layer — the
+/// positive units of its last map `values` that its mask keeps, scaled,
+/// then the non-zero features — in ascending input order, and closes its list.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn push_inputs(
+    conv: &Conv,
+    values: &[f32],
+    site: usize,
+    masks: &Masks,
+    mask_row: usize,
+    features: &[f32],
+    kept: &mut Vec<u8>,
+    row: &mut Vec<(u32, f32)>,
+    s: &mut FastScratch,
+) {
+    let [channels, _, _] = conv.output;
+    let (positions, pad) = (conv.positions(), conv.out_pad);
+    kept_by_position(masks, site, mask_row, channels, positions, pad, kept);
     let scale = masks.scale(site);
-    let copies = maps.ncols() / positions;
-    for (ch, mut row) in maps.axis_iter_mut(Axis(0)).enumerate() {
-        let Some(row) = row.as_slice_mut() else {
-            continue;
-        };
-        for (r, segment) in row.chunks_exact_mut(positions).take(copies).enumerate() {
-            if let Some(bits) = masks.kept(site, row0 + r) {
-                apply_bits(segment, bits, ch * positions, scale);
-            }
+    // A local count over a buffer kept at full width (`Vec::push` would
+    // reload the length from memory at every entry).
+    let width = positions * pad + features.len();
+    if row.len() < width {
+        row.resize(width, (0, 0.0));
+    }
+    // Slices, so that the stores below cannot be taken for writes to the
+    // buffers' own lengths and pointers.
+    let (row, kept) = (&mut row[..], &kept[..]);
+    let mut count = 0;
+    // 64 units at a time: position-major units and bytes of `kept` are in
+    // the same order, so 8 bytes of `kept` cover 64 consecutive values.
+    let units = positions * pad;
+    let (chunks, _) = values[..units].as_chunks::<8>();
+    for (w, (v, k)) in chunks.chunks(8).zip(kept.chunks(8)).enumerate() {
+        let mut bits = 0u64;
+        for (j, (v8, &k)) in v.iter().zip(k).enumerate() {
+            bits |= u64::from(positive_byte(v8) & k) << (8 * j);
+        }
+        while bits != 0 {
+            let i = 64 * w + bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            row[count] = (i as u32, values[i] * scale);
+            count += 1;
         }
     }
+    let first_feature = positions * pad;
+    for (f, &x) in features.iter().enumerate() {
+        if x != 0.0 {
+            row[count] = ((first_feature + f) as u32, x);
+            count += 1;
+        }
+    }
+    s.active.extend_from_slice(&row[..count]);
+    s.offsets.push(s.active.len());
 }
 
 /// `values[i] *= scale` where bit `first + i` of `bits` is set, else 0.
@@ -368,15 +966,111 @@ fn byte_factors() -> &'static [[f32; 8]; 256] {
     })
 }
 
-/// Applies `site`'s masks to rows `[copies, width]`.
-fn mask_rows(x: &mut Array2<f32>, masks: &Masks, site: usize, row0: usize) {
-    if !masks.is_active(site) {
-        return;
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{Image, Observation};
+    use crate::policy::network::{ActionConfig, InputShape, NetworkConfig, NetworkPolicy};
+    use crate::rng::rng_from_seed;
+
+    #[test]
+    fn transpose8_swaps_rows_and_columns() {
+        for seed in 0..20u64 {
+            let x = crate::rng::derive_seed(seed, 1);
+            let t = transpose8(x);
+            for i in 0..8 {
+                for j in 0..8 {
+                    assert_eq!((x >> (8 * i + j)) & 1, (t >> (8 * j + i)) & 1);
+                }
+            }
+        }
     }
-    let scale = masks.scale(site);
-    for (r, mut row) in x.axis_iter_mut(Axis(0)).enumerate() {
-        if let (Some(bits), Some(row)) = (masks.kept(site, row0 + r), row.as_slice_mut()) {
-            apply_bits(row, bits, 0, scale);
+
+    #[test]
+    fn kept_bits_by_position_follow_burns_unit_order() {
+        // 11 channels (two groups, the second partial) × 21 positions (a
+        // partial block of 8), rate 0.3 and none.
+        for rate in [0.3, 0.0] {
+            let plan = super::super::DropoutPlan::new(&[(11 * 21, rate)]).unwrap();
+            let masks = plan.draw(3, &mut rng_from_seed(8));
+            let mut bytes = Vec::new();
+            for row in 0..3 {
+                kept_by_position(&masks, 0, row, 11, 21, 16, &mut bytes);
+                assert_eq!(bytes.len(), 21 * 2);
+                for p in 0..21 {
+                    for c in 0..16 {
+                        let got = (bytes[p * 2 + c / 8] >> (c % 8)) & 1 == 1;
+                        let expected = c < 11
+                            && masks.kept(0, row).is_none_or(|k| {
+                                (k[(c * 21 + p) / 64] >> ((c * 21 + p) % 64)) & 1 == 1
+                            });
+                        assert_eq!(got, expected, "rate {rate} row {row} p {p} c {c}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// Every instruction-set variant this CPU runs gives the same samples as
+    /// the portable one (FMA rounds once where mul + add round twice).
+    #[test]
+    fn simd_variants_agree() {
+        let config = NetworkConfig {
+            hidden: vec![40, 24],
+            ..NetworkConfig::default()
+        };
+        let image = [3, 24, 32];
+        let shape = InputShape {
+            features: 2,
+            image: Some(image),
+            actions: 2,
+        };
+        let policy = NetworkPolicy::init(config, shape, ActionConfig::default(), 3).unwrap();
+        let masks = policy.plan().draw(2 * 10, &mut rng_from_seed(1));
+        let mut pixels = Vec::new();
+        for i in 0..2 {
+            let mut img = Image::zeros(3, 24, 32);
+            for (j, p) in img.pixels.iter_mut().enumerate() {
+                *p = ((j * 31 + i * 7) % 256) as u8;
+            }
+            let o = Observation {
+                features: vec![0.2, -0.4],
+                image: Some(img),
+                command: 1,
+            };
+            pixels.extend(
+                o.image
+                    .unwrap()
+                    .pixels
+                    .iter()
+                    .map(|&p| f32::from(p) / 255.0),
+            );
+        }
+        let run = |simd: Simd| {
+            let fast = FastCnn::with_simd(&policy.net, image, 2, simd).unwrap();
+            let mut out = vec![0.0; 2 * 10 * 2];
+            fast.forward_many(
+                &pixels,
+                &[0.2, -0.4, 0.2, -0.4],
+                &[1, 3],
+                10,
+                &masks,
+                0,
+                &mut out,
+                &mut FastCnnScratch::default(),
+            )
+            .unwrap();
+            out
+        };
+        let reference = run(Simd::Generic);
+        assert!(reference.iter().any(|&v| v != reference[0]));
+        for simd in Simd::available() {
+            for (a, b) in run(simd).iter().zip(&reference) {
+                assert!(
+                    (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                    "{simd:?}: {a} vs {b}"
+                );
+            }
         }
     }
 }

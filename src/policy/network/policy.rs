@@ -1,11 +1,13 @@
 //! The trained network as a [`Policy`], and its MC-Dropout sampler.
 
+use std::borrow::Borrow;
 use std::sync::Arc;
 
 use burn::tensor::{Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use super::fast::FastScratch;
+use super::fast_cnn::FastCnnScratch;
 use super::model::{BurnMasks, NetInput};
 use super::{
     BranchedNet, DropoutPlan, FastCnn, FastMlp, InferenceBackend, InputShape, Layout, Masks,
@@ -139,7 +141,11 @@ pub struct NetworkPolicy {
 struct Scratch {
     masks: Masks,
     fast: FastScratch,
+    cnn: FastCnnScratch,
     x: Vec<f32>,
+    /// The normalised features of every observation of a call, back to back.
+    xs: Vec<f32>,
+    commands: Vec<usize>,
     pixels: Vec<f32>,
     out: Vec<f32>,
 }
@@ -341,6 +347,73 @@ impl NetworkPolicy {
         sets
     }
 
+    /// `n` samples for each observation, each drawn from its own generator:
+    /// entry `i` equals `sample(observations[i], n, rngs[i])` and leaves
+    /// `rngs[i]` where that call leaves it, but all observations share one
+    /// forward pass (each lane's masks are drawn from its generator into one
+    /// set of masks first). Without a fast path, the lanes run one by one.
+    pub fn sample_each(
+        &mut self,
+        observations: &[&Observation],
+        n: usize,
+        rngs: &mut [&mut UailRng],
+    ) -> Vec<Result<Samples>> {
+        if n == 0 || !self.has_fast_path() || observations.len() != rngs.len() {
+            return observations
+                .iter()
+                .zip(rngs.iter_mut())
+                .map(|(o, rng)| self.sample(o, n, rng))
+                .collect();
+        }
+        // Lanes whose observation fails its check get `sample`'s error and
+        // draw nothing, as `sample` draws nothing then.
+        let mut results: Vec<Option<Result<Samples>>> = observations
+            .iter()
+            .map(|o| self.check(o).err().map(Err))
+            .collect();
+        let lanes: Vec<usize> = (0..observations.len())
+            .filter(|&i| results[i].is_none())
+            .collect();
+        let saved: Vec<UailRng> = lanes.iter().map(|&i| rngs[i].clone()).collect();
+        let mut scratch = std::mem::take(&mut self.scratch);
+        self.plan.prepare(lanes.len() * n, &mut scratch.masks);
+        for (k, &i) in lanes.iter().enumerate() {
+            self.plan.draw_rows(&mut scratch.masks, k * n, n, rngs[i]);
+        }
+        let lane_observations: Vec<&Observation> = lanes.iter().map(|&i| observations[i]).collect();
+        let pass = self.forward_into(&lane_observations, n, &mut scratch);
+        let out = std::mem::take(&mut scratch.out);
+        self.scratch = scratch;
+        let a = self.shape.actions;
+        match pass {
+            Ok(()) => {
+                for (k, &i) in lanes.iter().enumerate() {
+                    let values = out[k * n * a..(k + 1) * n * a].to_vec();
+                    results[i] = Some(Samples::new(a, values));
+                }
+            }
+            Err(_) => {
+                // Not expected after the checks; fall back to one lane at a
+                // time from the generators' states before this call.
+                for (&i, rng) in lanes.iter().zip(saved) {
+                    *rngs[i] = rng;
+                    results[i] = Some(self.sample(observations[i], n, rngs[i]));
+                }
+            }
+        }
+        self.scratch.out = out;
+        results
+            .into_iter()
+            .map(|r| {
+                r.unwrap_or_else(|| {
+                    Err(Error::Inconsistent(
+                        "sample_each left a lane without samples".into(),
+                    ))
+                })
+            })
+            .collect()
+    }
+
     /// Raw outputs `[observations.len() * copies, actions]` (row-major) under
     /// the given masks, on the fast path when there is one.
     pub fn forward_masked(
@@ -387,9 +460,9 @@ impl NetworkPolicy {
         check_len(|| "dropout mask rows".into(), rows, masks.rows())
     }
 
-    fn forward_into(
+    fn forward_into<O: Borrow<Observation>>(
         &self,
-        observations: &[Observation],
+        observations: &[O],
         copies: usize,
         s: &mut Scratch,
     ) -> Result<()> {
@@ -398,38 +471,62 @@ impl NetworkPolicy {
             s.out = self.burn_forward(observations, copies, &s.masks)?;
             return Ok(());
         }
+        let observations: Vec<&Observation> = observations.iter().map(Borrow::borrow).collect();
+        // One pass over every observation: each weight block serves all rows.
         let a = self.shape.actions;
         s.out.resize(observations.len() * copies * a, 0.0);
-        for (m, o) in observations.iter().enumerate() {
+        s.xs.clear();
+        s.commands.clear();
+        for o in &observations {
             self.normalizer.apply(&o.features, &mut s.x);
-            let out = &mut s.out[m * copies * a..(m + 1) * copies * a];
-            let (command, row0) = (usize::from(o.command), m * copies);
-            if let Some(fast) = &self.fast {
-                fast.forward(&s.x, command, copies, &s.masks, row0, out, &mut s.fast)?;
-            } else if let Some(fast) = &self.fast_cnn {
-                s.pixels.clear();
+            s.xs.extend_from_slice(&s.x);
+            s.commands.push(usize::from(o.command));
+        }
+        if let Some(fast) = &self.fast {
+            fast.forward_many(
+                &s.xs,
+                &s.commands,
+                copies,
+                &s.masks,
+                0,
+                &mut s.out,
+                &mut s.fast,
+            )?;
+        } else if let Some(fast) = &self.fast_cnn {
+            s.pixels.clear();
+            for o in &observations {
                 if let Some(image) = &o.image {
                     s.pixels
                         .extend(image.pixels.iter().map(|&p| f32::from(p) / 255.0));
                 }
-                fast.forward(&s.pixels, &s.x, command, copies, &s.masks, row0, out)?;
             }
+            fast.forward_many(
+                &s.pixels,
+                &s.xs,
+                &s.commands,
+                copies,
+                &s.masks,
+                0,
+                &mut s.out,
+                &mut s.cnn,
+            )?;
         }
         Ok(())
     }
 
-    fn burn_forward(
+    fn burn_forward<O: Borrow<Observation>>(
         &self,
-        observations: &[Observation],
+        observations: &[O],
         copies: usize,
         masks: &Masks,
     ) -> Result<Vec<f32>> {
+        let observations: Vec<&Observation> = observations.iter().map(Borrow::borrow).collect();
         let device = Default::default();
         let m = observations.len();
         let f = self.shape.features;
         let mut features = Vec::with_capacity(m * f);
         let mut x = Vec::new();
-        for o in observations {
+        for o in &observations {
             self.normalizer.apply(&o.features, &mut x);
             features.extend_from_slice(&x);
         }
