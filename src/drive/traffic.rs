@@ -22,7 +22,7 @@
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use super::geometry::{wrap_angle, Vec2};
+use super::geometry::{wrap_angle, Segment, Vec2};
 use super::pedestrian::Pedestrians;
 use super::town::{LaneId, LaneKind, Town};
 use super::town::{CROSSING_HALF_WIDTH, LANE_BOX_EXTEND, LANE_BOX_LATERAL};
@@ -104,6 +104,16 @@ pub struct Traffic {
     /// Steps since the spawn.
     clock: u64,
     accel: Vec<f64>,
+    /// Per car: its heading's bits and unit vector, reused while the heading
+    /// stays the same (on a straight lane it does), to skip a `sin_cos`.
+    forward: Vec<(u64, Vec2)>,
+    /// The cars' positions at the start of the step, one slice per
+    /// coordinate, for the leader search's distance test.
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    /// Per lane: the heading of a straight lane (NaN until first needed, and
+    /// for arcs), so that cars on it skip an `atan2` per step.
+    straight_heading: Vec<f64>,
     /// Cars (claim bits) held at their junction's entry by a light: they
     /// keep their place in the queue but yield to nobody until it turns.
     at_red: u64,
@@ -112,6 +122,8 @@ pub struct Traffic {
 /// Most NPCs an episode can have (one bit each in a junction claim mask).
 pub const MAX_NPCS: usize = 62;
 
+/// How far (metres, straight line) a leader may be from the car.
+const LEADER_RANGE: f64 = 45.0;
 /// How far past a path lane's ends (metres) a leader may be.
 const LEADER_EXTEND: f64 = 0.5;
 /// How far across a path lane an NPC leader (`.0`) or the ego (`.1`) may be.
@@ -158,6 +170,10 @@ impl Traffic {
             since: vec![0; MAX_NPCS + 1],
             clock: 0,
             accel: Vec::new(),
+            forward: Vec::new(),
+            xs: Vec::new(),
+            ys: Vec::new(),
+            straight_heading: vec![f64::NAN; town.lanes.len()],
             at_red: 0,
         }
     }
@@ -338,6 +354,7 @@ impl Traffic {
     ) {
         let n = self.cars.len();
         self.accel.resize(n, 0.0);
+        self.straight_heading.resize(town.lanes.len(), f64::NAN);
         self.clock += 1;
         // 0. Cars stopped for a light at the head of their queue wait there:
         // they keep their arrival time (first come, first served when it
@@ -398,6 +415,17 @@ impl Traffic {
             }
         }
         // 2. Accelerations from the state at the start of the step.
+        self.xs.clear();
+        self.xs.extend(self.cars.iter().map(|c| c.pos.x));
+        self.ys.clear();
+        self.ys.extend(self.cars.iter().map(|c| c.pos.y));
+        self.forward
+            .resize(n, (f64::NAN.to_bits(), Vec2::new(0.0, 0.0)));
+        for (cached, car) in self.forward.iter_mut().zip(&self.cars) {
+            if cached.0 != car.heading.to_bits() {
+                *cached = (car.heading.to_bits(), Vec2::from_heading(car.heading));
+            }
+        }
         for i in 0..n {
             self.accel[i] = self.idm_accel(town, params, i, ego, peds, time_s);
         }
@@ -427,7 +455,17 @@ impl Traffic {
             }
             let seg = &town.lanes[car.lane].seg;
             car.pos = seg.position(car.s, 0.0);
-            car.heading = seg.heading(car.s);
+            car.heading = match seg {
+                // The same value `heading` computes, once per lane.
+                Segment::Straight { .. } => {
+                    let h = &mut self.straight_heading[car.lane];
+                    if h.is_nan() {
+                        *h = seg.heading(0.0);
+                    }
+                    *h
+                }
+                Segment::Arc { .. } => seg.heading(car.s),
+            };
         }
     }
 
@@ -487,12 +525,12 @@ impl Traffic {
             }
         }
         // Leaders in the corridor along the path.
-        let fwd = Vec2::from_heading(car.heading);
+        let fwd = self.forward[i].1;
         // Far away or behind: cannot be a leader within the look-ahead. (Tested
         // before the call: most cars fail it, and the call costs more.)
         let may_lead = |pos: Vec2| {
             let d = pos - car.pos;
-            d.norm2() <= 45.0 * 45.0 && d.dot(fwd) >= -3.0
+            d.norm2() <= LEADER_RANGE * LEADER_RANGE && d.dot(fwd) >= -3.0
         };
         let mut consider = |pos: Vec2, heading: f64, speed: f64, is_ego: bool| {
             let mut offset = -car.s;
@@ -526,10 +564,22 @@ impl Traffic {
                 }
             }
         };
-        for (k, other) in self.cars.iter().enumerate() {
-            if k != i && may_lead(other.pos) {
-                consider(other.pos, other.heading, other.speed, false);
-            }
+        // `may_lead` over the coordinate slices, branch-free (the same
+        // arithmetic, so the same cars pass), then the few candidates.
+        let (x0, y0) = (car.pos.x, car.pos.y);
+        let mut candidates = 0u64;
+        for (k, (&x, &y)) in self.xs.iter().zip(&self.ys).enumerate() {
+            let (dx, dy) = (x - x0, y - y0);
+            let near = dx * dx + dy * dy <= LEADER_RANGE * LEADER_RANGE;
+            let ahead = dx * fwd.x + dy * fwd.y >= -3.0;
+            candidates |= u64::from(near & ahead) << k;
+        }
+        candidates &= !(1u64 << i);
+        while candidates != 0 {
+            let k = candidates.trailing_zeros() as usize;
+            candidates &= candidates - 1;
+            let other = &self.cars[k];
+            consider(other.pos, other.heading, other.speed, false);
         }
         if may_lead(ego.pos) {
             consider(ego.pos, ego.heading, ego.speed, true);
