@@ -19,7 +19,25 @@
 //! same frame, and episodes run past it are discarded (speculation). A lane
 //! stops early once a lower bound on the frames or labels before its frame
 //! (the committed ones plus those already run by earlier, unfinished episodes)
-//! reaches the budget, so little is wasted.
+//! reaches the budget.
+//!
+//! # How much it speculates
+//!
+//! Which episodes start is a question of cost only, never of the result. With
+//! [`Speculation::Estimated`] (the default) an idle lane starts the next
+//! episode only while an *estimate* of the frames and labels before it is
+//! below the budget: finished earlier episodes count what they ran, every
+//! earlier episode still running counts at least the mean frames and labels
+//! of the episodes that ended so far in this call (committed or waiting to be
+//! committed), and the `m` running ones together get one standard deviation
+//! of margin, `σ · √(m + m² / n)` over `n` ended episodes (the spread of `m`
+//! new lengths plus the error of their estimated mean). Before two episodes
+//! ended there is no `σ`, and the margin is the whole budget: the first two
+//! episodes of a call run one at a time. When no lane runs the estimate *is*
+//! the exact bound, so the round never stalls. [`Speculation::Bound`] starts
+//! an episode whenever the lower bound allows: as many lanes as possible, at
+//! the price of up to `K` episodes run past the budget and discarded
+//! ([`BatchedCollector::frames_run`]).
 //!
 //! That needs every lane's parts to have no state that crosses episodes. Each
 //! lane gets its own copy of the gate ([`AggregationPolicy::fork`]) and of the
@@ -46,6 +64,23 @@ pub type SharedUncertaintyPair<'a> = (
     &'a mut dyn UncertaintyEstimator,
     &'a (dyn UncertaintyScore + Sync),
 );
+
+/// When [`BatchedCollector`] starts an episode it may have to discard; see
+/// the [module docs](self#how-much-it-speculates). Either way the round's
+/// result is the sequential [`Collector`]'s.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Speculation {
+    /// Start the next episode while an estimate of the frames and labels
+    /// before it (running earlier episodes counted as at least the mean
+    /// episode that ended in this round, plus one standard deviation of
+    /// margin) is below the budget.
+    #[default]
+    Estimated,
+    /// Start the next episode while a lower bound on the frames and labels
+    /// before it is below the budget (every idle lane gets one).
+    Bound,
+}
 
 /// Rolls out a policy under a gate in `K` environments at once; see the
 /// [module docs](self) for why its output equals the sequential [`Collector`]'s.
@@ -78,6 +113,7 @@ pub struct BatchedCollector<E, X> {
     experts: Vec<X>,
     threads: usize,
     on_bad_value: OnBadValue,
+    speculation: Speculation,
     frames_run: usize,
 }
 
@@ -160,6 +196,7 @@ where
             experts,
             threads: 1,
             on_bad_value: OnBadValue::Fail,
+            speculation: Speculation::default(),
             frames_run: 0,
         })
     }
@@ -177,6 +214,13 @@ where
     /// Sets what happens on a bad value (see [`OnBadValue`]).
     pub fn on_bad_value(mut self, policy: OnBadValue) -> Self {
         self.on_bad_value = policy;
+        self
+    }
+
+    /// Sets when a lane starts an episode that may be discarded (see
+    /// [`Speculation`]; the result is the same either way).
+    pub fn speculation(mut self, speculation: Speculation) -> Self {
+        self.speculation = speculation;
         self
     }
 
@@ -286,6 +330,8 @@ where
             budget,
             uses_uncertainty: gate.uses_uncertainty(),
             on_bad_value: self.on_bad_value,
+            speculation: self.speculation,
+            ended: Ended::default(),
             stats: progress,
             next_id: sink.next_episode_id(),
             next_to_start: 0,
@@ -350,6 +396,48 @@ impl Pool {
     }
 }
 
+/// Sums over the episodes that ended in this call (their task, their
+/// environment, `max_episode_steps` or a dropped frame ended them; not cut,
+/// not failed): committed ones and those waiting for earlier ones.
+#[derive(Debug, Clone, Copy, Default)]
+struct Ended {
+    episodes: usize,
+    /// Frames (dropped ones included) and their squares.
+    frames: f64,
+    frames_sq: f64,
+    /// Labels and their squares.
+    labels: f64,
+    labels_sq: f64,
+}
+
+impl Ended {
+    fn add(&mut self, frames: usize, labels: usize) {
+        let (f, l) = (frames as f64, labels as f64);
+        self.episodes += 1;
+        self.frames += f;
+        self.frames_sq += f * f;
+        self.labels += l;
+        self.labels_sq += l * l;
+    }
+
+    /// The mean of `sum` over the ended episodes, and its sample standard
+    /// deviation (`None` before two ended).
+    fn moments(&self, sum: f64, sum_sq: f64) -> (f64, Option<f64>) {
+        let n = self.episodes as f64;
+        let mean = if self.episodes > 0 { sum / n } else { 0.0 };
+        let sd =
+            (self.episodes >= 2).then(|| ((sum_sq - n * mean * mean) / (n - 1.0)).max(0.0).sqrt());
+        (mean, sd)
+    }
+
+    /// One standard deviation of the sum of `m` new episodes' values whose
+    /// mean is estimated from the `n` ended ones: `σ · √(m + m² / n)`.
+    fn margin(&self, sd: f64, m: usize) -> f64 {
+        let m = m as f64;
+        sd * (m + m * m / self.episodes as f64).sqrt()
+    }
+}
+
 /// The state of one batched round.
 struct RoundLoop<'b> {
     round: usize,
@@ -357,6 +445,9 @@ struct RoundLoop<'b> {
     budget: &'b Budget,
     uses_uncertainty: bool,
     on_bad_value: OnBadValue,
+    speculation: Speculation,
+    /// The episodes that ended so far in this round (see [`Ended`]).
+    ended: Ended,
     stats: RoundStats,
     next_id: u64,
     /// The index of the next episode to start.
@@ -457,7 +548,17 @@ impl RoundLoop<'_> {
     /// Lower bounds on the frames (dropped ones included) and labels the
     /// sequential loop has counted before episode `index` begins, from the
     /// committed episodes and what earlier uncommitted ones have run so far.
-    fn before<E, X>(&self, lanes: &[Lane<'_, E, X>], index: usize) -> (usize, usize) {
+    /// With `estimate`, earlier episodes still running count instead at least
+    /// the mean ended episode each, plus their margin ([`Ended::margin`], or
+    /// the whole budget before two episodes ended); finished ones count
+    /// exactly what they ran either way, so with no earlier episode running
+    /// the estimate is the bound.
+    fn before<E, X>(
+        &self,
+        lanes: &[Lane<'_, E, X>],
+        index: usize,
+        estimate: bool,
+    ) -> (usize, usize) {
         let mut frames = self.stats.frames + self.stats.dropped_frames;
         let mut labels = self.stats.labels;
         let earlier = self
@@ -465,12 +566,30 @@ impl RoundLoop<'_> {
             .values()
             .chain(lanes.iter().filter_map(|l| l.run.as_ref()))
             .filter(|r| r.index < index);
+        let (mean_frames, sd_frames) = self.ended.moments(self.ended.frames, self.ended.frames_sq);
+        let (mean_labels, sd_labels) = self.ended.moments(self.ended.labels, self.ended.labels_sq);
+        // Rounded up: the estimate never falls below the bound.
+        let (mean_frames, mean_labels) = (mean_frames.ceil() as usize, mean_labels.ceil() as usize);
+        let mut running = 0;
         for r in earlier {
             // An episode that was started counts at least one frame: its
             // first frame is recorded, dropped, or fails (and then the
             // sequential loop stops there, before `index`).
-            frames += r.frames().max(1);
-            labels += r.labels;
+            let (mut f, mut l) = (r.frames().max(1), r.labels);
+            if estimate && r.end.is_none() {
+                running += 1;
+                f = f.max(mean_frames);
+                l = l.max(mean_labels);
+            }
+            frames = frames.saturating_add(f);
+            labels = labels.saturating_add(l);
+        }
+        if running > 0 {
+            let margin = |sd: Option<f64>, whole: usize| {
+                sd.map_or(whole, |sd| self.ended.margin(sd, running).ceil() as usize)
+            };
+            frames = frames.saturating_add(margin(sd_frames, self.budget.frames));
+            labels = labels.saturating_add(margin(sd_labels, self.budget.labels.unwrap_or(0)));
         }
         (frames, labels)
     }
@@ -484,7 +603,8 @@ impl RoundLoop<'_> {
         if self.next_to_start == usize::MAX {
             return false;
         }
-        let (frames, labels) = self.before(lanes, self.next_to_start);
+        let estimate = self.speculation == Speculation::Estimated;
+        let (frames, labels) = self.before(lanes, self.next_to_start, estimate);
         !self.spent(frames, labels)
     }
 
@@ -497,7 +617,7 @@ impl RoundLoop<'_> {
                 l.run
                     .as_ref()
                     .filter(|r| r.end.is_none())
-                    .map(|r| self.before(lanes, r.index))
+                    .map(|r| self.before(lanes, r.index, false))
             })
             .collect();
         for (lane, bound) in lanes.iter_mut().zip(bounds) {
@@ -514,6 +634,9 @@ impl RoundLoop<'_> {
         for lane in lanes.iter_mut() {
             if lane.run.as_ref().is_some_and(|r| r.end.is_some()) {
                 if let Some(run) = lane.run.take() {
+                    if matches!(run.end, Some(End::Done | End::Dropped)) {
+                        self.ended.add(run.frames(), run.labels);
+                    }
                     self.finished.insert(run.index, run);
                 }
             }
@@ -799,4 +922,119 @@ fn decide_phase<E: Environment, X: Expert<E>>(
         events: outcome.events,
         done: outcome.done,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::aggregation::{BetaSchedule, Dagger};
+    use crate::policy::ZeroPolicy;
+    use crate::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
+
+    fn run(index: usize, frames: usize, labels: usize, end: Option<End>) -> Run {
+        // `before` reads the labels from `labels`, the frames from `records`.
+        let record = |_| Record {
+            controller: Controller::Expert,
+            perturbed: false,
+            labelled: None,
+            events: Vec::new(),
+            done: false,
+        };
+        Run {
+            index,
+            seed: 0,
+            rng: rng_from_seed(0),
+            observation: Observation::default(),
+            feature_dim: 0,
+            previous: None,
+            previous_samples: None,
+            records: (0..frames).map(record).collect(),
+            labels,
+            end,
+            expert_action: None,
+            samples: None,
+            drawn: None,
+        }
+    }
+
+    fn round(budget: &Budget, ended: Ended) -> RoundLoop<'_> {
+        RoundLoop {
+            round: 0,
+            seed: 0,
+            budget,
+            uses_uncertainty: false,
+            on_bad_value: OnBadValue::Fail,
+            speculation: Speculation::Estimated,
+            ended,
+            stats: RoundStats {
+                frames: 100,
+                labels: 40,
+                episodes: 1,
+                ..RoundStats::default()
+            },
+            next_id: 0,
+            next_to_start: 4,
+            finished: std::collections::BTreeMap::new(),
+            frames_run: 0,
+        }
+    }
+
+    fn ended(episodes: &[(usize, usize)]) -> Ended {
+        let mut ended = Ended::default();
+        for &(frames, labels) in episodes {
+            ended.add(frames, labels);
+        }
+        ended
+    }
+
+    #[test]
+    fn the_estimate_is_the_exact_bound_when_no_lane_runs() {
+        let budget = Budget::labels(1_000, 10_000);
+        let mut env = PointLane::new(PointLaneConfig::default()).unwrap();
+        let mut expert = PointLaneExpert::default();
+        let policy: Box<dyn Policy + Send> = Box::new(ZeroPolicy(1));
+        let gate: BoxedGate = Box::new(Dagger::new(BetaSchedule::Constant(1.0)).unwrap());
+        // (ended episodes, what a running earlier episode with 10 frames
+        // and 3 labels adds to the estimate)
+        let cases = [
+            // Every ended episode 100 frames, 30 labels: no spread.
+            (vec![(100, 30); 3], (100, 30)),
+            // 80, 100, 120 frames (σ = 20): margin 20 · √(1 + 1/3) = 23.09.
+            (vec![(80, 30), (100, 30), (120, 30)], (100 + 24, 30)),
+            // Before two episodes ended: the whole budget.
+            (vec![(100, 30)], (100 + 10_000, 30 + 1_000)),
+            (vec![], (10 + 10_000, 3 + 1_000)),
+        ];
+        for (episodes, (adds_frames, adds_labels)) in cases {
+            let mut r = round(&budget, ended(&episodes));
+            // Episodes 1 and 3 finished, waiting for episode 2's lane.
+            r.finished.insert(1, run(1, 7, 2, Some(End::Done)));
+            r.finished.insert(3, run(3, 4, 0, Some(End::Dropped)));
+            let mut idle: Vec<Lane<'_, PointLane, PointLaneExpert>> = Vec::new();
+            // No lane runs: the estimate is the bound, and exact (episode 3
+            // counts its dropped frame).
+            assert_eq!(r.before(&idle, 4, true), (100 + 7 + 5, 40 + 2));
+            assert_eq!(r.before(&idle, 4, false), (100 + 7 + 5, 40 + 2));
+            // Episode 2 runs with 10 frames and 3 labels so far.
+            idle.push(Lane {
+                env: &mut env,
+                expert: &mut expert,
+                policy: policy.fork().unwrap(),
+                gate: gate.fork().unwrap(),
+                run: Some(run(2, 10, 3, None)),
+            });
+            let lanes = idle;
+            let bound = (100 + 7 + 5 + 10, 40 + 2 + 3);
+            assert_eq!(r.before(&lanes, 4, false), bound);
+            let estimate = r.before(&lanes, 4, true);
+            assert_eq!(
+                estimate,
+                (100 + 7 + 5 + adds_frames, 40 + 2 + adds_labels),
+                "{episodes:?}"
+            );
+            assert_eq!(r.may_start(&lanes), episodes.len() >= 2);
+            // Episode 2 itself sees only what precedes it.
+            assert_eq!(r.before(&lanes, 2, true), (100 + 7, 40 + 2));
+        }
+    }
 }

@@ -51,7 +51,7 @@ mod target_rate;
 mod thrifty_dagger;
 mod uail;
 
-pub use batched::{BatchedCollector, SharedUncertaintyPair};
+pub use batched::{BatchedCollector, SharedUncertaintyPair, Speculation};
 pub use behavior_cloning::BehaviorCloning;
 pub use calibration::{discrepancy, quantile_threshold, windowed_scores, HeldOut};
 pub use classifier::LogisticClassifier;

@@ -2,6 +2,7 @@
 
 use clap::{Args, Subcommand};
 
+use crate::aggregation::Speculation;
 use crate::drive::bench::{throughput, ThroughputConfig};
 use crate::policy::network::bench::{training_throughput, TrainBenchConfig};
 use crate::reproduce::collect_bench::{collection_throughput, CollectBenchConfig};
@@ -61,6 +62,11 @@ pub enum BenchWhat {
         /// Environments of the batched collector.
         #[arg(long, default_value_t = 64, value_parser = super::bounds::count(super::bounds::MAX_BATCH))]
         envs: usize,
+        /// When the batched collector starts an episode it may discard:
+        /// `estimated` (while an estimate of the frames before it is below
+        /// the budget) or `bound` (while a lower bound is).
+        #[arg(long, default_value = "estimated", value_parser = parse_speculation)]
+        speculation: Speculation,
         /// Timed frames per repeat with feature observations.
         #[arg(long, default_value_t = 50_000, value_parser = super::bounds::count(super::bounds::MAX_FRAMES))]
         feature_frames: usize,
@@ -100,11 +106,20 @@ pub enum BenchWhat {
     },
 }
 
+fn parse_speculation(s: &str) -> std::result::Result<Speculation, String> {
+    match s {
+        "estimated" => Ok(Speculation::Estimated),
+        "bound" => Ok(Speculation::Bound),
+        other => Err(format!("`{other}`: expected `estimated` or `bound`")),
+    }
+}
+
 /// Runs `uail bench`.
 pub fn run(args: &BenchArgs) -> Result<()> {
     match &args.what {
         BenchWhat::Collect {
             envs,
+            speculation,
             feature_frames,
             camera_frames,
             eta,
@@ -113,6 +128,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         } => {
             let report = collection_throughput(&CollectBenchConfig {
                 envs: *envs,
+                speculation: *speculation,
                 feature_frames: *feature_frames,
                 camera_frames: *camera_frames,
                 eta: *eta,

@@ -19,7 +19,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use super::{CycleExpert, WeatherCycle};
-use crate::aggregation::{BatchedCollector, Budget, Collector, Uail, UailConfig};
+use crate::aggregation::{BatchedCollector, Budget, Collector, Speculation, Uail, UailConfig};
 use crate::dataset::Dataset;
 use crate::drive::{Difficulty, DriveConfig, ExpertConfig, ObservationMode, Town, Weather};
 use crate::env::Environment;
@@ -44,6 +44,8 @@ pub struct CollectBenchConfig {
     pub eta: f64,
     /// Environments of the batched collector (`K`).
     pub envs: usize,
+    /// When the batched collector starts an episode it may discard.
+    pub speculation: Speculation,
     /// Timed frames per repeat with feature observations.
     pub feature_frames: usize,
     /// Timed frames per repeat with camera observations.
@@ -63,6 +65,7 @@ impl Default for CollectBenchConfig {
             samples: 20,
             eta: 0.0,
             envs: 64,
+            speculation: Speculation::default(),
             feature_frames: 50_000,
             camera_frames: 3_000,
             repeats: 3,
@@ -189,7 +192,8 @@ pub fn collection_throughput(config: &CollectBenchConfig) -> Result<CollectBench
             .collect::<Result<Vec<_>>>()?;
         let mut single_env = world()?;
         let mut single_expert = CycleExpert::new(ExpertConfig::default())?;
-        let mut batched = BatchedCollector::new(std::mem::take(&mut envs), experts)?;
+        let mut batched = BatchedCollector::new(std::mem::take(&mut envs), experts)?
+            .speculation(config.speculation);
         let mut seq_samples = (Vec::new(), Vec::new());
         let mut bat_samples = (Vec::new(), Vec::new());
         let mut seq_last = None;

@@ -6,7 +6,7 @@ use proptest::prelude::*;
 use uail::aggregation::{
     AggregationPolicy, BatchedCollector, BehaviorCloning, BetaSchedule, Both, Budget, Collector,
     Dagger, Dart, Either, EnsembleDagger, EnsembleDaggerConfig, FirstThen, HeadingNoise, HgDagger,
-    HgDaggerConfig, OnBadValue, RoundStats, Uail, UailConfig, Windowed,
+    HgDaggerConfig, OnBadValue, RoundStats, Speculation, Uail, UailConfig, Windowed,
 };
 use uail::dataset::{Dataset, Episode, EpisodeSink};
 use uail::drive::{DriveConfig, ExpertConfig, Town, Weather};
@@ -15,6 +15,7 @@ use uail::expert::Expert;
 use uail::policy::network::{ActionConfig, InputShape, NetworkConfig, NetworkPolicy};
 use uail::policy::Policy;
 use uail::reproduce::{CycleExpert, WeatherCycle};
+use uail::rng::episode_seed;
 use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 use uail::uncertainty::{McDropout, PaperScore, UncertaintyEstimator, UncertaintyScore};
 use uail::Result;
@@ -37,13 +38,25 @@ impl EpisodeSink for Log {
 }
 
 /// Point-lane with a glitch: at step `seed % period` of some episodes the
-/// observation turns NaN (exercises the drop-frame and error paths).
+/// observation turns NaN (exercises the drop-frame and error paths); with
+/// `varied`, episodes are also truncated after [`varied_length`] steps.
 #[derive(Clone)]
 struct Glitchy {
     inner: PointLane,
     period: u64,
     at: Option<u64>,
     step: u64,
+    varied: bool,
+    length: Option<u64>,
+}
+
+/// A third of the episodes 150 steps, the others 1 to 12.
+fn varied_length(seed: u64) -> u64 {
+    if (seed >> 5).is_multiple_of(3) {
+        150
+    } else {
+        1 + (seed >> 9) % 12
+    }
 }
 
 impl Glitchy {
@@ -53,6 +66,14 @@ impl Glitchy {
             period,
             at: None,
             step: 0,
+            varied: false,
+            length: None,
+        }
+    }
+    fn varied() -> Self {
+        Glitchy {
+            varied: true,
+            ..Glitchy::new(0)
         }
     }
     fn poison(&self, mut o: Observation) -> Observation {
@@ -71,12 +92,14 @@ impl Environment for Glitchy {
         // A third of the episodes glitch, somewhere in their first `period` steps.
         self.at = (self.period > 0 && seed.is_multiple_of(3)).then(|| (seed >> 8) % self.period);
         self.step = 0;
+        self.length = self.varied.then(|| varied_length(seed));
         let o = self.inner.reset(seed)?;
         Ok(self.poison(o))
     }
     fn step(&mut self, action: &[f32]) -> Result<Step> {
         let mut step = self.inner.step(action)?;
         self.step += 1;
+        step.truncated |= self.length.is_some_and(|l| self.step >= l);
         step.observation = self.poison(step.observation);
         Ok(step)
     }
@@ -168,6 +191,21 @@ fn batched<E: Environment + Send, X: Expert<E> + Send>(
     seed: u64,
     on_bad: OnBadValue,
 ) -> Outcome {
+    let parts = (policy, estimator, score);
+    let run = (threads, on_bad, Speculation::default());
+    batched_with(envs, experts, parts, gate, budget, seed, run).0
+}
+
+/// [`batched`] with a choice of [`Speculation`]; also gives `frames_run`.
+fn batched_with<E: Environment + Send, X: Expert<E> + Send>(
+    envs: Vec<E>,
+    experts: Vec<X>,
+    (policy, estimator, score): (&NetworkPolicy, &McDropout, &PaperScore),
+    gate: &mut dyn AggregationPolicy,
+    budget: &Budget,
+    seed: u64,
+    (threads, on_bad, speculation): (usize, OnBadValue, Speculation),
+) -> (Outcome, usize) {
     let mut log = Log::default();
     let mut policy = policy.clone();
     let mut estimator = estimator.clone();
@@ -175,13 +213,14 @@ fn batched<E: Environment + Send, X: Expert<E> + Send>(
         &mut estimator as &mut dyn UncertaintyEstimator,
         score as &(dyn UncertaintyScore + Sync),
     ));
-    let r = BatchedCollector::new(envs, experts)
+    let mut collector = BatchedCollector::new(envs, experts)
         .unwrap()
         .threads(threads)
         .unwrap()
         .on_bad_value(on_bad)
-        .collect(&mut policy, uncertainty, gate, budget, 2, seed, &mut log);
-    (r, log)
+        .speculation(speculation);
+    let r = collector.collect(&mut policy, uncertainty, gate, budget, 2, seed, &mut log);
+    ((r, log), collector.frames_run())
 }
 
 /// The gates compared, freshly built (each run gets its own).
@@ -476,6 +515,115 @@ fn batched_equals_sequential_in_the_driving_simulator() {
     }
 }
 
+/// The speculation cap: with 200-step episodes and a budget of 1,111
+/// frames, starting every idle lane (`Bound`) runs thousands of frames to
+/// keep 1,111; the estimate starts only the episodes the budget can use and
+/// wastes less than one episode, with the same round.
+#[test]
+fn estimated_speculation_runs_fewer_frames_for_the_same_round() {
+    let policy = network(3, 1, 1);
+    let estimator = McDropout::new(policy.clone(), 4).unwrap();
+    let score = PaperScore::default();
+    let parts = (&policy, &estimator, &score);
+    let budget = Budget::frames(1_111);
+    // The expert drives every frame: every episode runs its 200 steps.
+    let make = || Dagger::new(BetaSchedule::Constant(1.0)).unwrap();
+    let reference = sequential(
+        Glitchy::new(0),
+        GlitchyExpert::default(),
+        &policy,
+        &estimator,
+        &score,
+        &mut make(),
+        &budget,
+        5,
+        OnBadValue::Fail,
+    );
+    assert_eq!(reference.0.as_ref().unwrap().frames, 1_111);
+    let run = |k: usize, threads: usize, speculation: Speculation| {
+        let (got, frames_run) = batched_with(
+            vec![Glitchy::new(0); k],
+            vec![GlitchyExpert::default(); k],
+            parts,
+            &mut make(),
+            &budget,
+            5,
+            (threads, OnBadValue::Fail, speculation),
+        );
+        assert_same(&reference, &got, &format!("{speculation:?}, K = {k}"));
+        frames_run
+    };
+    for (k, threads) in [(64, 1), (16, 2)] {
+        let bound = run(k, threads, Speculation::Bound);
+        let estimated = run(k, threads, Speculation::Estimated);
+        assert!(bound > 2_000, "K = {k}: bound ran {bound}");
+        assert!(
+            (1_111..1_111 + 200).contains(&estimated),
+            "K = {k}: estimated ran {estimated} (bound {bound})"
+        );
+    }
+}
+
+/// When the mean ended episode overstates what is left (one long episode
+/// first, then short ones), the estimate blocks every start while a lane
+/// runs; once none runs it is the exact bound again, so the round goes on one
+/// episode at a time, never stalls, and runs not one frame it discards.
+#[test]
+fn estimated_speculation_never_stalls_when_the_estimate_overshoots() {
+    let policy = network(3, 1, 1);
+    let estimator = McDropout::new(policy.clone(), 4).unwrap();
+    let score = PaperScore::default();
+    let parts = (&policy, &estimator, &score);
+    let length = |s: u64, k: usize| varied_length(episode_seed(s, 2, k));
+    // A seed whose first episode is long (150 steps), the next ten short,
+    // and the next five at least 20 frames together. With a budget of 170
+    // every start beside a running episode would overshoot by the estimate
+    // (at least 150 + j frames after j short episodes, a mean of at least
+    // (150 + j) / (j + 1): more than the 20 - j or fewer left, for any j),
+    // and episodes 6 and 7 are never needed.
+    let seed = (0..100_000u64)
+        .find(|&s| {
+            length(s, 0) == 150
+                && (1..=10).all(|k| length(s, k) < 13)
+                && (1..=5).map(|k| length(s, k)).sum::<u64>() >= 20
+        })
+        .unwrap();
+    let budget = Budget::frames(170);
+    // The expert drives every frame: no episode ends before its length.
+    let make = || Dagger::new(BetaSchedule::Constant(1.0)).unwrap();
+    let reference = sequential(
+        Glitchy::varied(),
+        GlitchyExpert::default(),
+        &policy,
+        &estimator,
+        &score,
+        &mut make(),
+        &budget,
+        seed,
+        OnBadValue::Fail,
+    );
+    let stats = reference.0.as_ref().unwrap();
+    assert_eq!(stats.frames, 170);
+    assert!(stats.episodes >= 3, "{stats:?}");
+    for speculation in [Speculation::Estimated, Speculation::Bound] {
+        let (got, frames_run) = batched_with(
+            vec![Glitchy::varied(); 8],
+            vec![GlitchyExpert::default(); 8],
+            parts,
+            &mut make(),
+            &budget,
+            seed,
+            (1, OnBadValue::Fail, speculation),
+        );
+        assert_same(&reference, &got, &format!("{speculation:?}"));
+        if speculation == Speculation::Estimated {
+            assert_eq!(frames_run, 170);
+        } else {
+            assert!(frames_run > 170, "bound ran {frames_run}");
+        }
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(24))]
 
@@ -487,22 +635,29 @@ proptest! {
         labels in proptest::option::of(1usize..800),
         steps in proptest::option::of(1usize..250),
         beta in 0.0f64..=1.0,
+        varied in any::<bool>(),
+        bound in any::<bool>(),
     ) {
         let policy = network(3, 1, 1);
         let estimator = McDropout::new(policy.clone(), 4).unwrap();
         let score = PaperScore::default();
         let budget = Budget { labels, frames, max_episode_steps: steps };
         let make = || Dagger::new(BetaSchedule::Constant(beta)).unwrap();
+        let env = || if varied { Glitchy::varied() } else { Glitchy::new(0) };
+        let speculation = if bound { Speculation::Bound } else { Speculation::Estimated };
         let reference = sequential(
-            Glitchy::new(0), GlitchyExpert::default(), &policy, &estimator, &score,
+            env(), GlitchyExpert::default(), &policy, &estimator, &score,
             &mut make(), &budget, seed, OnBadValue::Fail,
         );
-        let got = batched(
-            vec![Glitchy::new(0); k], vec![GlitchyExpert::default(); k], 1, &policy,
-            &estimator, &score, &mut make(), &budget, seed, OnBadValue::Fail,
+        let (got, frames_run) = batched_with(
+            vec![env(); k], vec![GlitchyExpert::default(); k],
+            (&policy, &estimator, &score), &mut make(), &budget, seed,
+            (1, OnBadValue::Fail, speculation),
         );
         prop_assert_eq!(describe(&reference.0), describe(&got.0));
         prop_assert_eq!(&reference.1, &got.1);
+        let stats = reference.0.as_ref().unwrap();
+        prop_assert!(frames_run >= stats.frames);
     }
 }
 
