@@ -33,11 +33,15 @@
 //! of margin, `σ · √(m + m² / n)` over `n` ended episodes (the spread of `m`
 //! new lengths plus the error of their estimated mean). Before two episodes
 //! ended there is no `σ`, and the margin is the whole budget: the first two
-//! episodes of a call run one at a time. When no lane runs the estimate *is*
-//! the exact bound, so the round never stalls. [`Speculation::Bound`] starts
-//! an episode whenever the lower bound allows: as many lanes as possible, at
-//! the price of up to `K` episodes run past the budget and discarded
-//! ([`BatchedCollector::frames_run`]).
+//! episodes of a call run one at a time. A running episode whose next frame
+//! is past the budget by the same estimate is *held*: its lane waits, its
+//! state kept, until the episodes before it end and the bound either cuts
+//! it or lets it go on. When no earlier episode runs the estimate *is* the
+//! exact bound, so the earliest running episode always steps, an idle round
+//! always starts one, and the round never stalls. [`Speculation::Bound`]
+//! starts and steps an episode whenever the lower bound allows: as many
+//! lanes as possible, at the price of up to `K` episodes run past the budget
+//! and discarded ([`BatchedCollector::frames_run`]).
 //!
 //! That needs every lane's parts to have no state that crosses episodes. Each
 //! lane gets its own copy of the gate ([`AggregationPolicy::fork`]) and of the
@@ -71,14 +75,15 @@ pub type SharedUncertaintyPair<'a> = (
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Speculation {
-    /// Start the next episode while an estimate of the frames and labels
-    /// before it (running earlier episodes counted as at least the mean
-    /// episode that ended in this round, plus one standard deviation of
-    /// margin) is below the budget.
+    /// Start the next episode, and step a running one, while an estimate
+    /// of the frames and labels before its next frame (running earlier
+    /// episodes counted as at least the mean episode that ended in this
+    /// round, plus one standard deviation of margin) is below the budget.
     #[default]
     Estimated,
-    /// Start the next episode while a lower bound on the frames and labels
-    /// before it is below the budget (every idle lane gets one).
+    /// Start the next episode, and step a running one, while a lower bound
+    /// on the frames and labels before its next frame is below the budget
+    /// (every idle lane gets one).
     Bound,
 }
 
@@ -153,6 +158,9 @@ struct Run {
     records: Vec<Record>,
     labels: usize,
     end: Option<End>,
+    /// Not stepped this lockstep step: by the estimate its next frame is
+    /// past the budget ([`Speculation::Estimated`]).
+    held: bool,
     /// This step's expert action (between the phases of a step).
     expert_action: Option<Vec<f32>>,
     /// This step's samples (between the phases of a step).
@@ -493,10 +501,15 @@ impl RoundLoop<'_> {
                 }
                 started_any = true;
             }
-            // Stop lanes whose next frame is surely past the budget.
+            // Stop lanes whose next frame is surely past the budget, hold
+            // those whose next frame probably is.
             self.cut(lanes);
             self.park(lanes);
-            let active = lanes.iter().filter(|l| l.run.is_some()).count();
+            self.hold(lanes);
+            let active = lanes
+                .iter()
+                .filter(|l| l.run.as_ref().is_some_and(|r| !r.held))
+                .count();
             if active == 0 {
                 if !started_any && !self.finished.contains_key(&self.stats.episodes) {
                     return Err(Error::Inconsistent(
@@ -527,6 +540,7 @@ impl RoundLoop<'_> {
             records: Vec::new(),
             labels: 0,
             end: None,
+            held: false,
             expert_action: None,
             samples: None,
             drawn: None,
@@ -629,6 +643,33 @@ impl RoundLoop<'_> {
         }
     }
 
+    /// With [`Speculation::Estimated`], marks as held (not stepped this
+    /// step) every running episode whose next frame is past the budget by
+    /// the estimate of [`before`](Self::before). The earliest running
+    /// episode is never held: nothing before it runs, so its estimate is
+    /// the exact bound, below the budget after [`cut`](Self::cut).
+    fn hold<E, X>(&self, lanes: &mut [Lane<'_, E, X>]) {
+        let estimate = self.speculation == Speculation::Estimated;
+        let held: Vec<bool> = lanes
+            .iter()
+            .map(|l| {
+                l.run.as_ref().filter(|r| r.end.is_none()).is_some_and(|r| {
+                    let (frames, labels) = self.before(lanes, r.index, true);
+                    estimate
+                        && self.spent(
+                            frames.saturating_add(r.frames()),
+                            labels.saturating_add(r.labels),
+                        )
+                })
+            })
+            .collect();
+        for (lane, held) in lanes.iter_mut().zip(held) {
+            if let Some(run) = lane.run.as_mut() {
+                run.held = held;
+            }
+        }
+    }
+
     /// Moves the lanes' finished runs to `finished`, freeing the lanes.
     fn park<E, X>(&mut self, lanes: &mut [Lane<'_, E, X>]) {
         for lane in lanes.iter_mut() {
@@ -711,7 +752,7 @@ impl RoundLoop<'_> {
         }
     }
 
-    /// One lockstep step of every running lane.
+    /// One lockstep step of every running lane not held.
     fn step<E, X>(
         &self,
         lanes: &mut [Lane<'_, E, X>],
@@ -727,7 +768,7 @@ impl RoundLoop<'_> {
         let round = self.round;
         // Phase 1: check the observation, ask the expert.
         pool.for_lanes(lanes, |lane| {
-            let Some(run) = lane.run.as_mut().filter(|r| r.end.is_none()) else {
+            let Some(run) = lane.run.as_mut().filter(|r| r.end.is_none() && !r.held) else {
                 return;
             };
             match expert_phase(lane.expert, lane.env, run, round, action_dim) {
@@ -742,7 +783,7 @@ impl RoundLoop<'_> {
                 let mut rngs = Vec::with_capacity(lanes.len());
                 let mut which = Vec::with_capacity(lanes.len());
                 for (i, lane) in lanes.iter_mut().enumerate() {
-                    if let Some(run) = lane.run.as_mut().filter(|r| r.end.is_none()) {
+                    if let Some(run) = lane.run.as_mut().filter(|r| r.end.is_none() && !r.held) {
                         let Run {
                             observation, rng, ..
                         } = run;
@@ -783,7 +824,7 @@ impl RoundLoop<'_> {
                 gate,
                 run,
             } = lane;
-            let Some(run) = run.as_mut().filter(|r| r.end.is_none()) else {
+            let Some(run) = run.as_mut().filter(|r| r.end.is_none() && !r.held) else {
                 return;
             };
             match decide_phase(
@@ -951,6 +992,7 @@ mod tests {
             records: (0..frames).map(record).collect(),
             labels,
             end,
+            held: false,
             expert_action: None,
             samples: None,
             drawn: None,

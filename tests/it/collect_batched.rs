@@ -517,8 +517,10 @@ fn batched_equals_sequential_in_the_driving_simulator() {
 
 /// The speculation cap: with 200-step episodes and a budget of 1,111
 /// frames, starting every idle lane (`Bound`) runs thousands of frames to
-/// keep 1,111; the estimate starts only the episodes the budget can use and
-/// wastes less than one episode, with the same round.
+/// keep 1,111; the estimate starts only the episodes the budget can use
+/// (two alone, then four: 400 + 3 · 200 frames before the last) and holds
+/// the last one at frame 111 until the three before it end, so not one frame
+/// is wasted, and the round is the same.
 #[test]
 fn estimated_speculation_runs_fewer_frames_for_the_same_round() {
     let policy = network(3, 1, 1);
@@ -557,10 +559,7 @@ fn estimated_speculation_runs_fewer_frames_for_the_same_round() {
         let bound = run(k, threads, Speculation::Bound);
         let estimated = run(k, threads, Speculation::Estimated);
         assert!(bound > 2_000, "K = {k}: bound ran {bound}");
-        assert!(
-            (1_111..1_111 + 200).contains(&estimated),
-            "K = {k}: estimated ran {estimated} (bound {bound})"
-        );
+        assert_eq!(estimated, 1_111, "K = {k} (bound ran {bound})");
     }
 }
 
