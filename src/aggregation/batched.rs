@@ -653,14 +653,15 @@ impl RoundLoop<'_> {
         let held: Vec<bool> = lanes
             .iter()
             .map(|l| {
-                l.run.as_ref().filter(|r| r.end.is_none()).is_some_and(|r| {
-                    let (frames, labels) = self.before(lanes, r.index, true);
-                    estimate
-                        && self.spent(
+                let running = l.run.as_ref().filter(|r| r.end.is_none());
+                estimate
+                    && running.is_some_and(|r| {
+                        let (frames, labels) = self.before(lanes, r.index, true);
+                        self.spent(
                             frames.saturating_add(r.frames()),
                             labels.saturating_add(r.labels),
                         )
-                })
+                    })
             })
             .collect();
         for (lane, held) in lanes.iter_mut().zip(held) {
