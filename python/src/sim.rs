@@ -391,6 +391,20 @@ pub fn image_hwc(observation: &Observation) -> Option<(usize, usize, usize, Vec<
     let image = observation.image.as_ref()?;
     let (c, h, w) = (image.channels, image.height, image.width);
     let mut out = vec![0u8; c * h * w];
+    write_image_hwc(observation, &mut out);
+    Some((h, w, c, out))
+}
+
+/// [`image_hwc`] into `out` (left as it is without an image or when its
+/// length is not the image's).
+pub fn write_image_hwc(observation: &Observation, out: &mut [u8]) {
+    let Some(image) = observation.image.as_ref() else {
+        return;
+    };
+    let (c, h, w) = (image.channels, image.height, image.width);
+    if out.len() != c * h * w {
+        return;
+    }
     for ch in 0..c {
         for row in 0..h {
             for col in 0..w {
@@ -398,5 +412,4 @@ pub fn image_hwc(observation: &Observation) -> Option<(usize, usize, usize, Vec<
             }
         }
     }
-    Some((h, w, c, out))
 }

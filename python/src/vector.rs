@@ -1,7 +1,8 @@
 //! The vector environment's native core: N simulations stepped on the rayon
 //! pool with the GIL released, NEXT_STEP autoreset.
 
-use numpy::{PyArray1, PyArray2, PyArrayMethods};
+use numpy::ndarray::{Array2, Array4};
+use numpy::{PyArray1, PyArray2, PyArray4, PyArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -21,15 +22,115 @@ struct Slot {
     pending_reset: bool,
 }
 
+/// One environment's entries in the batch's scalar columns, copied out by
+/// the thread that stepped it: the calling thread then reads one contiguous
+/// array instead of N simulations last touched by other cores.
+#[derive(Debug, Clone, Copy, Default)]
+struct Row {
+    reward: f64,
+    progress_m: f64,
+    terminated: bool,
+    truncated: bool,
+    goal: bool,
+    infractions: [u8; 3],
+    command: u8,
+    expert_action: [f32; 2],
+    seed: u64,
+}
+
+impl Row {
+    fn of(sim: &Sim) -> Self {
+        let last = &sim.last;
+        Row {
+            reward: last.reward,
+            progress_m: last.progress_m,
+            terminated: last.terminated,
+            truncated: last.truncated,
+            goal: last.goal,
+            infractions: last.infractions,
+            command: last.command,
+            expert_action: last.expert_action,
+            seed: last.seed,
+        }
+    }
+}
+
+/// A batch's outputs, written in place by the threads that stepped it.
+struct Batch {
+    rows: Vec<Row>,
+    /// N × feature_dim.
+    features: Vec<f32>,
+    /// N × height × width × 3 with the camera, else empty.
+    images: Vec<u8>,
+}
+
+impl Batch {
+    fn new(n: usize, feature_dim: usize, camera: bool) -> Self {
+        let side = uail::drive::camera::SIZE;
+        Batch {
+            rows: vec![Row::default(); n],
+            features: vec![0.0; n * feature_dim],
+            images: if camera {
+                vec![0; n * side * side * 3]
+            } else {
+                Vec::new()
+            },
+        }
+    }
+
+    /// Runs `advance` on every slot with its `per_slot` inputs, on the rayon
+    /// pool, each thread copying its slots' outputs into their rows of the
+    /// batch right after.
+    fn fill<I: Sync>(
+        &mut self,
+        slots: &mut [Slot],
+        inputs: &[I],
+        per_slot: usize,
+        advance: impl Fn(&mut Slot, &[I]) -> uail::Result<()> + Sync,
+    ) -> uail::Result<()> {
+        let feature_dim = self.features.len() / slots.len().max(1);
+        let image_len = self.images.len() / slots.len().max(1);
+        let rows = slots
+            .par_iter_mut()
+            .zip(inputs.par_chunks(per_slot))
+            .zip(self.rows.par_iter_mut())
+            .zip(self.features.par_chunks_mut(feature_dim.max(1)));
+        rows.try_for_each(|(((slot, input), row), features)| {
+            advance(slot, input)?;
+            *row = Row::of(&slot.sim);
+            copy_features(&slot.sim, features)
+        })?;
+        if image_len > 0 {
+            slots
+                .par_iter()
+                .zip(self.images.par_chunks_mut(image_len))
+                .for_each(|(slot, image)| {
+                    crate::sim::write_image_hwc(&slot.sim.observation, image)
+                });
+        }
+        Ok(())
+    }
+}
+
+fn copy_features(sim: &Sim, out: &mut [f32]) -> uail::Result<()> {
+    let features = &sim.observation.features;
+    if features.len() != out.len() {
+        return Err(uail::Error::invalid(
+            "observation",
+            format!("{} features (the batch has {})", features.len(), out.len()),
+            "differs from the environment's feature dimension",
+        ));
+    }
+    out.copy_from_slice(features);
+    Ok(())
+}
+
 /// N driving environments.
 #[pyclass(module = "uail._native")]
 pub struct VecCore {
     template: SimTemplate,
     /// The simulations, each with its NEXT_STEP flag (see [`Slot`]).
     sims: Vec<Slot>,
-    // Output buffers, reused between steps.
-    obs: Vec<f32>,
-    images: Vec<u8>,
 }
 
 impl VecCore {
@@ -37,61 +138,60 @@ impl VecCore {
         self.sims.len()
     }
 
-    fn outputs<'py>(&mut self, py: Python<'py>, reset: bool) -> PyResult<Bound<'py, PyDict>> {
+    fn batch(&self) -> Batch {
+        Batch::new(
+            self.n(),
+            self.template.feature_dim(),
+            self.template.camera(),
+        )
+    }
+
+    /// The batch as a dict of numpy arrays (the buffers move into numpy, no copy).
+    fn outputs<'py>(
+        &self,
+        py: Python<'py>,
+        batch: Batch,
+        reset: bool,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let n = self.n();
         let f = self.template.feature_dim();
-        let camera = self.template.camera();
-        self.obs.clear();
-        self.images.clear();
-        for s in self.sims.iter().map(|l| &l.sim) {
-            self.obs.extend_from_slice(&s.observation.features);
-            if camera {
-                if let Some((_, _, _, bytes)) = crate::sim::image_hwc(&s.observation) {
-                    self.images.extend_from_slice(&bytes);
-                }
-            }
-        }
+        let shape_error = |e: numpy::ndarray::ShapeError| UailError::new_err(e.to_string());
         let d = PyDict::new(py);
-        let features = PyArray1::from_slice(py, &self.obs).reshape([n, f])?;
-        if camera {
+        let features = Array2::from_shape_vec((n, f), batch.features).map_err(shape_error)?;
+        let features = PyArray2::from_owned_array(py, features);
+        if self.template.camera() {
             let side = uail::drive::camera::SIZE;
-            let img = PyArray1::from_slice(py, &self.images).reshape([n, side, side, 3])?;
+            let images =
+                Array4::from_shape_vec((n, side, side, 3), batch.images).map_err(shape_error)?;
             let o = PyDict::new(py);
-            o.set_item("image", img)?;
+            o.set_item("image", PyArray4::from_owned_array(py, images))?;
             o.set_item("features", features)?;
             d.set_item("obs", o)?;
         } else {
             d.set_item("obs", features)?;
         }
-        let mut expert = Vec::with_capacity(2 * n);
-        for s in self.sims.iter().map(|l| &l.sim) {
-            expert.extend_from_slice(&s.last.expert_action);
-        }
-        d.set_item(
-            "expert_action",
-            PyArray1::from_vec(py, expert).reshape([n, 2])?,
-        )?;
-        let col =
-            |g: &dyn Fn(&Sim) -> u8| -> Vec<u8> { self.sims.iter().map(|l| g(&l.sim)).collect() };
-        d.set_item("command", PyArray1::from_vec(py, col(&|s| s.last.command)))?;
+        let rows = &batch.rows;
+        let expert: Vec<f32> = rows.iter().flat_map(|r| r.expert_action).collect();
+        let expert = Array2::from_shape_vec((n, 2), expert).map_err(shape_error)?;
+        d.set_item("expert_action", PyArray2::from_owned_array(py, expert))?;
+        let col = |g: fn(&Row) -> u8| -> Vec<u8> { rows.iter().map(g).collect() };
+        d.set_item("command", PyArray1::from_vec(py, col(|r| r.command)))?;
         if !reset {
-            let rewards: Vec<f64> = self.sims.iter().map(|l| l.sim.last.reward).collect();
-            let progress: Vec<f64> = self.sims.iter().map(|l| l.sim.last.progress_m).collect();
-            let term: Vec<bool> = self.sims.iter().map(|l| l.sim.last.terminated).collect();
-            let trunc: Vec<bool> = self.sims.iter().map(|l| l.sim.last.truncated).collect();
-            let goal: Vec<bool> = self.sims.iter().map(|l| l.sim.last.goal).collect();
-            let mut inf = Vec::with_capacity(3 * n);
-            for s in self.sims.iter().map(|l| &l.sim) {
-                inf.extend_from_slice(&s.last.infractions);
-            }
-            d.set_item("reward", PyArray1::from_vec(py, rewards))?;
-            d.set_item("terminated", PyArray1::from_vec(py, term))?;
-            d.set_item("truncated", PyArray1::from_vec(py, trunc))?;
-            d.set_item("progress_m", PyArray1::from_vec(py, progress))?;
-            d.set_item("goal_reached", PyArray1::from_vec(py, goal))?;
-            d.set_item("infractions", PyArray1::from_vec(py, inf).reshape([n, 3])?)?;
+            let column = |g: fn(&Row) -> f64| -> Vec<f64> { rows.iter().map(g).collect() };
+            let flag = |g: fn(&Row) -> bool| -> Vec<bool> { rows.iter().map(g).collect() };
+            let infractions: Vec<u8> = rows.iter().flat_map(|r| r.infractions).collect();
+            let infractions = Array2::from_shape_vec((n, 3), infractions).map_err(shape_error)?;
+            d.set_item("reward", PyArray1::from_vec(py, column(|r| r.reward)))?;
+            d.set_item("terminated", PyArray1::from_vec(py, flag(|r| r.terminated)))?;
+            d.set_item("truncated", PyArray1::from_vec(py, flag(|r| r.truncated)))?;
+            d.set_item(
+                "progress_m",
+                PyArray1::from_vec(py, column(|r| r.progress_m)),
+            )?;
+            d.set_item("goal_reached", PyArray1::from_vec(py, flag(|r| r.goal)))?;
+            d.set_item("infractions", PyArray2::from_owned_array(py, infractions))?;
         }
-        let seeds: Vec<u64> = self.sims.iter().map(|l| l.sim.last.seed).collect();
+        let seeds: Vec<u64> = rows.iter().map(|r| r.seed).collect();
         d.set_item("seed", PyArray1::from_vec(py, seeds))?;
         Ok(d)
     }
@@ -116,12 +216,7 @@ impl VecCore {
             })
             .collect::<uail::Result<Vec<_>>>()
             .py_err()?;
-        Ok(VecCore {
-            template,
-            sims,
-            obs: Vec::new(),
-            images: Vec::new(),
-        })
+        Ok(VecCore { template, sims })
     }
 
     #[getter]
@@ -153,17 +248,16 @@ impl VecCore {
                 seeds.len()
             )));
         }
+        let mut batch = self.batch();
         let sims = &mut self.sims;
         py.detach(|| {
-            sims.par_iter_mut()
-                .zip(seeds.par_iter())
-                .try_for_each(|(l, &seed)| {
-                    l.pending_reset = false;
-                    l.sim.reset(seed, None, None)
-                })
+            batch.fill(sims, &seeds, 1, |slot, seed| {
+                slot.pending_reset = false;
+                slot.sim.reset(seed[0], None, None)
+            })
         })
         .py_err()?;
-        self.outputs(py, true)
+        self.outputs(py, batch, true)
     }
 
     /// Steps every environment with its row of `actions` (shape (N, 2),
@@ -195,23 +289,22 @@ impl VecCore {
             values
         };
         convert::check_finite("actions", &actions)?;
+        let mut batch = self.batch();
         let sims = &mut self.sims;
         py.detach(|| {
-            sims.par_iter_mut().zip(actions.par_chunks(2)).try_for_each(
-                |(l, a)| -> uail::Result<()> {
-                    if l.pending_reset {
-                        l.sim.reset(None, None, None)?;
-                        l.pending_reset = false;
-                    } else {
-                        l.sim.step(a)?;
-                        l.pending_reset = l.sim.done();
-                    }
-                    Ok(())
-                },
-            )
+            batch.fill(sims, &actions, 2, |slot, action| {
+                if slot.pending_reset {
+                    slot.sim.reset(None, None, None)?;
+                    slot.pending_reset = false;
+                } else {
+                    slot.sim.step(action)?;
+                    slot.pending_reset = slot.sim.done();
+                }
+                Ok(())
+            })
         })
         .py_err()?;
-        self.outputs(py, false)
+        self.outputs(py, batch, false)
     }
 }
 

@@ -62,6 +62,27 @@ def test_vector_equals_n_single_envs_with_next_step_autoreset():
     venv.close()
 
 
+def test_camera_vector_equals_n_single_envs():
+    n, steps, seed = 3, 40, 7
+    venv = make_vec(n, town="town2", traffic=8, observation="camera")
+    singles = [
+        uail.DriveEnv(town="town2", suite="intersections", traffic=8, observation="camera") for _ in range(n)
+    ]
+    vobs, _ = venv.reset(seed=seed)
+    sobs = [e.reset(seed=seed + i)[0] for i, e in enumerate(singles)]
+    rng = np.random.default_rng(1)
+    for t in range(steps + 1):
+        assert vobs["image"].shape == (n, 64, 64, 3) and vobs["image"].dtype == np.uint8
+        for i in range(n):
+            np.testing.assert_array_equal(vobs["image"][i], sobs[i]["image"], err_msg=f"env {i} step {t}")
+            np.testing.assert_array_equal(vobs["features"][i], sobs[i]["features"], err_msg=f"env {i} step {t}")
+        actions = rng.uniform(-1, 1, size=(n, 2)).astype(np.float32)
+        vobs, *_ = venv.step(actions)
+        sobs = [e.step(actions[i])[0] for i, e in enumerate(singles)]
+    assert vobs["image"].any(), "the camera must see something"
+    venv.close()
+
+
 def test_vector_bad_input_raises():
     venv = make_vec(3, town="town2")
     venv.reset(seed=0)
