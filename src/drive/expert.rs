@@ -252,7 +252,7 @@ impl DriveExpert {
             sc.u = u;
             sc.lateral = r;
             sc.heading_error =
-                wrap_angle(e.heading - lane.seg.heading(s.clamp(0.0, lane.length())));
+                wrap_angle(e.heading - town.heading(route.lanes[idx], s.clamp(0.0, lane.length())));
             if let Some((gap, lead)) = sc.leader.as_mut() {
                 *gap -= travelled - *lead * horizon;
             }

@@ -22,7 +22,7 @@
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use super::geometry::{wrap_angle, Segment, Vec2};
+use super::geometry::{wrap_angle, Vec2};
 use super::pedestrian::Pedestrians;
 use super::town::{LaneId, LaneKind, Town};
 use super::town::{CROSSING_HALF_WIDTH, LANE_BOX_EXTEND, LANE_BOX_LATERAL};
@@ -111,9 +111,6 @@ pub struct Traffic {
     /// coordinate, for the leader search's distance test.
     xs: Vec<f64>,
     ys: Vec<f64>,
-    /// Per lane: the heading of a straight lane (NaN until first needed, and
-    /// for arcs), so that cars on it skip an `atan2` per step.
-    straight_heading: Vec<f64>,
     /// Cars (claim bits) held at their junction's entry by a light: they
     /// keep their place in the queue but yield to nobody until it turns.
     at_red: u64,
@@ -173,7 +170,6 @@ impl Traffic {
             forward: Vec::new(),
             xs: Vec::new(),
             ys: Vec::new(),
-            straight_heading: vec![f64::NAN; town.lanes.len()],
             at_red: 0,
         }
     }
@@ -354,7 +350,6 @@ impl Traffic {
     ) {
         let n = self.cars.len();
         self.accel.resize(n, 0.0);
-        self.straight_heading.resize(town.lanes.len(), f64::NAN);
         self.clock += 1;
         // 0. Cars stopped for a light at the head of their queue wait there:
         // they keep their arrival time (first come, first served when it
@@ -453,19 +448,8 @@ impl Traffic {
                     car.holds = None;
                 }
             }
-            let seg = &town.lanes[car.lane].seg;
-            car.pos = seg.position(car.s, 0.0);
-            car.heading = match seg {
-                // The same value `heading` computes, once per lane.
-                Segment::Straight { .. } => {
-                    let h = &mut self.straight_heading[car.lane];
-                    if h.is_nan() {
-                        *h = seg.heading(0.0);
-                    }
-                    *h
-                }
-                Segment::Arc { .. } => seg.heading(car.s),
-            };
+            car.pos = town.lanes[car.lane].seg.position(car.s, 0.0);
+            car.heading = town.heading(car.lane, car.s);
         }
     }
 
@@ -546,8 +530,8 @@ impl Traffic {
                     } else {
                         LEADER_LATERAL.0
                     };
-                    let aligned =
-                        is_ego || wrap_angle(heading - seg.heading(s.clamp(0.0, len))).abs() < 1.2;
+                    let aligned = is_ego
+                        || wrap_angle(heading - town.heading(lane, s.clamp(0.0, len))).abs() < 1.2;
                     let along = offset + s;
                     if r.abs() < lateral && aligned && along > 0.0 {
                         let g = along - CAR_LENGTH;

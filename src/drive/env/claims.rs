@@ -29,8 +29,9 @@ impl DriveEnv {
         self.scene.route_index = idx;
         self.scene.u = u;
         self.scene.lateral = r;
-        self.scene.heading_error =
-            wrap_angle(self.ego.heading - lane.seg.heading(s.clamp(0.0, lane.length())));
+        self.scene.heading_error = wrap_angle(
+            self.ego.heading - town.heading(self.route.lanes[idx], s.clamp(0.0, lane.length())),
+        );
         let j = town.junction_half_size;
         let half_len = 0.5 * self.cfg.vehicle.length;
         if let Some(node) = self.ego_holds {

@@ -51,11 +51,17 @@ impl LaneGrid {
     }
 
     pub(super) fn cell_of(&self, p: Vec2) -> Option<usize> {
-        let cx = ((p.x - self.origin.x) / self.cell).floor();
-        let cy = ((p.y - self.origin.y) / self.cell).floor();
-        if cx < 0.0 || cy < 0.0 || cx >= self.width as f64 || cy >= self.height as f64 {
+        let fx = (p.x - self.origin.x) / self.cell;
+        let fy = (p.y - self.origin.y) / self.cell;
+        // As in `Raster::at`: the cast truncates, which is the floor once
+        // negative values are out.
+        if fx < 0.0 || fy < 0.0 {
             return None;
         }
-        Some(cy as usize * self.width + cx as usize)
+        let (cx, cy) = (fx as usize, fy as usize);
+        if cx >= self.width || cy >= self.height {
+            return None;
+        }
+        Some(cy * self.width + cx)
     }
 }

@@ -96,6 +96,9 @@ pub struct Town {
     grid: LaneGrid,
     /// Per lane: [`Segment::bounds`] with [`LANE_BOX_EXTEND`] and [`LANE_BOX_LATERAL`].
     lane_boxes: Vec<(Vec2, Vec2)>,
+    /// Per lane: the heading of a straight lane (NaN for arcs), so that
+    /// [`Town::heading`] skips an `atan2` per call.
+    straight_headings: Vec<f64>,
     /// This town without its lights, made once and shared ([`Town::without_lights`]).
     dark: std::sync::OnceLock<Arc<Town>>,
 }
@@ -370,12 +373,21 @@ impl Town {
             road_length,
             grid,
             lane_boxes: Vec::new(),
+            straight_headings: Vec::new(),
             dark: std::sync::OnceLock::new(),
         };
         town.lane_boxes = town
             .lanes
             .iter()
             .map(|l| l.seg.bounds(LANE_BOX_EXTEND, LANE_BOX_LATERAL))
+            .collect();
+        town.straight_headings = town
+            .lanes
+            .iter()
+            .map(|l| match l.seg {
+                Segment::Straight { .. } => l.seg.heading(0.0),
+                Segment::Arc { .. } => f64::NAN,
+            })
             .collect();
         town.stop_lines = town.build_stop_lines();
         let (crossings, lane_crossings) = crossing::build(&town);
@@ -593,6 +605,18 @@ impl Town {
         let (lo, hi) = self.lane_boxes[id];
         let inside = p.x >= lo.x && p.x <= hi.x && p.y >= lo.y && p.y <= hi.y;
         inside.then(|| self.lanes[id].seg.local(p))
+    }
+
+    /// `Segment::heading` of lane `id` at `s`, the same value, with a straight
+    /// lane's (constant) heading computed once per town.
+    #[inline]
+    pub fn heading(&self, id: LaneId, s: f64) -> f64 {
+        let h = self.straight_headings[id];
+        if h.is_nan() {
+            self.lanes[id].seg.heading(s)
+        } else {
+            h
+        }
     }
 
     /// Ground code at `p` (see [`ground`]).

@@ -27,12 +27,15 @@ impl Raster {
     #[inline]
     pub fn at(&self, p: Vec2) -> u8 {
         let inv = 1.0 / self.resolution;
-        let cx = ((p.x - self.origin.x) * inv).floor();
-        let cy = ((p.y - self.origin.y) * inv).floor();
-        if cx < 0.0 || cy < 0.0 {
+        let fx = (p.x - self.origin.x) * inv;
+        let fy = (p.y - self.origin.y) * inv;
+        // `floor(f) < 0` exactly when `f < 0`, and for `f >= 0` the cast's
+        // truncation is the floor: no libm `floor` call (baseline x86-64
+        // has no rounding instruction) on the footprint's hot path.
+        if fx < 0.0 || fy < 0.0 {
             return ground::BUILDING;
         }
-        let (cx, cy) = (cx as usize, cy as usize);
+        let (cx, cy) = (fx as usize, fy as usize);
         if cx >= self.width || cy >= self.height {
             return ground::BUILDING;
         }
