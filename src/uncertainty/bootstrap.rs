@@ -13,8 +13,8 @@ use crate::Result;
 /// learners this is Lakshminarayanan et al.'s deep ensemble).
 #[derive(Debug, Clone)]
 pub struct Bootstrap<L> {
-    learner: L,
-    members: usize,
+    pub(super) learner: L,
+    pub(super) members: usize,
 }
 
 impl<L: Learner> Bootstrap<L> {
@@ -34,13 +34,22 @@ impl<L: Learner> Bootstrap<L> {
     /// Fits the members on resamples of `dataset`.
     pub fn fit(&mut self, dataset: &Dataset, seed: u64) -> Result<BootstrapEnsemble<L::Model>> {
         let members = (0..self.members)
-            .map(|k| {
-                let member_seed = derive_seed(seed, k as u64);
-                let resample = dataset.bootstrap(member_seed)?;
-                self.learner.fit(&resample, derive_seed(member_seed, 1))
-            })
+            .map(|k| Self::fit_member(&mut self.learner, dataset, seed, k))
             .collect::<Result<_>>()?;
         Ok(BootstrapEnsemble { members })
+    }
+
+    /// Member `k` of [`fit`](Self::fit): `learner` fitted on the `k`-th
+    /// resample of `dataset`, both from `seed`.
+    pub(super) fn fit_member(
+        learner: &mut L,
+        dataset: &Dataset,
+        seed: u64,
+        k: usize,
+    ) -> Result<L::Model> {
+        let member_seed = derive_seed(seed, k as u64);
+        let resample = dataset.bootstrap(member_seed)?;
+        learner.fit(&resample, derive_seed(member_seed, 1))
     }
 }
 

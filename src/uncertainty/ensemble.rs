@@ -56,10 +56,27 @@ impl DeepEnsemble {
     }
 
     /// Trains the members; member `k` uses `derive_seed(seed, k)`.
+    ///
+    /// Members train from scratch, each on its own copy of the learner, so
+    /// they are independent: in a build with rayon (the `drive` feature)
+    /// they train on rayon's pool, with the same members as one after
+    /// another on one thread.
     pub fn fit(&mut self, dataset: &Dataset, seed: u64) -> Result<DeepEnsembleMembers> {
-        let fitted = self.bootstrap.fit(dataset, seed)?;
+        let jobs: Vec<(usize, NetworkLearner)> = (0..self.bootstrap.members)
+            .map(|k| (k, self.bootstrap.learner.clone()))
+            .collect();
+        let fit = |(k, mut learner): (usize, NetworkLearner)| {
+            Bootstrap::fit_member(&mut learner, dataset, seed, k)
+        };
+        #[cfg(feature = "drive")]
+        let members: Vec<Result<NetworkPolicy>> = {
+            use rayon::prelude::*;
+            jobs.into_par_iter().map(fit).collect()
+        };
+        #[cfg(not(feature = "drive"))]
+        let members: Vec<Result<NetworkPolicy>> = jobs.into_iter().map(fit).collect();
         Ok(DeepEnsembleMembers {
-            members: fitted.members().to_vec(),
+            members: members.into_iter().collect::<Result<_>>()?,
         })
     }
 }
@@ -121,5 +138,69 @@ impl Policy for DeepEnsembleMembers {
     fn act(&mut self, observation: &Observation) -> Result<Action> {
         let mut rng = crate::rng::rng_from_seed(0);
         Ok(self.sample(observation, &mut rng)?.mean())
+    }
+}
+
+#[cfg(all(test, feature = "drive"))]
+mod tests {
+    use super::*;
+    use crate::dataset::{Episode, Frame};
+
+    fn data() -> Dataset {
+        let mut episode = Episode::new(0);
+        for step in 0..80 {
+            let x = step as f32 / 40.0 - 1.0;
+            episode.push(Frame::expert(
+                Observation::from_features(vec![x, x * x]),
+                vec![-x, 0.5 * x],
+                step,
+            ));
+        }
+        Dataset::from_episodes([episode]).unwrap()
+    }
+
+    fn outputs(members: &mut DeepEnsembleMembers) -> Vec<f32> {
+        let obs: Vec<Observation> = (0..9)
+            .map(|i| {
+                let x = i as f32 / 4.0 - 1.0;
+                Observation::from_features(vec![x, x * x])
+            })
+            .collect();
+        let sets = members
+            .sample_batch(&obs, &mut crate::rng::rng_from_seed(0))
+            .unwrap();
+        sets.iter().flat_map(|s| s.values().to_vec()).collect()
+    }
+
+    /// The members trained on threads are the ones trained one after another
+    /// on one thread by [`Bootstrap::fit`] (bit for bit), whatever the
+    /// number of threads.
+    #[test]
+    fn members_on_threads_equal_members_one_by_one() {
+        let mut config = NetworkLearnerConfig {
+            epochs: 3,
+            ..NetworkLearnerConfig::default()
+        };
+        config.network.hidden = vec![8];
+        let data = data();
+        let ensemble = DeepEnsemble::new(config, 4).unwrap();
+        let mut sequential = ensemble.bootstrap.clone();
+        let one_by_one = sequential.fit(&data, 7).unwrap();
+        let mut reference = DeepEnsembleMembers {
+            members: one_by_one.members().to_vec(),
+        };
+        let expected = outputs(&mut reference);
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let (mut copy, data) = (ensemble.clone(), &data);
+            let mut fitted = pool.install(move || copy.fit(data, 7)).unwrap();
+            assert_eq!(outputs(&mut fitted), expected, "{threads} threads");
+        }
+        // Another seed gives other members (the comparison can fail).
+        let mut other = ensemble.clone().fit(&data, 8).unwrap();
+        assert_ne!(outputs(&mut other), expected);
     }
 }
