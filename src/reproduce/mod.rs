@@ -10,6 +10,7 @@
 pub mod collect_bench;
 pub mod efficiency;
 mod figures;
+mod jobs;
 mod pipeline;
 mod protocol;
 mod report;

@@ -2,6 +2,7 @@
 //! comparison and the verdicts.
 
 use super::efficiency::{self, CustomGate};
+use super::jobs;
 use super::protocol::{self, Progress, Run};
 use super::{ReproduceConfig, Stages};
 use crate::{Error, Result};
@@ -53,6 +54,11 @@ pub fn run_with_gates(
 
 /// [`run_with_gates`] with the protocol's stages saved in and reused from
 /// `stages` (the label-efficiency comparison itself is not checkpointed).
+///
+/// The run's independent jobs (collections, trainings with their
+/// evaluations, studies, the comparison's seeds and entrants) share as many
+/// threads as the rayon pool it is called from; the results are the same
+/// for any number of threads.
 pub fn run_with_gates_resumable(
     config: &ReproduceConfig,
     custom: &[CustomGate],
@@ -66,11 +72,39 @@ pub fn run_with_gates_resumable(
             "gates from code join the label-efficiency comparison, which this configuration skips (efficiency: null)".into(),
         ));
     }
-    let mut run = protocol::run_resumable(config, progress, stages)?;
-    if let Some(eff) = &config.efficiency {
-        let mut results = efficiency::run(config, eff, custom, progress, step)?;
+    // The paper's protocol and the comparison share nothing but the
+    // configuration (the comparison draws its own data from its own seeds):
+    // they run at once, and their jobs share rayon's threads.
+    let whole = || {
+        jobs::join(
+            || protocol::run_resumable(config, progress, stages),
+            || {
+                config
+                    .efficiency
+                    .as_ref()
+                    .map(|eff| efficiency::run(config, eff, custom, progress, step))
+                    .transpose()
+            },
+        )
+    };
+    // As many threads as the pool this is called from (rayon's global pool:
+    // one per core, or `RAYON_NUM_THREADS`), with deeper stacks.
+    let (mut run, comparison) = match rayon::ThreadPoolBuilder::new()
+        .num_threads(rayon::current_num_threads())
+        .stack_size(JOB_STACK)
+        .build()
+    {
+        Ok(pool) => pool.install(whole),
+        Err(_) => whole(),
+    }?;
+    if let (Some(eff), Some(mut results)) = (&config.efficiency, comparison) {
         results.claims = efficiency::claims(&results, &run.results.table1, &eff.bootstrap);
         run.results.efficiency = Some(results);
     }
     Ok(run)
 }
+
+/// Stack of each thread the run's jobs share: a thread waiting for a
+/// nested job runs other jobs on its own stack meanwhile, so nesting can go
+/// deeper than on one thread.
+const JOB_STACK: usize = 64 << 20;

@@ -4,6 +4,7 @@ use std::sync::{Arc, Mutex};
 
 use rand::seq::SliceRandom;
 
+use super::jobs;
 use super::stages::{FirstState, Stages};
 use super::study::{self, SAMPLES};
 use super::world::{CycleExpert, WeatherCycle};
@@ -111,39 +112,52 @@ pub fn run_resumable(
         what: "reproduce: seeds",
     })?;
 
-    let table1 = match stages.load("table1")? {
-        Some(table1) => table1,
-        None => {
-            progress("Table I: uncertainty by scenario and command");
-            let table1 = study::table1(
-                &first.initial,
-                (&towns.0, &towns.1),
-                &base,
-                config.table1_frames,
-                derive_seed(first.seed, 0x7AB1E),
-            )?;
-            stages.save("table1", &table1)?;
-            table1
+    // Table I, Fig. 3's episodes and the learning curves read the first
+    // seed's state and nothing of one another: they run as jobs at once,
+    // each on its own copy of that state.
+    let (for_table1, for_roc) = (first.clone(), first.clone());
+    let (towns, base, ctx) = (&towns, &base, &ctx);
+    let table1_job = move || -> Result<study::Table1> {
+        match stages.load("table1")? {
+            Some(table1) => Ok(table1),
+            None => {
+                progress("Table I: uncertainty by scenario and command");
+                let table1 = study::table1(
+                    &for_table1.initial,
+                    (&towns.0, &towns.1),
+                    base,
+                    config.table1_frames,
+                    derive_seed(for_table1.seed, 0x7AB1E),
+                )?;
+                stages.save("table1", &table1)?;
+                Ok(table1)
+            }
         }
     };
-    let (roc, roc_episodes) = match stages.load("roc")? {
-        Some(saved) => saved,
-        None => {
-            progress("Fig. 3: the starter model drives town2 for the ROC curves");
-            let saved = ctx.roc(&first)?;
-            stages.save("roc", &saved)?;
-            saved
+    let roc_job = move || -> Result<(Vec<RocResult>, Vec<Vec<study::FrameSignals>>)> {
+        match stages.load("roc")? {
+            Some(saved) => Ok(saved),
+            None => {
+                progress("Fig. 3: the starter model drives town2 for the ROC curves");
+                let saved = ctx.roc(&for_roc)?;
+                stages.save("roc", &saved)?;
+                Ok(saved)
+            }
         }
     };
-    let curves = match stages.load("curves")? {
-        Some(curves) => curves,
-        None => {
-            progress("learning curves over aggregation rounds");
-            let curves = ctx.curves(&first)?;
-            stages.save("curves", &curves)?;
-            curves
+    let curves_job = move || -> Result<Vec<Curve>> {
+        match stages.load("curves")? {
+            Some(curves) => Ok(curves),
+            None => {
+                progress("learning curves over aggregation rounds");
+                let curves = ctx.curves(&first)?;
+                stages.save("curves", &curves)?;
+                Ok(curves)
+            }
         }
     };
+    let (table1, ((roc, roc_episodes), curves)) =
+        jobs::join(table1_job, || jobs::join(roc_job, curves_job))?;
 
     let (table2, table2_extra) = summarise(&seeds);
     let map_eta = seeds.first().map_or(f64::NAN, |s| s.uail_eta);
@@ -283,12 +297,14 @@ impl Context<'_> {
             seed,
             &format!("training the starter model on {} frames", starter.len()),
         );
-        let initial = self.train(&starter, seed)?;
         self.say(
             seed,
             &format!("training a {ENSEMBLE_MEMBERS}-member deep ensemble on the starter set"),
         );
-        let ensemble = train_ensemble(config, &starter, seed)?;
+        let (initial, ensemble) = jobs::join(
+            || self.train(&starter, seed),
+            || train_ensemble(config, &starter, seed),
+        )?;
         // LazyDAgger's classifier reads all offline data, as its reference code.
         let mut offline = starter.clone();
         append_renumbered(&mut offline, held_out.episodes().iter().cloned())?;
@@ -305,8 +321,14 @@ impl Context<'_> {
         named.push((TOP_ROWS[2].into(), starter.clone(), None));
         named.push((TOP_ROWS[3].into(), active, None));
 
-        let mut uail_eta = f64::NAN;
-        for name in PAPER_GATES.iter().chain(&EXTRA_GATES) {
+        // Every gate collects from the same starter model and seed, each on
+        // its own copies: the collections run as independent jobs.
+        let gates: Vec<(&str, NetworkPolicy, DeepEnsembleMembers)> = PAPER_GATES
+            .iter()
+            .chain(&EXTRA_GATES)
+            .map(|&name| (name, initial.clone(), ensemble.clone()))
+            .collect();
+        let collections = jobs::par_map(gates, |(name, initial, ensemble)| {
             self.say(
                 seed,
                 &format!("collecting {} new labels with {name}", config.extra_frames),
@@ -322,17 +344,22 @@ impl Context<'_> {
                 0,
                 collect_seed,
             )?;
-            // The map views mark the first seed's UAIL η.
-            if *name == "UAIL" {
-                uail_eta = gate.threshold().unwrap_or(f64::NAN);
-            }
             let mut dataset = starter.clone();
             append_renumbered(&mut dataset, collected.episodes().iter().cloned())?;
-            named.push((name.to_string(), dataset, Some(effort(&stats))));
+            Ok((name, dataset, effort(&stats), gate.threshold()))
+        })?;
+        let mut uail_eta = f64::NAN;
+        for (name, dataset, collection, threshold) in collections {
+            // The map views mark the first seed's UAIL η.
+            if name == "UAIL" {
+                uail_eta = threshold.unwrap_or(f64::NAN);
+            }
+            named.push((name.to_string(), dataset, Some(collection)));
         }
 
-        let mut datasets = Vec::with_capacity(named.len());
-        for (name, dataset, collection) in named {
+        // Each dataset's model trains from the same seed and drives the same
+        // routes: independent jobs too.
+        let datasets = jobs::par_map(named, |(name, dataset, collection)| {
             self.say(
                 seed,
                 &format!(
@@ -343,14 +370,14 @@ impl Context<'_> {
             let model = self.train(&dataset, seed)?;
             let town1 = self.evaluate(&model, &self.towns.0, derive_seed(seed, 5))?;
             let town2 = self.evaluate(&model, &self.towns.1, derive_seed(seed, 6))?;
-            datasets.push(DatasetResult {
+            Ok(DatasetResult {
                 name,
                 frames: dataset.len(),
                 collection,
                 town1,
                 town2,
-            });
-        }
+            })
+        })?;
         let results = SeedResults {
             seed,
             passive_frames: passive.len(),
@@ -510,10 +537,15 @@ impl Context<'_> {
         let base_success = self
             .evaluate(&first.initial, &self.towns.0, derive_seed(first.seed, 0xC0))?
             .success_rate;
-        let mut curves = Vec::new();
-        for name in PAPER_GATES {
-            let mut dataset = first.starter.clone();
-            let mut model = first.initial.clone();
+        // One chain of rounds per gate, each from its own copy of the
+        // starter state: independent jobs.
+        let chains: Vec<(&str, NetworkPolicy)> = PAPER_GATES
+            .iter()
+            .map(|&name| (name, first.initial.clone()))
+            .collect();
+        let (starter, held_out, first_seed) = (&first.starter, &first.held_out, first.seed);
+        jobs::par_map(chains, |(name, mut model)| {
+            let mut dataset = starter.clone();
             let mut expert_labels = 0;
             let mut points = vec![CurvePoint {
                 round: 0,
@@ -523,8 +555,8 @@ impl Context<'_> {
             }];
             for round in 1..=config.curve_rounds {
                 (self.progress)(&format!("learning curve: {name}, round {round}"));
-                let mut gate = make_gate(name, config, &first.held_out, &dataset)?;
-                let seed = derive_seed(first.seed, 0xC1 + round as u64);
+                let mut gate = make_gate(name, config, held_out, &dataset)?;
+                let seed = derive_seed(first_seed, 0xC1 + round as u64);
                 let (collected, stats) = self.collect(
                     &mut *gate,
                     &model,
@@ -538,7 +570,7 @@ impl Context<'_> {
                 append_renumbered(&mut dataset, collected.episodes().iter().cloned())?;
                 model = self.train(&dataset, seed)?;
                 let success = self
-                    .evaluate(&model, &self.towns.0, derive_seed(first.seed, 0xC0))?
+                    .evaluate(&model, &self.towns.0, derive_seed(first_seed, 0xC0))?
                     .success_rate;
                 points.push(CurvePoint {
                     round,
@@ -547,12 +579,11 @@ impl Context<'_> {
                     success_town1: success,
                 });
             }
-            curves.push(Curve {
+            Ok(Curve {
                 algorithm: name.to_string(),
                 points,
-            });
-        }
-        Ok(curves)
+            })
+        })
     }
 }
 
@@ -702,10 +733,15 @@ pub(super) fn with_frames(
 /// Pool episodes by accumulated uncertainty of the model, highest first (the
 /// paper's active filter over data files).
 fn rank_by_uncertainty(model: &NetworkPolicy, pool: &Dataset, seed: u64) -> Result<Vec<Episode>> {
-    let mut model = model.clone();
-    let score = PaperScore::default();
-    let mut scored = Vec::with_capacity(pool.episodes().len());
-    for (k, episode) in pool.episodes().iter().enumerate() {
+    // Episode `k` draws from its own generator: one job per episode.
+    let items: Vec<(usize, &Episode, NetworkPolicy)> = pool
+        .episodes()
+        .iter()
+        .enumerate()
+        .map(|(k, episode)| (k, episode, model.clone()))
+        .collect();
+    let mut scored = jobs::par_map(items, |(k, episode, mut model)| {
+        let score = PaperScore::default();
         let mut rng = rng_from_seed(derive_seed(seed, k as u64));
         let mut previous: Option<Samples> = None;
         let mut total = 0.0;
@@ -714,8 +750,8 @@ fn rank_by_uncertainty(model: &NetworkPolicy, pool: &Dataset, seed: u64) -> Resu
             total += score.score(&samples, previous.as_ref())?;
             previous = Some(samples);
         }
-        scored.push((total, episode.clone()));
-    }
+        Ok((total, episode.clone()))
+    })?;
     // Stable sort: ties keep the pool's order, so the ranking is reproducible.
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));
     Ok(scored.into_iter().map(|(_, e)| e).collect())

@@ -34,6 +34,7 @@ pub struct Stages {
 }
 
 /// The first seed's state that the studies after Table II reuse.
+#[derive(Clone)]
 pub(crate) struct FirstState {
     pub seed: u64,
     pub starter: Dataset,

@@ -138,6 +138,9 @@ fn score_frame(
     Ok((sd(0), sd(1), score.total(&terms)))
 }
 
+/// A Table I scenario: the town, seen weathers or not, NPC cars.
+type Scenario<'a> = (&'a Arc<Town>, bool, usize);
+
 /// Table I: the expert drives each scenario while the model's MC-Dropout
 /// uncertainty is measured at every frame.
 pub fn table1(
@@ -147,17 +150,22 @@ pub fn table1(
     frames: usize,
     seed: u64,
 ) -> Result<Table1> {
-    let scenarios: [(&Arc<Town>, bool, usize); 5] = [
+    let scenarios: [Scenario<'_>; 5] = [
         (towns.0, true, 0),
         (towns.0, true, 20),
         (towns.0, false, 20),
         (towns.1, true, 15),
         (towns.1, false, 15),
     ];
-    let score = PaperScore::default();
-    let mut rows = Vec::new();
-    let mut scenario_episodes: Vec<Vec<[Vec<f64>; 4]>> = Vec::new();
-    for (index, &(town, seen, npcs)) in scenarios.iter().enumerate() {
+    // Each scenario has its own world, generator and copy of the model:
+    // the scenarios run as independent jobs.
+    let items: Vec<(usize, Scenario<'_>, NetworkPolicy)> = scenarios
+        .iter()
+        .enumerate()
+        .map(|(index, &scenario)| (index, scenario, policy.clone()))
+        .collect();
+    let done = super::jobs::par_map(items, |(index, (town, seen, npcs), mut model)| {
+        let score = PaperScore::default();
         let weathers: &[Weather] = if seen {
             &Weather::TRAIN
         } else {
@@ -165,7 +173,6 @@ pub fn table1(
         };
         let mut env = WeatherCycle::new(town, base, npcs, weathers)?;
         let mut expert = CycleExpert::new(ExpertConfig::default())?;
-        let mut model = policy.clone();
         let scenario_seed = derive_seed(seed, 0x7AB1E + index as u64);
         let mut rng = rng_from_seed(scenario_seed);
         let mut by_command: [Vec<f64>; 4] = Default::default();
@@ -214,7 +221,7 @@ pub fn table1(
                 })
                 .ok()
         });
-        rows.push(Table1Row {
+        let row = Table1Row {
             town: town.name.clone(),
             seen_weather: seen,
             agents: npcs > 0,
@@ -222,7 +229,13 @@ pub fn table1(
             frames: frames_per_command,
             median_intervals,
             episodes: grouped[0].len(),
-        });
+        };
+        Ok((row, grouped))
+    })?;
+    let mut rows = Vec::new();
+    let mut scenario_episodes: Vec<Vec<[Vec<f64>; 4]>> = Vec::new();
+    for (row, grouped) in done {
+        rows.push(row);
         scenario_episodes.extend(grouped);
     }
     let avg = |keep: &dyn Fn(&Table1Row) -> bool| {

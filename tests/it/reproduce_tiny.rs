@@ -1,6 +1,6 @@
 //! The reproduction pipeline end to end, at a tiny size.
 
-use uail::reproduce::{run, write_outputs, ReproduceConfig, Results};
+use uail::reproduce::{run, write_outputs, EfficiencyConfig, ReproduceConfig, Results};
 
 fn tiny() -> ReproduceConfig {
     let mut config = ReproduceConfig::quick();
@@ -77,4 +77,37 @@ fn a_tiny_protocol_writes_every_output_and_repeats_exactly() {
         serde_json::to_string(&outcome.results).unwrap()
     );
     std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// The run's jobs (collections, trainings, studies, the comparison's seeds
+/// and entrants) run on rayon's threads: one thread and three give the same
+/// bytes.
+#[test]
+fn one_thread_and_three_give_the_same_results() {
+    let mut config = tiny();
+    config.training.epochs = 1;
+    let mut e = EfficiencyConfig::quick();
+    e.seeds = vec![0, 1];
+    e.passive_frames = 900;
+    e.starter_frames = 300;
+    e.budgets = vec![100, 200];
+    e.eval_episodes = 3;
+    e.algorithms = ["BC (passive)", "Stochastic mix", "UAIL", "EnsembleDAgger"]
+        .map(String::from)
+        .to_vec();
+    e.fig3_seeds = 2;
+    e.fig3_episodes = 2;
+    e.bootstrap.resamples = 200;
+    config.efficiency = Some(e);
+    let on = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let results = pool.install(|| run(&config, &|_| {})).unwrap().results;
+        serde_json::to_string(&results).unwrap()
+    };
+    let one = on(1);
+    assert!(one.contains("EnsembleDAgger") && one.contains("efficiency"));
+    assert_eq!(on(3), one);
 }

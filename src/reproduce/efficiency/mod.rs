@@ -37,7 +37,7 @@ use serde::{Deserialize, Serialize};
 use super::protocol::{
     append_renumbered, split_starter, train_ensemble, truncate_frames, with_frames, Context,
 };
-use super::{study, Progress, ReproduceConfig};
+use super::{jobs, study, Progress, ReproduceConfig};
 use crate::aggregation::{score_read_by, RoundStats, ScoreKind};
 use crate::drive::benchmark::{run_suite_with, Suite, SuiteConfig};
 use crate::drive::{Difficulty, DriveConfig, Town, WeatherSet};
@@ -327,15 +327,22 @@ pub fn run(
         progress,
     };
     let total = efficiency.steps(custom.len());
-    let mut done = 0;
-    let mut tick = |what: String| {
+    let done = Mutex::new(0);
+    let tick = |what: String| {
         progress(&what);
-        step(done, total);
-        done += 1;
+        let mut done = match done.lock() {
+            Ok(guard) => guard,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        step(*done, total);
+        *done += 1;
     };
-    let mut seeds = Vec::with_capacity(efficiency.seeds.len());
-    let mut fig3 = Vec::new();
-    for (index, &seed) in efficiency.seeds.iter().enumerate() {
+    // Seeds share nothing, and within a seed every entrant's curve starts
+    // from the seed's starter model with its own copies and the seed's
+    // collection seeds: both run as independent jobs (same results on any
+    // number of threads).
+    let seed_jobs: Vec<(usize, u64)> = efficiency.seeds.iter().copied().enumerate().collect();
+    let per_seed = jobs::par_map(seed_jobs, |(index, seed)| {
         let root = derive_seed(seed, 0xEFF1_C1E7);
         tick(format!(
             "efficiency, seed {seed}: passive data and starter model"
@@ -380,79 +387,99 @@ pub fn run(
             config,
             offline: &offline,
         };
-        let mut curves = Vec::with_capacity(entrants.len());
-        for entrant in &entrants {
-            let mut dataset = starter.clone();
-            let mut model = initial.clone();
-            let mut effort = Effort::default();
-            let mut points = Vec::with_capacity(efficiency.budgets.len());
-            let mut previous = 0;
-            for (round, &budget) in efficiency.budgets.iter().enumerate() {
-                tick(format!(
-                    "efficiency, seed {seed}: {} at {budget} labels",
-                    entrant.name()
-                ));
-                match entrant.gate(&setup)? {
-                    None => dataset = with_frames(&starter, &shuffled, budget)?,
-                    Some(mut gate) => {
-                        // The ensemble-based gates read a deep ensemble
-                        // trained, like the policy, on this round's data.
-                        let ensemble = match score_read_by(&*gate) {
-                            ScoreKind::Variance => Some(train_ensemble(
-                                config,
+        let curve_jobs: Vec<(&gates::Entrant<'_>, NetworkPolicy)> = entrants
+            .iter()
+            .map(|entrant| (entrant, initial.clone()))
+            .collect();
+        let curves_job = || {
+            jobs::par_map(curve_jobs, |(entrant, mut model)| {
+                let mut dataset = starter.clone();
+                let mut effort = Effort::default();
+                let mut points = Vec::with_capacity(efficiency.budgets.len());
+                let mut previous = 0;
+                for (round, &budget) in efficiency.budgets.iter().enumerate() {
+                    tick(format!(
+                        "efficiency, seed {seed}: {} at {budget} labels",
+                        entrant.name()
+                    ));
+                    match entrant.gate(&setup)? {
+                        None => dataset = with_frames(&starter, &shuffled, budget)?,
+                        Some(mut gate) => {
+                            // The ensemble-based gates read a deep ensemble
+                            // trained, like the policy, on this round's data.
+                            let ensemble = match score_read_by(&*gate) {
+                                ScoreKind::Variance => Some(train_ensemble(
+                                    config,
+                                    &dataset,
+                                    derive_seed(root, 0xE0 + round as u64),
+                                )?),
+                                ScoreKind::Paper | ScoreKind::None => None,
+                            };
+                            let (collected, stats) = ctx.collect(
+                                &mut *gate,
+                                &model,
+                                ensemble.as_ref(),
                                 &dataset,
-                                derive_seed(root, 0xE0 + round as u64),
-                            )?),
-                            ScoreKind::Paper | ScoreKind::None => None,
-                        };
-                        let (collected, stats) = ctx.collect(
-                            &mut *gate,
-                            &model,
-                            ensemble.as_ref(),
-                            &dataset,
-                            budget - previous,
-                            round + 1,
-                            derive_seed(root, 0xC0 + round as u64),
-                        )?;
-                        effort.add(&stats);
-                        append_renumbered(&mut dataset, collected.episodes().iter().cloned())?;
+                                budget - previous,
+                                round + 1,
+                                derive_seed(root, 0xC0 + round as u64),
+                            )?;
+                            effort.add(&stats);
+                            append_renumbered(&mut dataset, collected.episodes().iter().cloned())?;
+                        }
                     }
+                    previous = budget;
+                    model = ctx.train(&dataset, root)?;
+                    let (town1, town2) = eval(&model)?;
+                    points.push(BudgetResult {
+                        budget,
+                        frames: dataset.len(),
+                        effort: effort.clone(),
+                        town1,
+                        town2,
+                    });
                 }
-                previous = budget;
-                model = ctx.train(&dataset, root)?;
-                let (town1, town2) = eval(&model)?;
-                points.push(BudgetResult {
-                    budget,
-                    frames: dataset.len(),
-                    effort: effort.clone(),
-                    town1,
+                Ok(SeedCurve {
+                    algorithm: entrant.name().to_string(),
+                    points,
+                })
+            })
+        };
+        let fig3_job = {
+            let (model, town2, base, tick) = (initial.clone(), &towns.1, &base, &tick);
+            move || -> Result<Option<Vec<SignalEpisode>>> {
+                if index >= efficiency.fig3_seeds {
+                    return Ok(None);
+                }
+                tick(format!("efficiency, seed {seed}: Fig. 3 signals in town2"));
+                let episodes = study::drive_with_signals(
+                    &model,
                     town2,
-                });
+                    base,
+                    15,
+                    efficiency.fig3_episodes,
+                    derive_seed(root, 0xF163),
+                )?;
+                Ok(Some(episodes.iter().map(|e| signal_episode(e)).collect()))
             }
-            curves.push(SeedCurve {
-                algorithm: entrant.name().to_string(),
-                points,
-            });
-        }
-        if index < efficiency.fig3_seeds {
-            tick(format!("efficiency, seed {seed}: Fig. 3 signals in town2"));
-            let episodes = study::drive_with_signals(
-                &initial,
-                &towns.1,
-                &base,
-                15,
-                efficiency.fig3_episodes,
-                derive_seed(root, 0xF163),
-            )?;
-            fig3.push(episodes.iter().map(|e| signal_episode(e)).collect());
-        }
-        seeds.push(EfficiencySeed {
-            seed,
-            starter_frames: starter.len(),
-            starter_town1,
-            starter_town2,
-            curves,
-        });
+        };
+        let (curves, fig3) = jobs::join(curves_job, fig3_job)?;
+        Ok((
+            EfficiencySeed {
+                seed,
+                starter_frames: starter.len(),
+                starter_town1,
+                starter_town2,
+                curves,
+            },
+            fig3,
+        ))
+    })?;
+    let mut seeds = Vec::with_capacity(per_seed.len());
+    let mut fig3 = Vec::new();
+    for (results, signals) in per_seed {
+        seeds.push(results);
+        fig3.extend(signals);
     }
     step(total, total);
     let summary = summarise(&seeds, &fig3, &efficiency.budgets, &efficiency.bootstrap)?;
