@@ -19,7 +19,9 @@ pub struct ReproduceArgs {
     /// stages are kept in OUT/stages, so a rerun continues an interrupted run.
     #[arg(long)]
     pub out: PathBuf,
-    /// The reduced protocol (one seed, smaller datasets; a few minutes on 2 cores).
+    /// The reduced protocol (one seed, smaller datasets; a few minutes on 2
+    /// cores). With `--obs camera`, smaller still (docs/REPRODUCTION.md,
+    /// "Camera observations").
     #[arg(long)]
     pub quick: bool,
     /// Learner observations: `features` (MLP) or `camera` (raster + CNN).
@@ -54,7 +56,7 @@ pub(super) fn parse_obs(name: &str) -> std::result::Result<ObservationMode, Stri
 pub fn run_command(args: &ReproduceArgs) -> Result<()> {
     let mut config = match &args.config {
         Some(path) => super::read_json(path)?,
-        None if args.quick => ReproduceConfig::quick(),
+        None if args.quick => ReproduceConfig::quick_for(args.obs),
         None => ReproduceConfig::full(),
     };
     if args.config.is_none() {

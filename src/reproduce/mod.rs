@@ -104,6 +104,35 @@ impl ReproduceConfig {
         }
     }
 
+    /// The reduced protocol of `uail reproduce --quick --obs camera`: the
+    /// quick protocol on camera observations at smaller sizes, the same for
+    /// every method (docs/REPRODUCTION.md, "Camera observations"). A camera
+    /// decision and a camera training step cost hundreds of times the
+    /// feature network's, and at the quick sizes the camera run needed over
+    /// an hour of CPU.
+    pub fn quick_camera() -> Self {
+        let mut config = Self::quick();
+        config.observation = ObservationMode::Camera;
+        config.passive_frames = 4_000;
+        config.extra_frames = 500;
+        config.eval_episodes = 4;
+        config.table1_frames = 400;
+        config.roc_episodes = 6;
+        config.curve_labels = 250;
+        config.training.epochs = 4;
+        config.efficiency = Some(EfficiencyConfig::quick_camera());
+        config
+    }
+
+    /// The quick protocol for these observations: [`quick`](Self::quick)
+    /// with features, [`quick_camera`](Self::quick_camera) with the camera.
+    pub fn quick_for(observation: ObservationMode) -> Self {
+        match observation {
+            ObservationMode::Features => Self::quick(),
+            ObservationMode::Camera => Self::quick_camera(),
+        }
+    }
+
     /// The full protocol of `uail reproduce` (three seeds).
     pub fn full() -> Self {
         let training = NetworkLearnerConfig {
@@ -330,4 +359,37 @@ pub struct Results {
     /// The label-efficiency comparison, when configured.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub efficiency: Option<EfficiencyResults>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `--quick --obs camera` is the quick protocol on the camera at
+    /// smaller sizes; the feature quick run is untouched; both are valid.
+    #[test]
+    fn the_camera_quick_preset_is_the_quick_protocol_smaller() {
+        let features = ReproduceConfig::quick_for(ObservationMode::Features);
+        assert_eq!(features, ReproduceConfig::quick());
+        let camera = ReproduceConfig::quick_for(ObservationMode::Camera);
+        assert_eq!(camera, ReproduceConfig::quick_camera());
+        camera.validate().unwrap();
+        assert_eq!(camera.observation, ObservationMode::Camera);
+        let quick = ReproduceConfig::quick();
+        // Only sizes change: the settings every method shares stay.
+        assert_eq!(camera.seeds, quick.seeds);
+        assert_eq!(camera.uail_target_rate, quick.uail_target_rate);
+        assert_eq!(camera.uail_window, quick.uail_window);
+        assert_eq!(camera.training.network, quick.training.network);
+        assert_eq!(camera.training.lr, quick.training.lr);
+        assert_eq!(camera.training.patience, quick.training.patience);
+        assert!(camera.passive_frames < quick.passive_frames);
+        assert!(camera.eval_episodes < quick.eval_episodes);
+        assert!(camera.training.epochs <= quick.training.epochs);
+        let (e, q) = (camera.efficiency.unwrap(), EfficiencyConfig::quick());
+        assert_eq!(e.algorithms, q.algorithms);
+        assert_eq!(e.bootstrap, q.bootstrap);
+        assert!(e.seeds.len() >= 2 && e.seeds.len() <= q.seeds.len());
+        assert!(e.fig3_seeds <= e.seeds.len());
+    }
 }

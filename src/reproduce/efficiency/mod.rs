@@ -108,6 +108,15 @@ impl EfficiencyConfig {
         Self::with(vec![0, 1, 2], 5_000, 2_000, vec![500, 2_000], 20)
     }
 
+    /// The comparison of the camera quick run
+    /// ([`ReproduceConfig::quick_camera`](super::ReproduceConfig::quick_camera)):
+    /// 2 seeds, budgets 200 and 600, 3 episodes.
+    pub fn quick_camera() -> Self {
+        let mut config = Self::with(vec![0, 1], 2_000, 600, vec![200, 600], 3);
+        config.fig3_seeds = 2;
+        config
+    }
+
     /// The full run's comparison: 5 seeds, budgets 250 … 8,000, 100 episodes.
     pub fn full() -> Self {
         Self::with(
