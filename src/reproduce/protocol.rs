@@ -733,14 +733,11 @@ pub(super) fn with_frames(
 /// Pool episodes by accumulated uncertainty of the model, highest first (the
 /// paper's active filter over data files).
 fn rank_by_uncertainty(model: &NetworkPolicy, pool: &Dataset, seed: u64) -> Result<Vec<Episode>> {
-    // Episode `k` draws from its own generator: one job per episode.
-    let items: Vec<(usize, &Episode, NetworkPolicy)> = pool
-        .episodes()
-        .iter()
-        .enumerate()
-        .map(|(k, episode)| (k, episode, model.clone()))
-        .collect();
-    let mut scored = jobs::par_map(items, |(k, episode, mut model)| {
+    // Episode `k` draws from its own generator: one job per episode, on a
+    // copy of the model per thread's share (a full run's pool has hundreds
+    // of episodes, and a camera network is megabytes).
+    let items: Vec<(usize, &Episode)> = pool.episodes().iter().enumerate().collect();
+    let mut scored = jobs::par_map_with(items, model, |model, (k, episode)| {
         let score = PaperScore::default();
         let mut rng = rng_from_seed(derive_seed(seed, k as u64));
         let mut previous: Option<Samples> = None;
