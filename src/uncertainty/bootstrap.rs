@@ -13,8 +13,8 @@ use crate::Result;
 /// learners this is Lakshminarayanan et al.'s deep ensemble).
 #[derive(Debug, Clone)]
 pub struct Bootstrap<L> {
-    pub(super) learner: L,
-    pub(super) members: usize,
+    learner: L,
+    members: usize,
 }
 
 impl<L: Learner> Bootstrap<L> {
@@ -41,15 +41,38 @@ impl<L: Learner> Bootstrap<L> {
 
     /// Member `k` of [`fit`](Self::fit): `learner` fitted on the `k`-th
     /// resample of `dataset`, both from `seed`.
-    pub(super) fn fit_member(
-        learner: &mut L,
-        dataset: &Dataset,
-        seed: u64,
-        k: usize,
-    ) -> Result<L::Model> {
+    fn fit_member(learner: &mut L, dataset: &Dataset, seed: u64, k: usize) -> Result<L::Model> {
         let member_seed = derive_seed(seed, k as u64);
         let resample = dataset.bootstrap(member_seed)?;
         learner.fit(&resample, derive_seed(member_seed, 1))
+    }
+}
+
+#[cfg(feature = "drive")]
+impl<L: Learner + Clone + Send> Bootstrap<L>
+where
+    L::Model: Send,
+{
+    /// [`fit`](Self::fit) with the members on rayon's pool, each from its own
+    /// copy of the learner: the same members, for learners whose fit does not
+    /// depend on earlier fits (neural ones that train from scratch).
+    pub fn fit_parallel(
+        &self,
+        dataset: &Dataset,
+        seed: u64,
+    ) -> Result<BootstrapEnsemble<L::Model>> {
+        use rayon::prelude::*;
+        // Copied here: a learner (a burn module) may be `Send` but not `Sync`.
+        let jobs: Vec<(usize, L)> = (0..self.members)
+            .map(|k| (k, self.learner.clone()))
+            .collect();
+        let members: Vec<Result<L::Model>> = jobs
+            .into_par_iter()
+            .map(|(k, mut learner)| Self::fit_member(&mut learner, dataset, seed, k))
+            .collect();
+        Ok(BootstrapEnsemble {
+            members: members.into_iter().collect::<Result<_>>()?,
+        })
     }
 }
 

@@ -62,21 +62,12 @@ impl DeepEnsemble {
     /// they train on rayon's pool, with the same members as one after
     /// another on one thread.
     pub fn fit(&mut self, dataset: &Dataset, seed: u64) -> Result<DeepEnsembleMembers> {
-        let jobs: Vec<(usize, NetworkLearner)> = (0..self.bootstrap.members)
-            .map(|k| (k, self.bootstrap.learner.clone()))
-            .collect();
-        let fit = |(k, mut learner): (usize, NetworkLearner)| {
-            Bootstrap::fit_member(&mut learner, dataset, seed, k)
-        };
         #[cfg(feature = "drive")]
-        let members: Vec<Result<NetworkPolicy>> = {
-            use rayon::prelude::*;
-            jobs.into_par_iter().map(fit).collect()
-        };
+        let fitted = self.bootstrap.fit_parallel(dataset, seed)?;
         #[cfg(not(feature = "drive"))]
-        let members: Vec<Result<NetworkPolicy>> = jobs.into_iter().map(fit).collect();
+        let fitted = self.bootstrap.fit(dataset, seed)?;
         Ok(DeepEnsembleMembers {
-            members: members.into_iter().collect::<Result<_>>()?,
+            members: fitted.members().to_vec(),
         })
     }
 }
