@@ -112,6 +112,15 @@ impl Batch {
     }
 }
 
+/// One field of every row as a numpy vector.
+fn column<'py, T: numpy::Element>(
+    py: Python<'py>,
+    rows: &[Row],
+    field: impl Fn(&Row) -> T,
+) -> Bound<'py, PyArray1<T>> {
+    PyArray1::from_vec(py, rows.iter().map(field).collect())
+}
+
 fn copy_features(sim: &Sim, out: &mut [f32]) -> uail::Result<()> {
     let features = &sim.observation.features;
     if features.len() != out.len() {
@@ -174,25 +183,18 @@ impl VecCore {
         let expert: Vec<f32> = rows.iter().flat_map(|r| r.expert_action).collect();
         let expert = Array2::from_shape_vec((n, 2), expert).map_err(shape_error)?;
         d.set_item("expert_action", PyArray2::from_owned_array(py, expert))?;
-        let col = |g: fn(&Row) -> u8| -> Vec<u8> { rows.iter().map(g).collect() };
-        d.set_item("command", PyArray1::from_vec(py, col(|r| r.command)))?;
+        d.set_item("command", column(py, rows, |r| r.command))?;
         if !reset {
-            let column = |g: fn(&Row) -> f64| -> Vec<f64> { rows.iter().map(g).collect() };
-            let flag = |g: fn(&Row) -> bool| -> Vec<bool> { rows.iter().map(g).collect() };
             let infractions: Vec<u8> = rows.iter().flat_map(|r| r.infractions).collect();
             let infractions = Array2::from_shape_vec((n, 3), infractions).map_err(shape_error)?;
-            d.set_item("reward", PyArray1::from_vec(py, column(|r| r.reward)))?;
-            d.set_item("terminated", PyArray1::from_vec(py, flag(|r| r.terminated)))?;
-            d.set_item("truncated", PyArray1::from_vec(py, flag(|r| r.truncated)))?;
-            d.set_item(
-                "progress_m",
-                PyArray1::from_vec(py, column(|r| r.progress_m)),
-            )?;
-            d.set_item("goal_reached", PyArray1::from_vec(py, flag(|r| r.goal)))?;
+            d.set_item("reward", column(py, rows, |r| r.reward))?;
+            d.set_item("terminated", column(py, rows, |r| r.terminated))?;
+            d.set_item("truncated", column(py, rows, |r| r.truncated))?;
+            d.set_item("progress_m", column(py, rows, |r| r.progress_m))?;
+            d.set_item("goal_reached", column(py, rows, |r| r.goal))?;
             d.set_item("infractions", PyArray2::from_owned_array(py, infractions))?;
         }
-        let seeds: Vec<u64> = rows.iter().map(|r| r.seed).collect();
-        d.set_item("seed", PyArray1::from_vec(py, seeds))?;
+        d.set_item("seed", column(py, rows, |r| r.seed))?;
         Ok(d)
     }
 }
