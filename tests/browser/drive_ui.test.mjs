@@ -213,10 +213,17 @@ test("train on what I drove; in UAIL with a low η the page asks for a takeover 
   await page.click("#pause");
   await page.click("#end");
   await sleep(800);
-  const m = manifest();
-  assert.equal(m.episodes.length, episodesBefore + 1);
-  const entry = m.episodes[m.episodes.length - 1];
+  const fresh = manifest().episodes.slice(episodesBefore);
+  assert.ok(fresh.length >= 1, "no episode recorded");
+  const entry = fresh[0];
   const l = log(entry.id);
+  // The person's throttle can end the episode on its own (a collision, the
+  // goal) before the scripted pause; the page then drives the next one, which
+  // "end" records too. Only then may there be more than one.
+  if (fresh.length > 1) {
+    console.log(`the takeover episode ended by itself (${l.outcome}); ${fresh.length - 1} more recorded after it`);
+    assert.notEqual(l.outcome, "ended", "two episodes although the first was ended by the page");
+  }
   assert.equal(l.mode, "uail");
   assert.equal(l.model, done.model);
   assert.equal(l.takeovers.length, 1, JSON.stringify(l.takeovers));
