@@ -397,6 +397,7 @@ impl KlTable {
 }
 
 /// The counts of one control's samples in at most [`DENSE`] bins.
+#[derive(Debug, Clone, PartialEq)]
 pub(crate) struct DenseCounts {
     pub(crate) total: usize,
     bins: usize,
@@ -419,6 +420,7 @@ fn bits(mut mask: u64) -> impl Iterator<Item = usize> {
 
 /// [`DenseCounts`] plus what the terms other than `TD` need: the samples
 /// sorted and the per-bin sums (accumulated in sorted order).
+#[derive(Debug, Clone, PartialEq)]
 pub(crate) struct DenseHistogram {
     pub(crate) counts: DenseCounts,
     sorted: [f64; DENSE],
@@ -853,6 +855,16 @@ mod tests {
                 let p = binning.histogram(before.iter().copied());
                 let d = DenseHistogram::new(&binning, bins, now.iter().copied()).unwrap();
                 let q = DenseCounts::new(&binning, bins, before.iter().copied()).unwrap();
+                // A step's kept histogram stands in for its counts at the next step.
+                let kept = DenseHistogram::new(&binning, bins, before.iter().copied()).unwrap();
+                assert_eq!(kept.counts, q, "{before:?}");
+                let outside = before.iter().map(|v| v * 3.0);
+                assert_eq!(
+                    DenseHistogram::new(&binning, bins, outside.clone())
+                        .unwrap()
+                        .counts,
+                    DenseCounts::new(&binning, bins, outside).unwrap()
+                );
                 let pairs = [
                     (h.entropy(), d.entropy()),
                     (h.variation_ratio(), d.variation_ratio()),

@@ -11,6 +11,9 @@ pub(crate) mod binning;
 
 pub use binning::{BinCount, Binning, Histogram};
 
+use std::borrow::Cow;
+use std::sync::OnceLock;
+
 use binning::DenseHistogram;
 
 use crate::error::{check_finite, check_len};
@@ -21,6 +24,27 @@ use crate::{Error, Result};
 pub struct Samples {
     dim: usize,
     values: Vec<f32>,
+    columns: ColumnHistograms,
+}
+
+/// The dense histograms of every column under the first binning asked for,
+/// made once: a UAIL frame reads its samples' histograms for the score and
+/// for the mode action, and the next frame's score reads them again as the
+/// previous step's.
+#[derive(Clone, Default)]
+struct ColumnHistograms(OnceLock<Option<(Binning, Box<[DenseHistogram]>)>>);
+
+impl PartialEq for ColumnHistograms {
+    /// Derived from the values, so equal samples have equal histograms.
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl std::fmt::Debug for ColumnHistograms {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ColumnHistograms")
+    }
 }
 
 impl Samples {
@@ -37,7 +61,11 @@ impl Samples {
             });
         }
         check_finite(|| "uncertainty samples".into(), &values)?;
-        Ok(Samples { dim, values })
+        Ok(Samples {
+            dim,
+            values,
+            columns: ColumnHistograms::default(),
+        })
     }
 
     /// Stacks equal-length sample rows.
@@ -87,18 +115,39 @@ impl Samples {
     pub fn values(&self) -> &[f32] {
         &self.values
     }
+
+    /// The dense histogram of every column under `binning` (`None` when
+    /// the samples or bins are too many for the dense path). Made once for
+    /// the first binning asked for and kept; another binning's are made
+    /// afresh on every call.
+    pub(crate) fn dense_histograms(&self, binning: &Binning) -> Option<Cow<'_, [DenseHistogram]>> {
+        let make = || -> Option<Box<[DenseHistogram]>> {
+            let bins = binning.num_bins();
+            (0..self.dim)
+                .map(|j| DenseHistogram::new(binning, bins, self.column(j)))
+                .collect()
+        };
+        match self.columns.0.get_or_init(|| make().map(|h| (*binning, h))) {
+            Some((kept, histograms)) if kept == binning => Some(Cow::Borrowed(&histograms[..])),
+            _ => make().map(|h| Cow::Owned(h.into_vec())),
+        }
+    }
+
+    /// The dense histograms under `binning` if they were already made.
+    pub(crate) fn cached_histograms(&self, binning: &Binning) -> Option<&[DenseHistogram]> {
+        match self.columns.0.get() {
+            Some(Some((kept, histograms))) if kept == binning => Some(&histograms[..]),
+            _ => None,
+        }
+    }
 }
 
 /// The per-control mode value of `samples` under `binning`.
 pub fn mode_action(binning: &Binning, samples: &Samples) -> Vec<f32> {
-    let bins = binning.num_bins();
-    (0..samples.dim())
-        .map(|j| {
-            let mode = match DenseHistogram::new(binning, bins, samples.column(j)) {
-                Some(hist) => hist.mode_value(),
-                None => binning.histogram(samples.column(j)).mode_value(),
-            };
-            mode as f32
-        })
-        .collect()
+    match samples.dense_histograms(binning) {
+        Some(histograms) => histograms.iter().map(|h| h.mode_value() as f32).collect(),
+        None => (0..samples.dim())
+            .map(|j| binning.histogram(samples.column(j)).mode_value() as f32)
+            .collect(),
+    }
 }

@@ -6,9 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{Binning, Samples, UncertaintyScore};
 use crate::error::{check_len, check_non_negative};
-use crate::samples::binning::{
-    check_finite_param, BinnedTerms, DenseCounts, DenseHistogram, KlTable, DENSE,
-};
+use crate::samples::binning::{check_finite_param, BinnedTerms, DenseCounts, KlTable, DENSE};
 use crate::{Error, Result};
 
 /// The paper's uncertainty score `U` (Cui et al. 2019, Section III-A).
@@ -190,16 +188,28 @@ impl PaperScore {
         let n = current.len();
         let table = (n <= DENSE && bins <= DENSE)
             .then(|| self.kl_table.get_or_init(|| KlTable::new(n, bins, eps)));
+        let dense = current.dense_histograms(binning);
+        // The previous step's counts: usually kept from when it was scored.
+        let previous_dense = previous.and_then(|p| p.cached_histograms(binning));
         Ok((0..current.dim())
             .map(|j| {
                 let general = || binning.histogram(current.column(j));
-                let ((h, vr, sd, mode), td) =
-                    match DenseHistogram::new(binning, bins, current.column(j)) {
-                        Some(hist) => (
+                let ((h, vr, sd, mode), td) = match dense.as_deref() {
+                    Some(histograms) => {
+                        let hist = &histograms[j];
+                        (
                             hist.terms(),
                             previous.map_or(0.0, |p| {
-                                match DenseCounts::new(binning, bins, p.column(j)) {
-                                    Some(prev) => hist.counts.kl_smoothed(&prev, eps, table),
+                                let fresh;
+                                let counts = match previous_dense {
+                                    Some(kept) => Some(&kept[j].counts),
+                                    None => {
+                                        fresh = DenseCounts::new(binning, bins, p.column(j));
+                                        fresh.as_ref()
+                                    }
+                                };
+                                match counts {
+                                    Some(prev) => hist.counts.kl_smoothed(prev, eps, table),
                                     None => general().kl_smoothed(
                                         &binning.histogram(p.column(j)),
                                         bins,
@@ -207,15 +217,16 @@ impl PaperScore {
                                     ),
                                 }
                             }),
-                        ),
-                        None => {
-                            let hist = general();
-                            let td = previous.map_or(0.0, |p| {
-                                hist.kl_smoothed(&binning.histogram(p.column(j)), bins, eps)
-                            });
-                            (hist.terms(), td)
-                        }
-                    };
+                        )
+                    }
+                    None => {
+                        let hist = general();
+                        let td = previous.map_or(0.0, |p| {
+                            hist.kl_smoothed(&binning.histogram(p.column(j)), bins, eps)
+                        });
+                        (hist.terms(), td)
+                    }
+                };
                 let inner = td * h * vr + self.config.lambda * sd;
                 ControlTerms {
                     h,
@@ -279,6 +290,46 @@ mod tests {
             PaperScore::new(c),
             Err(Error::InvalidParameter { name: "lambda", .. })
         ));
+    }
+
+    #[test]
+    fn kept_histograms_give_the_same_bits_as_fresh_ones() {
+        let score = PaperScore::default();
+        let other = Binning {
+            low: -0.5,
+            high: 0.5,
+            width: 0.1,
+        };
+        let mut rng = crate::rng::rng_from_seed(3);
+        let mut draw = || {
+            use rand::Rng;
+            let values = (0..40).map(|_| rng.random_range(-1.3..1.3f32)).collect();
+            Samples::new(2, values).unwrap()
+        };
+        for _ in 0..50 {
+            let (before, now) = (draw(), draw());
+            let fresh = |s: &Samples| Samples::new(2, s.values().to_vec()).unwrap();
+            let expected = score.score(&fresh(&now), Some(&fresh(&before))).unwrap();
+            // `before` scored first (its histograms kept, as in a rollout),
+            // then under another binning (kept ones not reused for it).
+            score.score(&before, None).unwrap();
+            assert_eq!(
+                before
+                    .cached_histograms(&Binning::default())
+                    .map(|h| h.len()),
+                Some(2)
+            );
+            assert!(before.cached_histograms(&other).is_none());
+            assert_eq!(
+                score.score(&now, Some(&before)).unwrap().to_bits(),
+                expected.to_bits()
+            );
+            assert_eq!(
+                crate::samples::mode_action(&other, &now),
+                crate::samples::mode_action(&other, &fresh(&now))
+            );
+            assert_eq!(score.mode_action(&now), score.mode_action(&fresh(&now)));
+        }
     }
 
     #[test]
