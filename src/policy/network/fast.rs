@@ -29,6 +29,10 @@ use super::weights::linear_values;
 use super::{BranchedNet, Masks};
 use crate::{Error, Result};
 
+/// Sample rows per pass of [`FastMlp::forward_many`] (at least one
+/// observation's): 64 rows of 128 activations are 32 KiB.
+const ROWS_PER_PASS: usize = 64;
+
 /// The sampling forward pass of a feature (MLP-trunk) [`BranchedNet`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct FastMlp {
@@ -390,8 +394,9 @@ impl FastMlp {
     /// [`forward`](Self::forward) for several observations in one pass:
     /// `xs` holds `commands.len()` normalised inputs back to back, and
     /// observation `m` uses mask rows `row0 + m · copies ..` and writes
-    /// `out[m · copies · actions ..]`. Each weight block is applied to every
-    /// row of every observation before the next block is read; every output
+    /// `out[m · copies · actions ..]`. The observations go through in passes
+    /// of about [`ROWS_PER_PASS`] sample rows; each weight block is applied to
+    /// every row of a pass before the next block is read; every output
     /// is summed in the same order as [`forward`](Self::forward) sums it, so
     /// the results are the same bits.
     #[allow(clippy::too_many_arguments)]
@@ -416,6 +421,39 @@ impl FastMlp {
         if m == 0 || copies == 0 {
             return Ok(());
         }
+        // A few observations per pass keep the rows' lists and activations
+        // in L1/L2: 64 lanes' at once (about 1 MB) spilled to memory and
+        // made the batched collector slower per frame than the sequential one.
+        let per_pass = (ROWS_PER_PASS / copies).max(1);
+        let outputs = copies * self.actions;
+        for (k, chunk) in commands.chunks(per_pass).enumerate() {
+            let first = k * per_pass;
+            let n = chunk.len();
+            self.dispatch(
+                &xs[first * self.inputs..(first + n) * self.inputs],
+                chunk,
+                copies,
+                masks,
+                row0 + first * copies,
+                &mut out[first * outputs..(first + n) * outputs],
+                scratch,
+            );
+        }
+        Ok(())
+    }
+
+    /// One pass of [`forward_many`](Self::forward_many) on the chosen kernels.
+    #[allow(clippy::too_many_arguments)]
+    fn dispatch(
+        &self,
+        xs: &[f32],
+        commands: &[usize],
+        copies: usize,
+        masks: &Masks,
+        row0: usize,
+        out: &mut [f32],
+        scratch: &mut FastScratch,
+    ) {
         match self.simd {
             // SAFETY: the variant is only chosen after runtime detection of the features.
             #[cfg(target_arch = "x86_64")]
@@ -431,7 +469,6 @@ impl FastMlp {
                 self.forward_impl::<false, 16>(xs, commands, copies, masks, row0, out, scratch)
             }
         }
-        Ok(())
     }
 
     /// # Safety
@@ -1099,7 +1136,7 @@ mod tests {
             let masks = policy.plan().draw(20, &mut rng_from_seed(1));
             let x: Vec<f32> = (0..16).map(|i| (i as f32 / 7.0).sin()).collect();
             let run = |simd: Simd| {
-                let fast = FastMlp::with_simd(&policy.net, simd).unwrap();
+                let fast = FastMlp::with_simd(&policy.net(), simd).unwrap();
                 let mut out = vec![0.0; 40];
                 fast.forward(&x, 2, 20, &masks, 0, &mut out, &mut FastScratch::default())
                     .unwrap();
@@ -1115,6 +1152,61 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    /// Observations split over several passes give the bits each gives alone.
+    #[test]
+    fn passes_of_a_few_observations_equal_one_at_a_time() {
+        let shape = InputShape {
+            features: 16,
+            image: None,
+            actions: 2,
+        };
+        let policy =
+            NetworkPolicy::init(NetworkConfig::default(), shape, ActionConfig::default(), 5)
+                .unwrap();
+        let fast = FastMlp::from_net(&policy.net()).unwrap();
+        let m = 7;
+        let xs: Vec<f32> = (0..m * 16).map(|i| (i as f32 * 0.37).sin()).collect();
+        let commands: Vec<usize> = (0..m).map(|o| o % 4).collect();
+        for copies in [1, 20, ROWS_PER_PASS + 6] {
+            let masks = policy
+                .plan()
+                .draw(m * copies, &mut rng_from_seed(copies as u64));
+            let mut scratch = FastScratch::default();
+            let mut together = vec![0.0; m * copies * 2];
+            fast.forward_many(
+                &xs,
+                &commands,
+                copies,
+                &masks,
+                0,
+                &mut together,
+                &mut scratch,
+            )
+            .unwrap();
+            for o in 0..m {
+                let mut alone = vec![0.0; copies * 2];
+                let x = &xs[o * 16..(o + 1) * 16];
+                fast.forward(
+                    x,
+                    commands[o],
+                    copies,
+                    &masks,
+                    o * copies,
+                    &mut alone,
+                    &mut scratch,
+                )
+                .unwrap();
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(&together[o * copies * 2..(o + 1) * copies * 2]),
+                    bits(&alone),
+                    "observation {o}, {copies} copies"
+                );
+            }
+            assert!(together.iter().any(|&v| v != 0.0));
         }
     }
 }

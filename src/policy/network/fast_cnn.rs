@@ -1047,7 +1047,7 @@ mod tests {
             );
         }
         let run = |simd: Simd| {
-            let fast = FastCnn::with_simd(&policy.net, image, 2, simd).unwrap();
+            let fast = FastCnn::with_simd(&policy.net(), image, 2, simd).unwrap();
             let mut out = vec![0.0; 2 * 10 * 2];
             fast.forward_many(
                 &pixels,

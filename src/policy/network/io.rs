@@ -181,7 +181,7 @@ impl NetworkPolicy {
 
     fn to_model_bytes(&self, path: &Path) -> Result<Vec<u8>> {
         // Same network, same bytes.
-        let net = self.net.clone().map(&mut NumberIds(0));
+        let net = self.net().map(&mut NumberIds(0));
         let record = Recorder::<InferenceBackend>::record(&recorder(), net.into_record(), ())
             .map_err(|e| Error::Solver {
                 what: "burn's recorder (serialising the parameters)",
@@ -370,13 +370,13 @@ mod tests {
         let back = NetworkPolicy::from_model_bytes(&bytes).unwrap();
         assert_eq!(back.to_model_bytes(Path::new("x")).unwrap(), bytes);
 
-        let mut record = policy.net.clone().into_record();
+        let mut record = policy.net().into_record();
         let device = Default::default();
         record.trunk[0].bias = Some(Param::from_data(
             TensorData::new(vec![0.0, f32::NAN, 0.0, 0.0], [4]),
             &device,
         ));
-        let net = policy.net.clone().load_record(record);
+        let net = policy.net().load_record(record);
         let nan = NetworkPolicy::new(
             config,
             shape,

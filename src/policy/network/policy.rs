@@ -1,7 +1,7 @@
 //! The trained network as a [`Policy`], and its MC-Dropout sampler.
 
 use std::borrow::Borrow;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use burn::tensor::{Tensor, TensorData};
 use serde::{Deserialize, Serialize};
@@ -118,16 +118,19 @@ impl Normalizer {
 
 /// A trained [`BranchedNet`] with its input normalisation and action setting.
 ///
-/// Cloning is cheap next to training and gives an independent sampler: give
-/// every thread its own clone and its own generator (burn modules are `Send`
-/// but not `Sync`).
+/// Cloning is cheap and gives an independent sampler: clones share the
+/// weights (the burn module behind a lock, the hand-written sampling paths
+/// behind an `Arc`; none of them changes after construction) and own their
+/// generator and buffers, so every thread can have its own.
 #[derive(Debug, Clone)]
 pub struct NetworkPolicy {
     pub(crate) config: NetworkConfig,
     pub(crate) shape: InputShape,
     pub(crate) layout: Layout,
     pub(crate) normalizer: Normalizer,
-    pub(crate) net: BranchedNet<InferenceBackend>,
+    /// Shared by clones: burn modules are `Send` but not `Sync`, and copying
+    /// one per collection lane cost more than a round of small budget.
+    net: Arc<Mutex<BranchedNet<InferenceBackend>>>,
     pub(crate) fast: Option<Arc<FastMlp>>,
     pub(crate) fast_cnn: Option<Arc<FastCnn>>,
     pub(crate) plan: DropoutPlan,
@@ -183,7 +186,7 @@ impl NetworkPolicy {
             shape,
             layout,
             normalizer,
-            net,
+            net: Arc::new(Mutex::new(net)),
             fast,
             fast_cnn,
             plan,
@@ -229,9 +232,17 @@ impl NetworkPolicy {
         &self.action
     }
 
-    /// The burn module (inference backend).
-    pub fn net(&self) -> &BranchedNet<InferenceBackend> {
-        &self.net
+    /// A copy of the burn module (inference backend).
+    pub fn net(&self) -> BranchedNet<InferenceBackend> {
+        self.lock_net().clone()
+    }
+
+    /// The shared burn module. It is never written after construction, so a
+    /// panic while another clone held it leaves it intact (no poisoning).
+    fn lock_net(&self) -> std::sync::MutexGuard<'_, BranchedNet<InferenceBackend>> {
+        self.net
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     /// The dropout plan the sampler draws masks from.
@@ -550,7 +561,7 @@ impl NetworkPolicy {
                 .collect(),
         };
         let masks = BurnMasks::new(masks, &self.layout, &device);
-        let y = self.net.forward(input, copies, &masks)?;
+        let y = self.lock_net().forward(input, copies, &masks)?;
         y.into_data().to_vec::<f32>().map_err(|e| Error::Model {
             what: "BranchedNet forward",
             reason: format!("{e:?}"),
