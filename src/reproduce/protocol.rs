@@ -309,17 +309,29 @@ impl Context<'_> {
         let mut offline = starter.clone();
         append_renumbered(&mut offline, held_out.episodes().iter().cloned())?;
 
-        let mut named: Vec<(String, Dataset, Option<CollectionEffort>)> = Vec::new();
+        // The dataset, its collection effort, and its model where one is
+        // already trained (the starter set's is the starter model).
+        let mut named: Vec<(
+            String,
+            Dataset,
+            Option<CollectionEffort>,
+            Option<NetworkPolicy>,
+        )> = Vec::new();
         let mut shuffled = pool.episodes().to_vec();
         shuffled.shuffle(&mut rng_from_seed(derive_seed(seed, 2)));
         let baseline = with_frames(&starter, &shuffled, config.extra_frames)?;
         self.say(seed, "ranking passive episodes by accumulated uncertainty");
         let ranked = rank_by_uncertainty(&initial, &pool, derive_seed(seed, 3))?;
         let active = with_frames(&starter, &ranked, config.extra_frames)?;
-        named.push((TOP_ROWS[0].into(), passive.clone(), None));
-        named.push((TOP_ROWS[1].into(), baseline, None));
-        named.push((TOP_ROWS[2].into(), starter.clone(), None));
-        named.push((TOP_ROWS[3].into(), active, None));
+        named.push((TOP_ROWS[0].into(), passive.clone(), None, None));
+        named.push((TOP_ROWS[1].into(), baseline, None, None));
+        named.push((
+            TOP_ROWS[2].into(),
+            starter.clone(),
+            None,
+            Some(initial.clone()),
+        ));
+        named.push((TOP_ROWS[3].into(), active, None, None));
 
         // Every gate collects from the same starter model and seed, each on
         // its own copies: the collections run as independent jobs.
@@ -354,20 +366,22 @@ impl Context<'_> {
             if name == "UAIL" {
                 uail_eta = threshold.unwrap_or(f64::NAN);
             }
-            named.push((name.to_string(), dataset, Some(collection)));
+            named.push((name.to_string(), dataset, Some(collection), None));
         }
 
         // Each dataset's model trains from the same seed and drives the same
         // routes: independent jobs too.
-        let datasets = jobs::par_map(named, |(name, dataset, collection)| {
-            self.say(
-                seed,
-                &format!(
-                    "training and evaluating `{name}` ({} frames)",
-                    dataset.len()
-                ),
-            );
-            let model = self.train(&dataset, seed)?;
+        let datasets = jobs::par_map(named, |(name, dataset, collection, trained)| {
+            let what = if trained.is_some() {
+                "evaluating"
+            } else {
+                "training and evaluating"
+            };
+            self.say(seed, &format!("{what} `{name}` ({} frames)", dataset.len()));
+            let model = match trained {
+                Some(model) => model,
+                None => self.train(&dataset, seed)?,
+            };
             let town1 = self.evaluate(&model, &self.towns.0, derive_seed(seed, 5))?;
             let town2 = self.evaluate(&model, &self.towns.1, derive_seed(seed, 6))?;
             Ok(DatasetResult {

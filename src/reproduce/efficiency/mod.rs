@@ -396,6 +396,20 @@ pub fn run(
             config,
             offline: &offline,
         };
+        // Every entrant's first round starts from the starter set, so the
+        // ensemble-based gates would all train the same first ensemble (same
+        // data, same seed): it is trained once, here.
+        let mut reads_variance = false;
+        for entrant in entrants.iter() {
+            reads_variance |= entrant
+                .gate(&setup)?
+                .is_some_and(|gate| matches!(score_read_by(&*gate), ScoreKind::Variance));
+        }
+        let first_ensemble = if reads_variance {
+            Some(train_ensemble(config, &starter, derive_seed(root, 0xE0))?)
+        } else {
+            None
+        };
         let curve_jobs: Vec<(&gates::Entrant<'_>, NetworkPolicy)> = entrants
             .iter()
             .map(|entrant| (entrant, initial.clone()))
@@ -417,6 +431,7 @@ pub fn run(
                             // The ensemble-based gates read a deep ensemble
                             // trained, like the policy, on this round's data.
                             let ensemble = match score_read_by(&*gate) {
+                                ScoreKind::Variance if round == 0 => first_ensemble.clone(),
                                 ScoreKind::Variance => Some(train_ensemble(
                                     config,
                                     &dataset,
