@@ -88,24 +88,34 @@ pub fn run_resumable(
         base: &base,
         progress,
     };
-    let mut seeds = Vec::with_capacity(config.seeds.len());
-    let mut first: Option<FirstSeed> = stages.load_first()?;
-    for (i, &seed) in config.seeds.iter().enumerate() {
+    // Seeds share nothing: they run as jobs at once, each saving its stage
+    // when it ends (a rerun reuses the saved ones, in any order).
+    let saved_first: Option<FirstSeed> = stages.load_first()?;
+    let needs_first = saved_first.is_none();
+    let seed_jobs: Vec<(usize, u64)> = config.seeds.iter().copied().enumerate().collect();
+    let per_seed = jobs::par_map(seed_jobs, |(i, seed)| {
         let name = format!("seed-{seed}");
-        let needs_state = i == 0 && first.is_none();
+        let needs_state = i == 0 && needs_first;
         if let Some(results) = stages.load::<SeedResults>(&name)? {
             if !needs_state {
                 progress(&format!("seed {seed}: saved stage reused"));
-                seeds.push(results);
-                continue;
+                return Ok((results, None));
             }
         }
         let (results, state) = ctx.run_seed(seed)?;
         stages.save(&name, &results)?;
-        seeds.push(results);
         if needs_state {
             stages.save_first(&state)?;
-            first = Some(state);
+            return Ok((results, Some(state)));
+        }
+        Ok((results, None))
+    })?;
+    let mut seeds = Vec::with_capacity(per_seed.len());
+    let mut first = saved_first;
+    for (results, state) in per_seed {
+        seeds.push(results);
+        if state.is_some() {
+            first = state;
         }
     }
     let first = first.ok_or(Error::EmptyDataset {

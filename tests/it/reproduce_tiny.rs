@@ -79,13 +79,15 @@ fn a_tiny_protocol_writes_every_output_and_repeats_exactly() {
     std::fs::remove_dir_all(dir).unwrap();
 }
 
-/// The run's jobs (collections, trainings, studies, the comparison's seeds
-/// and entrants) run on rayon's threads: one thread and three give the same
+/// The run's jobs (Table II's seeds, collections, trainings, studies, the
+/// comparison's seeds and entrants) run on rayon's threads: one thread and three give the same
 /// bytes.
 #[test]
 fn one_thread_and_three_give_the_same_results() {
     let mut config = tiny();
     config.training.epochs = 1;
+    // Table II's seeds are jobs too.
+    config.seeds = vec![0, 1];
     let mut e = EfficiencyConfig::quick();
     e.seeds = vec![0, 1];
     e.passive_frames = 900;
