@@ -21,7 +21,8 @@ pub struct ReproduceArgs {
     pub out: PathBuf,
     /// The reduced protocol (one seed, smaller datasets; a few minutes on 2
     /// cores). With `--obs camera`, smaller still (docs/REPRODUCTION.md,
-    /// "Camera observations").
+    /// "Camera observations"); without `--quick`, `--obs camera` runs the
+    /// full camera preset (three seeds, sized for two hours).
     #[arg(long)]
     pub quick: bool,
     /// Learner observations: `features` (MLP) or `camera` (raster + CNN).
@@ -57,7 +58,7 @@ pub fn run_command(args: &ReproduceArgs) -> Result<()> {
     let mut config = match &args.config {
         Some(path) => super::read_json(path)?,
         None if args.quick => ReproduceConfig::quick_for(args.obs),
-        None => ReproduceConfig::full(),
+        None => ReproduceConfig::full_for(args.obs),
     };
     if args.config.is_none() {
         config.observation = args.obs;

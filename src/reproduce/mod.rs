@@ -159,6 +159,37 @@ impl ReproduceConfig {
         }
     }
 
+    /// The full protocol of `uail reproduce --obs camera`: three Table II
+    /// seeds like [`full`](Self::full), at sizes between the camera quick
+    /// run's and the feature run's, chosen so the whole run fits in two
+    /// hours on 2 cores (docs/REPRODUCTION.md, "The full camera run"). At
+    /// the feature run's sizes every camera decision and training step
+    /// would make it a run of many hours.
+    pub fn full_camera() -> Self {
+        let mut config = Self::full();
+        config.observation = ObservationMode::Camera;
+        config.passive_frames = 6_000;
+        config.extra_frames = 1_000;
+        config.eval_episodes = 12;
+        config.table1_frames = 800;
+        config.roc_episodes = 12;
+        config.curve_rounds = 3;
+        config.curve_labels = 400;
+        config.training.epochs = 6;
+        config.training.patience = Some(2);
+        config.efficiency = Some(EfficiencyConfig::full_camera());
+        config
+    }
+
+    /// The full protocol for these observations: [`full`](Self::full) with
+    /// features, [`full_camera`](Self::full_camera) with the camera.
+    pub fn full_for(observation: ObservationMode) -> Self {
+        match observation {
+            ObservationMode::Features => Self::full(),
+            ObservationMode::Camera => Self::full_camera(),
+        }
+    }
+
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
         if self.seeds.is_empty() {
@@ -391,5 +422,72 @@ mod tests {
         assert_eq!(e.bootstrap, q.bootstrap);
         assert!(e.seeds.len() >= 2 && e.seeds.len() <= q.seeds.len());
         assert!(e.fig3_seeds <= e.seeds.len());
+    }
+
+    /// `--obs camera` without `--quick` runs the full camera preset: the
+    /// full run's seeds and settings, at sizes between the camera quick
+    /// run's and the feature run's.
+    #[test]
+    fn the_camera_full_preset_lies_between_the_camera_quick_and_the_full_run() {
+        assert_eq!(
+            ReproduceConfig::full_for(ObservationMode::Features),
+            ReproduceConfig::full()
+        );
+        let camera = ReproduceConfig::full_for(ObservationMode::Camera);
+        assert_eq!(camera, ReproduceConfig::full_camera());
+        camera.validate().unwrap();
+        assert_eq!(camera.observation, ObservationMode::Camera);
+        let (full, quick) = (ReproduceConfig::full(), ReproduceConfig::quick_camera());
+        assert_eq!(camera.seeds, full.seeds);
+        assert_eq!(camera.difficulty, full.difficulty);
+        assert_eq!(camera.uail_target_rate, full.uail_target_rate);
+        assert_eq!(camera.uail_window, full.uail_window);
+        assert_eq!(camera.training.network, full.training.network);
+        assert_eq!(camera.training.lr, full.training.lr);
+        for (name, c, q, f) in [
+            (
+                "passive",
+                camera.passive_frames,
+                quick.passive_frames,
+                full.passive_frames,
+            ),
+            (
+                "extra",
+                camera.extra_frames,
+                quick.extra_frames,
+                full.extra_frames,
+            ),
+            (
+                "eval",
+                camera.eval_episodes,
+                quick.eval_episodes,
+                full.eval_episodes,
+            ),
+            (
+                "table1",
+                camera.table1_frames,
+                quick.table1_frames,
+                full.table1_frames,
+            ),
+            (
+                "roc",
+                camera.roc_episodes,
+                quick.roc_episodes,
+                full.roc_episodes,
+            ),
+            (
+                "epochs",
+                camera.training.epochs,
+                quick.training.epochs,
+                full.training.epochs,
+            ),
+        ] {
+            assert!(q <= c && c <= f, "{name}: {q} <= {c} <= {f}");
+        }
+        let (e, f) = (camera.efficiency.unwrap(), EfficiencyConfig::full());
+        assert_eq!(e.algorithms, f.algorithms);
+        assert_eq!(e.bootstrap, f.bootstrap);
+        assert!(e.seeds.len() >= 3 && e.fig3_seeds <= e.seeds.len());
+        assert!(e.budgets.len() > EfficiencyConfig::quick_camera().budgets.len());
     }
 }

@@ -117,6 +117,13 @@ impl EfficiencyConfig {
         config
     }
 
+    /// The comparison of the full camera run
+    /// ([`ReproduceConfig::full_camera`](super::ReproduceConfig::full_camera)):
+    /// 3 seeds, budgets 200, 600 and 1,500, 5 episodes.
+    pub fn full_camera() -> Self {
+        Self::with(vec![0, 1, 2], 3_000, 600, vec![200, 600, 1_500], 5)
+    }
+
     /// The full run's comparison: 5 seeds, budgets 250 … 8,000, 100 episodes.
     pub fn full() -> Self {
         Self::with(
