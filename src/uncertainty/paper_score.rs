@@ -6,7 +6,9 @@ use serde::{Deserialize, Serialize};
 
 use super::{Binning, Samples, UncertaintyScore};
 use crate::error::{check_len, check_non_negative};
-use crate::samples::binning::{check_finite_param, BinnedTerms, DenseCounts, KlTable, DENSE};
+use crate::samples::binning::{
+    check_finite_param, BinnedTerms, DenseCounts, DenseHistogram, KlTable, DENSE,
+};
 use crate::{Error, Result};
 
 /// The paper's uncertainty score `U` (Cui et al. 2019, Section III-A).
@@ -193,34 +195,16 @@ impl PaperScore {
         let previous_dense = previous.and_then(|p| p.cached_histograms(binning));
         Ok((0..current.dim())
             .map(|j| {
-                let general = || binning.histogram(current.column(j));
                 let ((h, vr, sd, mode), td) = match dense.as_deref() {
                     Some(histograms) => {
                         let hist = &histograms[j];
-                        (
-                            hist.terms(),
-                            previous.map_or(0.0, |p| {
-                                let fresh;
-                                let counts = match previous_dense {
-                                    Some(kept) => Some(&kept[j].counts),
-                                    None => {
-                                        fresh = DenseCounts::new(binning, bins, p.column(j));
-                                        fresh.as_ref()
-                                    }
-                                };
-                                match counts {
-                                    Some(prev) => hist.counts.kl_smoothed(prev, eps, table),
-                                    None => general().kl_smoothed(
-                                        &binning.histogram(p.column(j)),
-                                        bins,
-                                        eps,
-                                    ),
-                                }
-                            }),
-                        )
+                        let td = previous.map_or(0.0, |p| {
+                            self.dense_td(hist, current, p, previous_dense, j, table)
+                        });
+                        (hist.terms(), td)
                     }
                     None => {
-                        let hist = general();
+                        let hist = binning.histogram(current.column(j));
                         let td = previous.map_or(0.0, |p| {
                             hist.kl_smoothed(&binning.histogram(p.column(j)), bins, eps)
                         });
@@ -238,6 +222,38 @@ impl PaperScore {
                 }
             })
             .collect())
+    }
+
+    /// `TD` of control `j` when this step's histogram is dense: against the
+    /// previous step's kept counts, or counts made now, or (when the
+    /// previous samples do not fit a dense histogram) the general path.
+    fn dense_td(
+        &self,
+        hist: &DenseHistogram,
+        current: &Samples,
+        previous: &Samples,
+        kept: Option<&[DenseHistogram]>,
+        j: usize,
+        table: Option<&KlTable>,
+    ) -> f64 {
+        let binning = &self.config.binning;
+        let (bins, eps) = (self.bins, self.config.smoothing);
+        let fresh;
+        let counts = match kept {
+            Some(kept) => Some(&kept[j].counts),
+            None => {
+                fresh = DenseCounts::new(binning, bins, previous.column(j));
+                fresh.as_ref()
+            }
+        };
+        match counts {
+            Some(prev) => hist.counts.kl_smoothed(prev, eps, table),
+            None => binning.histogram(current.column(j)).kl_smoothed(
+                &binning.histogram(previous.column(j)),
+                bins,
+                eps,
+            ),
+        }
     }
 
     /// Combines per-control `U`s: `U_0 + α Σ_{j≥1} U_j`.
