@@ -6,51 +6,8 @@
 //! ([`UncertaintyEstimator::sample_each`]) and, with more than one thread,
 //! runs the environments, experts and gates of the `K` lanes on rayon.
 //!
-//! # How it stays identical
-//!
-//! The sequential loop runs episode `k` from [`episode_seed`]`(seed, round, k)`
-//! with a generator and a gate that start afresh at every episode, so episode
-//! `k`'s frames do not depend on the episodes before it, only *where it stops*
-//! does: a frame or label budget can end it mid-episode, and then no later
-//! episode runs. The batched collector runs episodes `k, k+1, ...` on its
-//! lanes at the same time, keeps each frame's outcome, and *commits* finished
-//! episodes strictly in index order, replaying the sequential loop's
-//! bookkeeping frame by frame: the episode the budget ends in is cut at the
-//! same frame, and episodes run past it are discarded (speculation). A lane
-//! stops early once a lower bound on the frames or labels before its frame
-//! (the committed ones plus those already run by earlier, unfinished episodes)
-//! reaches the budget.
-//!
-//! # How much it speculates
-//!
-//! Which episodes start is a question of cost only, never of the result. With
-//! [`Speculation::Estimated`] (the default) an idle lane starts the next
-//! episode only while an *estimate* of the frames and labels before it is
-//! below the budget: finished earlier episodes count what they ran, every
-//! earlier episode still running counts at least the mean frames and labels
-//! of the episodes that ended so far in this call (committed or waiting to be
-//! committed), and the `m` running ones together get one standard deviation
-//! of margin, `σ · √(m + m² / n)` over `n` ended episodes (the spread of `m`
-//! new lengths plus the error of their estimated mean). Before two episodes
-//! ended there is no `σ`, and the margin is the whole budget: the first two
-//! episodes of a call run one at a time. A running episode whose next frame
-//! is past the budget by the same estimate is *held*: its lane waits, its
-//! state kept, until the episodes before it end and the bound either cuts
-//! it or lets it go on. When no earlier episode runs the estimate *is* the
-//! exact bound, so the earliest running episode always steps, an idle round
-//! always starts one, and the round never stalls. [`Speculation::Bound`]
-//! starts and steps an episode whenever the lower bound allows: as many
-//! lanes as possible, at the price of up to `K` episodes run past the budget
-//! and discarded ([`BatchedCollector::frames_run`]).
-//!
-//! That needs every lane's parts to have no state that crosses episodes. Each
-//! lane gets its own copy of the gate ([`AggregationPolicy::fork`]) and of the
-//! policy ([`Policy::fork`]), and the estimator must draw each sample set from
-//! its observation and generator alone
-//! ([`UncertaintyEstimator::independent_draws`]). When one of them says no
-//! (the default for all three), the round runs on the sequential
-//! [`Collector`] over the first environment instead, which is the same result
-//! by definition; [`BatchedCollector::is_batched`] tells which will happen.
+//! [`BatchedCollector`]'s docs say how it stays identical and how much it
+//! speculates.
 
 use super::collector::{act_decide_step, budget_spent, finish, is_bad_value, tally_frame, Drawn};
 use super::{AggregationPolicy, BoxedGate, Budget, Collector, Controller, OnBadValue, RoundStats};
@@ -70,7 +27,7 @@ pub type SharedUncertaintyPair<'a> = (
 );
 
 /// When [`BatchedCollector`] starts an episode it may have to discard; see
-/// the [module docs](self#how-much-it-speculates). Either way the round's
+/// [its docs](BatchedCollector#how-much-it-speculates). Either way the round's
 /// result is the sequential [`Collector`]'s.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -87,8 +44,56 @@ pub enum Speculation {
     Bound,
 }
 
-/// Rolls out a policy under a gate in `K` environments at once; see the
-/// [module docs](self) for why its output equals the sequential [`Collector`]'s.
+/// Rolls out a policy under a gate in `K` environments at once, with
+/// exactly the output of the sequential [`Collector`].
+///
+/// # How it stays identical
+///
+/// The sequential loop runs episode `k` from [`episode_seed`]`(seed, round, k)`
+/// with a generator and a gate that start afresh at every episode, so episode
+/// `k`'s frames do not depend on the episodes before it, only *where it stops*
+/// does: a frame or label budget can end it mid-episode, and then no later
+/// episode runs. The batched collector runs episodes `k, k+1, ...` on its
+/// lanes at the same time, keeps each frame's outcome, and *commits* finished
+/// episodes strictly in index order, replaying the sequential loop's
+/// bookkeeping frame by frame: the episode the budget ends in is cut at the
+/// same frame, and episodes run past it are discarded (speculation). A lane
+/// stops early once a lower bound on the frames or labels before its frame
+/// (the committed ones plus those already run by earlier, unfinished episodes)
+/// reaches the budget.
+///
+/// # How much it speculates
+///
+/// Which episodes start is a question of cost only, never of the result. With
+/// [`Speculation::Estimated`] (the default) an idle lane starts the next
+/// episode only while an *estimate* of the frames and labels before it is
+/// below the budget: finished earlier episodes count what they ran, every
+/// earlier episode still running counts at least the mean frames and labels
+/// of the episodes that ended so far in this call (committed or waiting to be
+/// committed), and the `m` running ones together get one standard deviation
+/// of margin, `σ · √(m + m² / n)` over `n` ended episodes (the spread of `m`
+/// new lengths plus the error of their estimated mean). Before two episodes
+/// ended there is no `σ`, and the margin is the whole budget: the first two
+/// episodes of a call run one at a time. A running episode whose next frame
+/// is past the budget by the same estimate is *held*: its lane waits, its
+/// state kept, until the episodes before it end and the bound either cuts
+/// it or lets it go on. When no earlier episode runs the estimate *is* the
+/// exact bound, so the earliest running episode always steps, an idle round
+/// always starts one, and the round never stalls. [`Speculation::Bound`]
+/// starts and steps an episode whenever the lower bound allows: as many
+/// lanes as possible, at the price of up to `K` episodes run past the budget
+/// and discarded ([`BatchedCollector::frames_run`]).
+///
+/// That needs every lane's parts to have no state that crosses episodes. Each
+/// lane gets its own copy of the gate ([`AggregationPolicy::fork`]) and of the
+/// policy ([`Policy::fork`]), and the estimator must draw each sample set from
+/// its observation and generator alone
+/// ([`UncertaintyEstimator::independent_draws`]). When one of them says no
+/// (the default for all three), the round runs on the sequential
+/// [`Collector`] over the first environment instead, which is the same result
+/// by definition; [`BatchedCollector::is_batched`] tells which will happen.
+///
+/// # Example
 ///
 /// ```
 /// use uail::aggregation::{BatchedCollector, Budget, Collector, Dagger, BetaSchedule};

@@ -7,23 +7,7 @@
 //! person's controls arrive through the [`InputCell`] given at construction.
 //! It can therefore be tested (and scripted) without a browser.
 //!
-//! **Who drives a frame** depends on the [`Mode`]:
-//! - `demonstrate`: the person (or the simulated expert) drives every frame,
-//!   every frame is a label;
-//! - `uail`: the model drives; when the windowed uncertainty reaches η the
-//!   session raises a takeover request. The learner keeps driving until the
-//!   person touches a control (the response, whose reaction time is
-//!   recorded); from then on the person's controls are the action and the
-//!   label, for at least `min_hold_s`, until the gate hands back;
-//! - `hg_dagger`: the model drives and any input from the person takes over
-//!   at once; control returns `release_s` after the person lets go;
-//! - `gate`: any library gate by name ([`gate_by_name`]), with the same
-//!   request / response protocol as `uail` whenever the gate asks for the expert.
-//!
-//! With a person, frames the learner drove are not labelled (the person's
-//! resting controls are not a demonstration). With the simulated expert the
-//! gate's own labelling rule applies, exactly as in
-//! [`Collector`](crate::aggregation::Collector).
+//! [`Session`]'s docs say who drives each frame in each mode.
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -327,7 +311,25 @@ struct Live {
     rng: UailRng,
 }
 
-/// A driving session. See the [module docs](self).
+/// A driving session.
+///
+/// **Who drives a frame** depends on the [`Mode`]:
+/// - `demonstrate`: the person (or the simulated expert) drives every frame,
+///   every frame is a label;
+/// - `uail`: the model drives; when the windowed uncertainty reaches η the
+///   session raises a takeover request. The learner keeps driving until the
+///   person touches a control (the response, whose reaction time is
+///   recorded); from then on the person's controls are the action and the
+///   label, for at least `min_hold_s`, until the gate hands back;
+/// - `hg_dagger`: the model drives and any input from the person takes over
+///   at once; control returns `release_s` after the person lets go;
+/// - `gate`: any library gate by name ([`gate_by_name`]), with the same
+///   request / response protocol as `uail` whenever the gate asks for the expert.
+///
+/// With a person, frames the learner drove are not labelled (the person's
+/// resting controls are not a demonstration). With the simulated expert the
+/// gate's own labelling rule applies, exactly as in
+/// [`Collector`](crate::aggregation::Collector).
 pub struct Session {
     cfg: SessionConfig,
     env: DriveEnv,

@@ -26,7 +26,7 @@ pub struct RouteCase {
     pub goal: LanePoint,
 }
 
-/// Configuration of a [`DriveEnv`].
+/// Configuration of a [`DriveEnv`](super::DriveEnv).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DriveConfig {
@@ -111,7 +111,7 @@ impl DriveConfig {
             .unwrap_or(self.difficulty.preset().pedestrians)
     }
 
-    /// Checks every field (not the town, which [`DriveEnv::new`] loads).
+    /// Checks every field (not the town, which [`DriveEnv::new`](super::DriveEnv::new) loads).
     pub fn validate(&self) -> Result<()> {
         if self.npcs > MAX_NPCS {
             return Err(Error::invalid("npcs", self.npcs, "must be at most 62"));

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::drive::geometry::Segment;
 
-/// Index of a lane in [`Town::lanes`].
+/// Index of a lane in [`Town::lanes`](super::Town::lanes).
 pub type LaneId = usize;
 
 /// How a junction connector turns.
@@ -26,7 +26,7 @@ pub enum LaneKind {
     Road {
         /// Road index.
         road: usize,
-        /// Direction of travel (index into [`DIRS`]).
+        /// Direction of travel (index into [`DIRS`](super::DIRS)).
         dir: usize,
     },
     /// A path through a node from an incoming to an outgoing road lane.

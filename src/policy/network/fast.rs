@@ -395,7 +395,7 @@ impl FastMlp {
     /// `xs` holds `commands.len()` normalised inputs back to back, and
     /// observation `m` uses mask rows `row0 + m · copies ..` and writes
     /// `out[m · copies · actions ..]`. The observations go through in passes
-    /// of about [`ROWS_PER_PASS`] sample rows; each weight block is applied to
+    /// of about `ROWS_PER_PASS` (64) sample rows; each weight block is applied to
     /// every row of a pass before the next block is read; every output
     /// is summed in the same order as [`forward`](Self::forward) sums it, so
     /// the results are the same bits.
