@@ -444,44 +444,20 @@ mod tests {
         assert_eq!(camera.uail_window, full.uail_window);
         assert_eq!(camera.training.network, full.training.network);
         assert_eq!(camera.training.lr, full.training.lr);
-        for (name, c, q, f) in [
-            (
-                "passive",
-                camera.passive_frames,
-                quick.passive_frames,
-                full.passive_frames,
-            ),
-            (
-                "extra",
-                camera.extra_frames,
-                quick.extra_frames,
-                full.extra_frames,
-            ),
-            (
-                "eval",
-                camera.eval_episodes,
-                quick.eval_episodes,
-                full.eval_episodes,
-            ),
-            (
-                "table1",
-                camera.table1_frames,
-                quick.table1_frames,
-                full.table1_frames,
-            ),
-            (
-                "roc",
-                camera.roc_episodes,
-                quick.roc_episodes,
-                full.roc_episodes,
-            ),
-            (
-                "epochs",
-                camera.training.epochs,
-                quick.training.epochs,
-                full.training.epochs,
-            ),
-        ] {
+        let sizes = |c: &ReproduceConfig| {
+            [
+                ("passive", c.passive_frames),
+                ("extra", c.extra_frames),
+                ("eval", c.eval_episodes),
+                ("table1", c.table1_frames),
+                ("roc", c.roc_episodes),
+                ("epochs", c.training.epochs),
+            ]
+        };
+        for ((name, c), ((_, q), (_, f))) in sizes(&camera)
+            .into_iter()
+            .zip(sizes(&quick).into_iter().zip(sizes(&full)))
+        {
             assert!(q <= c && c <= f, "{name}: {q} <= {c} <= {f}");
         }
         let (e, f) = (camera.efficiency.unwrap(), EfficiencyConfig::full());
