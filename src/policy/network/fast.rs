@@ -906,11 +906,9 @@ fn sparse_layer_blocked<const FMA: bool, const TILE: usize>(
     while lo < layer.n_in {
         let hi = (lo + chunk).min(layer.n_in);
         for r in 0..rows {
-            let (mut e, end) = (cursor[r], offsets[r + 1]);
-            while e < end && (active[e].0 as usize) < hi {
-                e += 1;
-            }
-            ends[r] = e;
+            // The lists are ascending: a binary search, not a scan of every entry.
+            let list = &active[cursor[r]..offsets[r + 1]];
+            ends[r] = cursor[r] + list.partition_point(|&(i, _)| (i as usize) < hi);
         }
         let fresh = lo == 0;
         let list = |r: usize| &active[cursor[r]..ends[r]];

@@ -13,10 +13,13 @@
 //!   `gemm`); each sample then only corrects it for the units its mask
 //!   dropped (`y = b + s · (W * z − W * (dropped ⊙ z))`, with `s` the kept
 //!   scale), about 10 % of the inputs at the default rate 0.2 after a ReLU,
-//!   instead of convolving the 40 % it kept. The correction is a scatter:
-//!   every dropped non-zero input adds its weight row (all output channels,
-//!   contiguous) to the outputs it reaches. Later convolutions (none by
-//!   default) scatter their kept non-zero inputs.
+//!   instead of convolving the 40 % it kept. The correction is gathered
+//!   ([`gather`]): each output position, its channels in registers, adds
+//!   the weight rows of the dropped non-zero inputs it reads, in the order
+//!   a scatter over the inputs would (every dropped input adding its rows to
+//!   the outputs it reaches, which shapes the gather does not cover still
+//!   do). Later convolutions (none by default) scatter their kept non-zero
+//!   inputs.
 //! - Maps are stored position-major (`[position][channel]`, channels padded
 //!   to a multiple of 8), so a scatter step is a few vector FMAs. Mask bits
 //!   stay in burn's channel-major order; a map's bits are transposed to the
@@ -33,6 +36,8 @@
 //! from burn's, so results equal burn's pass on the same masks up to float
 //! rounding (`tests/it/nn_fast_path.rs`).
 
+mod gather;
+
 use burn::tensor::backend::Backend;
 
 use super::fast::{fmadd, relu, FastMlp, FastScratch, Simd};
@@ -41,6 +46,7 @@ use super::weights::{bias_values, tensor_values};
 use super::{BranchedNet, Masks};
 use crate::error::check_len;
 use crate::{Error, Result};
+use gather::Gather;
 
 /// Observations per pass of [`FastCnn::forward_many`]: bounds the active
 /// lists kept for the first dense layer (about 2,500 entries per sample).
@@ -53,6 +59,9 @@ pub struct FastCnn {
     features: usize,
     actions: usize,
     convs: Vec<Conv>,
+    /// The second convolution's correction per output (`None`: one
+    /// convolution, or a shape it does not cover, which scatters).
+    gather: Option<Gather>,
     /// The trunk and heads; the first dense layer's inputs in this path's
     /// order: `position · padded channels + channel` of the last map, then
     /// the features.
@@ -94,6 +103,9 @@ pub struct FastCnnScratch {
     nonzero: Vec<u64>,
     /// The second convolution's start value before a sample's correction.
     base: Vec<f32>,
+    /// One sample's selected units of the first map, and the gather's words.
+    selected: Vec<u64>,
+    words: Vec<u64>,
     acc: Vec<f32>,
     next: Vec<f32>,
     /// One sample's mask of one map, position-major bytes.
@@ -508,11 +520,16 @@ impl FastCnn {
         perm.extend((0..features).map(|f| (channels * positions + f) as u32));
         let tail = FastMlp::from_layers(net, simd, Some(perm.as_slice()))?;
         let actions = tail.actions();
+        let gather = match convs.as_slice() {
+            [first, second, ..] => Gather::new(first, second),
+            _ => None,
+        };
         Ok(FastCnn {
             image,
             features,
             actions,
             convs,
+            gather,
             tail,
         })
     }
@@ -725,12 +742,37 @@ impl FastCnn {
                 }
             }
             for r in 0..copies {
-                s.acc.clear();
-                s.acc.extend_from_slice(&s.base);
-                if let Some(kept) = masks.kept(0, orow + r) {
-                    correct_shared::<FMA>(
-                        first, second, &s.z, &s.nonzero, kept, dropped, scale, &mut s.acc,
-                    );
+                match (masks.kept(0, orow + r), &self.gather) {
+                    (Some(kept), Some(gather)) => {
+                        s.selected.clear();
+                        s.selected.extend(
+                            s.nonzero
+                                .iter()
+                                .zip(kept)
+                                .map(|(&n, &k)| n & if dropped { !k } else { k }),
+                        );
+                        let sign = if dropped { -scale } else { scale };
+                        gather.correct::<FMA>(
+                            &s.z,
+                            &s.selected,
+                            sign,
+                            &second.scatter_w,
+                            &s.base,
+                            &mut s.acc,
+                            &mut s.words,
+                        );
+                    }
+                    (Some(kept), None) => {
+                        s.acc.clear();
+                        s.acc.extend_from_slice(&s.base);
+                        correct_shared::<FMA>(
+                            first, second, &s.z, &s.nonzero, kept, dropped, scale, &mut s.acc,
+                        );
+                    }
+                    (None, _) => {
+                        s.acc.clear();
+                        s.acc.extend_from_slice(&s.base);
+                    }
                 }
                 relu(&mut s.acc);
                 for j in 2..self.convs.len() {
