@@ -96,7 +96,11 @@ struct Conv {
 /// Reusable buffers of [`FastCnn::forward_many`].
 #[derive(Debug, Clone, Default)]
 pub struct FastCnnScratch {
+    /// The image patches of the first convolution, and the map patches of
+    /// the second: two buffers, so that neither is shrunk and zeroed again
+    /// (270 KB for the default network) on every observation.
     patches: Vec<f32>,
+    map_patches: Vec<f32>,
     /// The first convolution's output (shared by all samples), position-major.
     z: Vec<f32>,
     /// Its non-zero units as bits in burn's (channel-major) order.
@@ -725,7 +729,7 @@ impl FastCnn {
             }
             let second = &self.convs[1];
             nonzero_by_channel(first, &s.z, &mut s.nonzero);
-            second.map_product(&s.z, &mut s.patches, &mut s.base);
+            second.map_product(&s.z, &mut s.map_patches, &mut s.base);
             // The start value of every sample's second map: `b + W * z`
             // (no dropout), `b + s · W * z` corrected by the dropped inputs
             // (rates below 1/2), or `b` plus the kept inputs.
@@ -835,17 +839,48 @@ impl FastCnn {
     }
 }
 
-/// Non-zero bits of a position-major map in burn's channel-major unit order.
+/// Non-zero bits of a position-major map in burn's channel-major unit order:
+/// a byte per 8 channels of a position (compared 8 lanes at a time), blocks
+/// of 8 positions × 8 channels transposed as `kept_by_position` does the
+/// other way.
 fn nonzero_by_channel(conv: &Conv, z: &[f32], bits: &mut Vec<u64>) {
     let [channels, _, _] = conv.output;
     let positions = conv.positions();
+    let pad = conv.out_pad;
     bits.clear();
     bits.resize((channels * positions).div_ceil(64), 0);
-    for c in 0..channels {
-        for p in 0..positions {
-            if z[p * conv.out_pad + c] > 0.0 {
-                let u = c * positions + p;
-                bits[u / 64] |= 1 << (u % 64);
+    for p0 in (0..positions).step_by(8) {
+        let valid = (positions - p0).min(8);
+        for g in 0..pad / 8 {
+            // Byte `j`: the channels `8g ..` of position `p0 + j`.
+            let mut m = 0u64;
+            for j in 0..valid {
+                let v: &[f32; 8] = z[(p0 + j) * pad + 8 * g..][..8]
+                    .try_into()
+                    .expect("8 lanes");
+                m |= u64::from(positive_byte(v)) << (8 * j);
+            }
+            // Byte `i`: channel `8g + i` at positions `p0 .. p0 + 8`.
+            let t = transpose8(m);
+            for i in 0..8 {
+                let c = 8 * g + i;
+                if c >= channels {
+                    break;
+                }
+                let byte = (t >> (8 * i)) & 0xFF;
+                if byte != 0 {
+                    let u = c * positions + p0;
+                    bits[u / 64] |= byte << (u % 64);
+                    // The byte's bits past its word, if any (then that word exists).
+                    let spill = if u % 64 > 56 {
+                        byte >> (64 - u % 64)
+                    } else {
+                        0
+                    };
+                    if spill != 0 {
+                        bits[u / 64 + 1] |= spill;
+                    }
+                }
             }
         }
     }
@@ -1049,6 +1084,66 @@ mod tests {
                         assert_eq!(got, expected, "rate {rate} row {row} p {p} c {c}");
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn nonzero_bits_by_channel_follow_burns_unit_order() {
+        use rand::Rng;
+        // Channels of one and two groups (one partial), positions with a
+        // partial block of 8 and rows that end mid-word.
+        for (i, (channels, [h, w])) in [(16, [30, 30]), (11, [3, 7]), (5, [9, 9]), (8, [8, 8])]
+            .into_iter()
+            .enumerate()
+        {
+            let input = [1, 2 * h + 1, 2 * w + 1];
+            let output = [channels, h, w];
+            let k = channels * 9;
+            let conv = Conv::new(
+                &vec![0.1; k],
+                vec![0.0; channels],
+                3,
+                2,
+                input,
+                output,
+                0,
+                true,
+            )
+            .unwrap();
+            let mut rng = rng_from_seed(i as u64);
+            let z: Vec<f32> = (0..h * w * conv.out_pad)
+                .map(|j| {
+                    let c = j % conv.out_pad;
+                    if c < channels && rng.random_bool(0.5) {
+                        rng.random_range(0.01..1.0)
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let mut bits = Vec::new();
+            nonzero_by_channel(&conv, &z, &mut bits);
+            let units = channels * h * w;
+            assert_eq!(bits.len(), units.div_ceil(64));
+            for c in 0..channels {
+                for p in 0..h * w {
+                    let u = c * h * w + p;
+                    let set = (bits[u / 64] >> (u % 64)) & 1 == 1;
+                    assert_eq!(
+                        set,
+                        z[p * conv.out_pad + c] > 0.0,
+                        "shape {i}, c {c}, p {p}"
+                    );
+                }
+            }
+            let spare = bits.len() * 64 - units;
+            if spare > 0 {
+                assert_eq!(
+                    bits[bits.len() - 1] >> (64 - spare),
+                    0,
+                    "shape {i}: bits past the map"
+                );
             }
         }
     }

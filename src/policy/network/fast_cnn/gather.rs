@@ -21,10 +21,6 @@ use super::Conv;
 /// Kernels of up to this size fit one channel's taps in a word.
 const MAX_KERNEL: usize = 8;
 
-/// Words per output the AVX2 pass walks by selects (28 input channels of a
-/// 3 × 3 kernel); more words take the portable loop.
-const WALKED_WORDS: usize = 4;
-
 /// The tables of the gathered correction of one pair of convolutions.
 #[derive(Debug, Clone, PartialEq)]
 pub(super) struct Gather {
@@ -116,7 +112,6 @@ impl Gather {
                 };
             }
             match self.out_pad / 8 {
-                _ if self.words > WALKED_WORDS => {}
                 1 => return avx2!(1),
                 2 => return avx2!(2),
                 3 => return avx2!(3),
@@ -140,15 +135,9 @@ impl Gather {
     /// [`correct`](Self::correct) with an output position's `8 · N`
     /// channels in `N` AVX registers.
     ///
-    /// An output's terms are walked in one loop of as many rounds as it has
-    /// terms: each round takes the lowest set bit of the first non-zero of
-    /// its (at most [`WALKED_WORDS`]) words by selects, not branches, so the
-    /// only mispredicted branch is the loop's end.
-    ///
     /// # Safety
     ///
-    /// The CPU must support AVX2 and FMA, `N · 8` must be `out_pad`, and
-    /// the words per output at most [`WALKED_WORDS`].
+    /// The CPU must support AVX2 and FMA, and `N · 8` must be `out_pad`.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     #[allow(clippy::too_many_arguments)]
@@ -165,7 +154,7 @@ impl Gather {
         use std::arch::x86_64::{
             __m256, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_storeu_ps,
         };
-        debug_assert!(N * 8 == self.out_pad && self.words <= WALKED_WORDS);
+        debug_assert_eq!(N * 8, self.out_pad);
         let width = 8 * N;
         let ow = self.out_width;
         for oy in 0..self.out_height {
@@ -179,7 +168,7 @@ impl Gather {
                 // (`n < N`) stays inside them.
                 let mut a: [__m256; N] =
                     std::array::from_fn(|n| unsafe { _mm256_loadu_ps(from.as_ptr().add(8 * n)) });
-                self.for_each_term(&words[ox..], ow, |zo, wo| {
+                let term = |zo: usize, wo: usize, a: &mut [__m256; N]| {
                     let coef = _mm256_set1_ps(sign * z[p0 + zo]);
                     let row = &weights[wo..wo + width];
                     for (n, a) in a.iter_mut().enumerate() {
@@ -187,7 +176,8 @@ impl Gather {
                             _mm256_fmadd_ps(coef, _mm256_loadu_ps(row.as_ptr().add(8 * n)), *a)
                         };
                     }
-                });
+                };
+                self.for_each_term(&words[ox..], ow, |zo, wo| term(zo, wo, &mut a));
                 let to = &mut acc[o * width..(o + 1) * width];
                 for (n, a) in a.iter().enumerate() {
                     unsafe { _mm256_storeu_ps(to.as_mut_ptr().add(8 * n), *a) };
