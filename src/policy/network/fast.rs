@@ -906,8 +906,11 @@ fn sparse_layer_blocked<const FMA: bool, const TILE: usize>(
     while lo < layer.n_in {
         let hi = (lo + chunk).min(layer.n_in);
         for r in 0..rows {
-            // The lists are ascending: a binary search, not a scan of every entry.
+            // The lists are ascending and their inputs distinct, and the
+            // entries from the cursor on are at least `lo`: so at most
+            // `hi - lo` of them are below `hi`, found by a binary search.
             let list = &active[cursor[r]..offsets[r + 1]];
+            let list = &list[..list.len().min(hi - lo)];
             ends[r] = cursor[r] + list.partition_point(|&(i, _)| (i as usize) < hi);
         }
         let fresh = lo == 0;

@@ -713,7 +713,7 @@ impl FastCnn {
             let orow = row0 + o * copies;
             if last == 0 {
                 for r in 0..copies {
-                    push_inputs(
+                    push_inputs::<FMA>(
                         first,
                         &s.z,
                         0,
@@ -812,7 +812,7 @@ impl FastCnn {
                     std::mem::swap(&mut s.acc, &mut s.next);
                 }
                 let conv = &self.convs[last];
-                push_inputs(
+                push_inputs::<FMA>(
                     conv,
                     &s.acc,
                     last,
@@ -944,7 +944,7 @@ fn correct_shared<const FMA: bool>(
 /// then the non-zero features — in ascending input order, and closes its list.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn push_inputs(
+fn push_inputs<const FMA: bool>(
     conv: &Conv,
     values: &[f32],
     site: usize,
@@ -960,30 +960,31 @@ fn push_inputs(
     kept_by_position(masks, site, mask_row, channels, positions, pad, kept);
     let scale = masks.scale(site);
     // A local count over a buffer kept at full width (`Vec::push` would
-    // reload the length from memory at every entry).
-    let width = positions * pad + features.len();
+    // reload the length from memory at every entry), plus 8 entries the
+    // AVX2 list may write past its count.
+    let width = positions * pad + features.len() + 8;
     if row.len() < width {
         row.resize(width, (0, 0.0));
     }
     // Slices, so that the stores below cannot be taken for writes to the
-    // buffers' own lengths and pointers.
+    // buffers' own lengths and pointers. Position-major units and bytes of
+    // `kept` are in the same order: a byte per 8 values.
     let (row, kept) = (&mut row[..], &kept[..]);
-    let mut count = 0;
-    // 64 units at a time: position-major units and bytes of `kept` are in
-    // the same order, so 8 bytes of `kept` cover 64 consecutive values.
+    let mut count;
     let units = positions * pad;
     let (chunks, _) = values[..units].as_chunks::<8>();
-    for (w, (v, k)) in chunks.chunks(8).zip(kept.chunks(8)).enumerate() {
-        let mut bits = 0u64;
-        for (j, (v8, &k)) in v.iter().zip(k).enumerate() {
-            bits |= u64::from(positive_byte(v8) & k) << (8 * j);
-        }
-        while bits != 0 {
-            let i = 64 * w + bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            row[count] = (i as u32, values[i] * scale);
-            count += 1;
-        }
+    #[cfg(target_arch = "x86_64")]
+    if FMA && PAIR_IS_UNIT_THEN_VALUE {
+        // SAFETY: `FMA` is true only in the passes entered after runtime
+        // detection of AVX2 and FMA; `row` holds `units + 8` entries; the
+        // pairs' layout was checked.
+        count = unsafe { compress_active_avx2(chunks, kept, scale, row) };
+    } else {
+        count = list_map(chunks, kept, scale, row);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        count = list_map(chunks, kept, scale, row);
     }
     let first_feature = positions * pad;
     for (f, &x) in features.iter().enumerate() {
@@ -994,6 +995,114 @@ fn push_inputs(
     }
     s.active.extend_from_slice(&row[..count]);
     s.offsets.push(s.active.len());
+}
+
+/// The active (positive and kept) units of a position-major map, 8 values
+/// per chunk and a byte of `kept` each, as `(unit, value · scale)` entries at
+/// the start of `row`; returns their number.
+#[inline(always)]
+fn list_map(chunks: &[[f32; 8]], kept: &[u8], scale: f32, row: &mut [(u32, f32)]) -> usize {
+    let mut count = 0;
+    // 64 units at a time: 8 bytes of `kept` cover 64 consecutive values.
+    for (w, (v, k)) in chunks.chunks(8).zip(kept.chunks(8)).enumerate() {
+        let mut bits = 0u64;
+        for (j, (v8, &k)) in v.iter().zip(k).enumerate() {
+            bits |= u64::from(positive_byte(v8) & k) << (8 * j);
+        }
+        while bits != 0 {
+            let i = 64 * w + bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            row[count] = (i as u32, chunks[i / 8][i % 8] * scale);
+            count += 1;
+        }
+    }
+    count
+}
+
+/// Whether a `(u32, f32)` is the unit's 4 bytes, then the value's (Rust does
+/// not promise a tuple's layout; [`compress_active_avx2`] writes pairs as
+/// bytes and runs only where this holds).
+#[cfg(target_arch = "x86_64")]
+const PAIR_IS_UNIT_THEN_VALUE: bool = std::mem::size_of::<(u32, f32)>() == 8
+    && std::mem::offset_of!((u32, f32), 0) == 0
+    && std::mem::offset_of!((u32, f32), 1) == 4;
+
+/// [`list_map`] on AVX2: 8 units at a time, the active
+/// ones (positive and kept) packed to the front of a vector by a
+/// permutation from a table, their `(unit, value · scale)` pairs stored 8 at
+/// a time, so no branch depends on the bits. The same entries, in the same
+/// order, with the same values as the scalar loop; returns their number.
+///
+/// # Safety
+///
+/// The CPU must support AVX2, [`PAIR_IS_UNIT_THEN_VALUE`] must hold, and
+/// `row` must hold `8 · chunks.len() + 8` entries.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn compress_active_avx2(
+    chunks: &[[f32; 8]],
+    kept: &[u8],
+    scale: f32,
+    row: &mut [(u32, f32)],
+) -> usize {
+    use std::arch::x86_64::{
+        __m256i, _mm256_add_epi32, _mm256_castps_si256, _mm256_loadu_si256, _mm256_mul_ps,
+        _mm256_permute2x128_si256, _mm256_permutevar8x32_epi32, _mm256_set1_epi32, _mm256_set1_ps,
+        _mm256_setr_epi32, _mm256_storeu_si256, _mm256_unpackhi_epi32, _mm256_unpacklo_epi32,
+    };
+    assert!(row.len() >= 8 * chunks.len() + 8);
+    let table = compress_table();
+    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let scale = _mm256_set1_ps(scale);
+    let out = row.as_mut_ptr().cast::<__m256i>();
+    let mut count = 0;
+    for (g, (v8, &k)) in chunks.iter().zip(kept).enumerate() {
+        let bits = positive_byte(v8) & k;
+        // SAFETY: `v8` and the table's entry are 8 lanes of 4 bytes each.
+        let (perm, values) = unsafe {
+            (
+                _mm256_loadu_si256(table[usize::from(bits)].as_ptr().cast()),
+                _mm256_mul_ps(std::arch::x86_64::_mm256_loadu_ps(v8.as_ptr()), scale),
+            )
+        };
+        let units = _mm256_add_epi32(lanes, _mm256_set1_epi32((8 * g) as i32));
+        let units = _mm256_permutevar8x32_epi32(units, perm);
+        let values = _mm256_permutevar8x32_epi32(_mm256_castps_si256(values), perm);
+        // (unit, value) pairs: 0..4 in the low halves, 4..8 in the high ones.
+        let (lo, hi) = (
+            _mm256_unpacklo_epi32(units, values),
+            _mm256_unpackhi_epi32(units, values),
+        );
+        // SAFETY: `count <= 8 · g`, so entries `count .. count + 8` lie below
+        // `8 · chunks.len() + 8`, inside `row` (asserted above); an entry is
+        // 8 bytes, two 32-byte stores write 8 of them.
+        unsafe {
+            let at = out.cast::<(u32, f32)>().add(count).cast::<__m256i>();
+            _mm256_storeu_si256(at, _mm256_permute2x128_si256::<0x20>(lo, hi));
+            _mm256_storeu_si256(at.add(1), _mm256_permute2x128_si256::<0x31>(lo, hi));
+        }
+        count += bits.count_ones() as usize;
+    }
+    count
+}
+
+/// For each byte, the lanes of its set bits, ascending, then zeros: the
+/// permutation that packs those lanes to the front.
+fn compress_table() -> &'static [[u32; 8]; 256] {
+    static TABLE: std::sync::OnceLock<[[u32; 8]; 256]> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let mut table = [[0; 8]; 256];
+        for (byte, lanes) in table.iter_mut().enumerate() {
+            let mut n = 0;
+            for bit in 0..8 {
+                if (byte >> bit) & 1 == 1 {
+                    lanes[n] = bit as u32;
+                    n += 1;
+                }
+            }
+        }
+        table
+    })
 }
 
 /// `values[i] *= scale` where bit `first + i` of `bits` is set, else 0.
@@ -1144,6 +1253,42 @@ mod tests {
                     0,
                     "shape {i}: bits past the map"
                 );
+            }
+        }
+    }
+
+    /// The AVX2 list of a map's active units equals the scalar one, entry for
+    /// entry (NaNs and zeros are not active).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn vector_lists_of_active_units_equal_the_scalar_ones() {
+        use rand::Rng;
+        if !std::arch::is_x86_feature_detected!("avx2") || !PAIR_IS_UNIT_THEN_VALUE {
+            return;
+        }
+        let mut rng = rng_from_seed(5);
+        for groups in [1, 7, 96, 785] {
+            let chunks: Vec<[f32; 8]> = (0..groups)
+                .map(|_| {
+                    std::array::from_fn(|_| match rng.random_range(0..5) {
+                        0 => 0.0,
+                        1 => -rng.random_range(0.0..1.0f32),
+                        2 => f32::NAN,
+                        _ => rng.random_range(0.0..3.0),
+                    })
+                })
+                .collect();
+            let kept: Vec<u8> = (0..groups).map(|_| rng.random()).collect();
+            let mut scalar = vec![(0, 0.0); 8 * groups + 8];
+            let n = list_map(&chunks, &kept, 1.25, &mut scalar);
+            let mut vector = vec![(0, 0.0); 8 * groups + 8];
+            // SAFETY: AVX2 was detected and the layout checked above; `vector`
+            // holds `8 · groups + 8` entries.
+            let m = unsafe { compress_active_avx2(&chunks, &kept, 1.25, &mut vector) };
+            assert_eq!(n, m, "{groups} groups");
+            assert!(n > 0);
+            for (a, b) in scalar[..n].iter().zip(&vector[..n]) {
+                assert_eq!((a.0, a.1.to_bits()), (b.0, b.1.to_bits()));
             }
         }
     }
