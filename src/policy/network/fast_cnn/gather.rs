@@ -344,90 +344,88 @@ mod tests {
             let base: Vec<f32> = (0..second.positions() * second.out_pad)
                 .map(|_| rng.random_range(-1.0..1.0))
                 .collect();
+            #[cfg(target_arch = "x86_64")]
+            let fma = std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma");
+            #[cfg(not(target_arch = "x86_64"))]
+            let fma = false;
+            let case = Case {
+                first: &first,
+                second: &second,
+                gather: &gather,
+                z: &z,
+                nonzero: &nonzero,
+                base: &base,
+            };
             for dropped in [true, false] {
                 let kept: Vec<u64> = (0..nonzero.len()).map(|_| rng.random()).collect();
-                let scale = 1.25;
-                let mut expected = base.clone();
-                correct_shared::<false>(
-                    &first,
-                    &second,
-                    &z,
-                    &nonzero,
-                    &kept,
-                    dropped,
-                    scale,
-                    &mut expected,
-                );
-                let selected: Vec<u64> = nonzero
-                    .iter()
-                    .zip(&kept)
-                    .map(|(&n, &k)| n & if dropped { !k } else { k })
-                    .collect();
-                let sign = if dropped { -scale } else { scale };
-                let (mut acc, mut words) = (Vec::new(), Vec::new());
-                gather.correct::<false>(
-                    &z,
-                    &selected,
-                    sign,
-                    &second.scatter_w,
-                    &base,
-                    &mut acc,
-                    &mut words,
-                );
-                assert_eq!(acc, expected, "shape {i}, dropped {dropped}");
-                assert_ne!(acc, base, "shape {i}: the masks should change something");
-                #[cfg(target_arch = "x86_64")]
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    let mut expected = base.clone();
-                    // SAFETY: AVX2 and FMA were detected just above.
-                    unsafe {
-                        scatter_fma(
-                            &first,
-                            &second,
-                            &z,
-                            &nonzero,
-                            &kept,
-                            dropped,
-                            scale,
-                            &mut expected,
-                        )
+                // The portable pass, and where this CPU has them the AVX2
+                // kernels (`FMA` = true, entered only after that detection).
+                for fused in [false, true].into_iter().filter(|&f| !f || fma) {
+                    let (scattered, gathered) = if fused {
+                        case.both::<true>(&kept, dropped)
+                    } else {
+                        case.both::<false>(&kept, dropped)
                     };
-                    gather.correct::<true>(
-                        &z,
-                        &selected,
-                        sign,
-                        &second.scatter_w,
-                        &base,
-                        &mut acc,
-                        &mut words,
+                    assert_eq!(
+                        gathered, scattered,
+                        "shape {i}, dropped {dropped}, fused {fused}"
                     );
-                    assert_eq!(acc, expected, "shape {i}, dropped {dropped}, FMA");
+                    assert_ne!(
+                        gathered, base,
+                        "shape {i}: the masks should change something"
+                    );
                 }
             }
         }
     }
 
-    /// The scatter with fused multiply-adds, as the AVX2 pass runs it.
-    ///
-    /// # Safety
-    ///
-    /// The CPU must support AVX2 and FMA.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn scatter_fma(
-        first: &Conv,
-        second: &Conv,
-        z: &[f32],
-        nonzero: &[u64],
-        kept: &[u64],
-        dropped: bool,
-        scale: f32,
-        acc: &mut [f32],
-    ) {
-        correct_shared::<true>(first, second, z, nonzero, kept, dropped, scale, acc);
+    /// A pair of convolutions with a shared first map and start values.
+    struct Case<'a> {
+        first: &'a Conv,
+        second: &'a Conv,
+        gather: &'a Gather,
+        z: &'a [f32],
+        nonzero: &'a [u64],
+        base: &'a [f32],
+    }
+
+    impl Case<'_> {
+        /// The scattered and the gathered correction under mask `kept`.
+        fn both<const FMA: bool>(&self, kept: &[u64], dropped: bool) -> (Vec<f32>, Vec<f32>) {
+            let scale = 1.25;
+            let mut scattered = self.base.to_vec();
+            let (first, second) = (self.first, self.second);
+            correct_shared::<FMA>(
+                first,
+                second,
+                self.z,
+                self.nonzero,
+                kept,
+                dropped,
+                scale,
+                &mut scattered,
+            );
+            let selected: Vec<u64> = self
+                .nonzero
+                .iter()
+                .zip(kept)
+                .map(|(&n, &k)| n & if dropped { !k } else { k })
+                .collect();
+            let sign = if dropped { -scale } else { scale };
+            let (mut gathered, mut words) = (Vec::new(), Vec::new());
+            let weights = &second.scatter_w;
+            self.gather.correct::<FMA>(
+                self.z,
+                &selected,
+                sign,
+                weights,
+                self.base,
+                &mut gathered,
+                &mut words,
+            );
+            (scattered, gathered)
+        }
     }
 
     #[test]
