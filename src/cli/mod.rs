@@ -47,6 +47,9 @@ pub enum Command {
     /// Reproduces the paper: Tables I-II, Fig. 3's ROC curves, map views and
     /// learning curves, written to --out as results.json, REPORT.md and PNGs.
     Reproduce(reproduce::ReproduceArgs),
+    /// Re-renders a saved run's REPORT.md and figures from its results.json
+    /// (after a change to the report's text, say), running nothing again.
+    Report(reproduce::ReportArgs),
     /// Behaviour cloning on the reproduction's starter set and the expert
     /// on town2's `intersections` suite at a difficulty preset (the
     /// difficulty criterion of docs/DRIVE.md).
@@ -91,6 +94,7 @@ pub fn main() -> i32 {
         Command::Eval(args) => eval::run(&args),
         Command::Bench(args) => bench::run(&args),
         Command::Reproduce(args) => reproduce::run_command(&args),
+        Command::Report(args) => reproduce::report(&args),
         Command::StarterCheck(args) => reproduce::starter_check(&args),
         Command::Train(args) => train::run(&args),
         Command::Roc(args) => study::roc(&args),

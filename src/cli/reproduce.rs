@@ -8,7 +8,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::drive::ObservationMode;
 use crate::reproduce::{
-    efficiency, run_with_gates_resumable, write_outputs, ReproduceConfig, Stages,
+    efficiency, run_with_gates_resumable, write_outputs, write_report, ReproduceConfig, Results,
+    Stages,
 };
 use crate::{Error, Result};
 
@@ -126,6 +127,48 @@ pub fn run_command(args: &ReproduceArgs) -> Result<()> {
         }
     }
     eprintln!("wrote {}", args.out.join("REPORT.md").display());
+    Ok(())
+}
+
+/// Arguments of `uail report`.
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// A run's results.json (as `uail reproduce` writes it).
+    #[arg(long)]
+    pub results: PathBuf,
+    /// Directory for REPORT.md and the figures (default: the results
+    /// file's directory).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Runs `uail report`: re-renders a saved run's REPORT.md and figures from
+/// its results.json, without running anything again.
+pub fn report(args: &ReportArgs) -> Result<()> {
+    let results: Results = super::read_json(&args.results)?;
+    let out = match &args.out {
+        Some(dir) => dir.clone(),
+        None => args
+            .results
+            .parent()
+            .map(std::path::Path::to_path_buf)
+            .unwrap_or_default(),
+    };
+    write_report(&results, &out)?;
+    let rows = results.table2.len();
+    let seeds = results.seeds.len();
+    eprintln!("{rows} Table II rows over {seeds} seed(s)");
+    if let Some(efficiency) = &results.efficiency {
+        eprintln!("Verdicts (rule in REPORT.md):");
+        for line in efficiency::verdict_lines(efficiency) {
+            eprintln!("  {line}");
+        }
+    }
+    eprintln!(
+        "wrote {} and its figures (fig4_town2_map.png is drawn from the run's trajectories, \
+         which results.json does not keep: not redrawn)",
+        out.join("REPORT.md").display()
+    );
     Ok(())
 }
 

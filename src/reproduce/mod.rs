@@ -21,7 +21,7 @@ mod world;
 pub use efficiency::{CustomGate, EfficiencyConfig, EfficiencyResults, GateKind, GateSpec};
 pub use pipeline::{run, run_resumable, run_with_gates, run_with_gates_resumable};
 pub use protocol::{starter_check, Progress, Run, StarterCheck};
-pub use report::write_outputs;
+pub use report::{write_outputs, write_report};
 pub use stages::Stages;
 pub use study::{drive_with_signals, roc_results, table1, FrameSignals, Table1, Table1Row};
 pub use world::{CycleExpert, WeatherCycle};

@@ -61,17 +61,7 @@ pub fn write_outputs(run: &Run, dir: &Path) -> Result<()> {
         serde_json::to_string_pretty(&run.results).map_err(|e| Error::json("results.json", e))?;
     json.push('\n');
     write(OUTPUTS[0], json.as_bytes())?;
-    write(OUTPUTS[1], markdown(&run.results).as_bytes())?;
-    figures::roc_figure(&dir.join(OUTPUTS[2]), &run.results.roc)?;
-    figures::curve_figure(&dir.join(OUTPUTS[3]), &run.results.curves)?;
-    if let (Some(config), Some(results)) = (&run.results.config.efficiency, &run.results.efficiency)
-    {
-        super::efficiency::efficiency_figure(
-            &dir.join(OUTPUTS[5]),
-            &results.summary.curves,
-            &config.budgets,
-        )?;
-    }
+    write_report(&run.results, dir)?;
     let town2 = Town::named_or_file("town2")?;
     figures::map_view(
         &dir.join(OUTPUTS[4]),
@@ -81,6 +71,32 @@ pub fn write_outputs(run: &Run, dir: &Path) -> Result<()> {
         run.map_eta,
         run.results.config.difficulty.preset().lights,
     )
+}
+
+/// Writes what a run's [`Results`] alone determine into `dir` (created if
+/// needed): `REPORT.md`, `fig3_roc.png`, `learning_curves.png` and, with the
+/// label-efficiency comparison, `label_efficiency.png` — everything
+/// [`write_outputs`] writes but `results.json` and `fig4_town2_map.png`
+/// (drawn from the episodes' trajectories, which `results.json` does not
+/// keep). `uail report` re-renders a saved run with it.
+pub fn write_report(results: &Results, dir: &Path) -> Result<()> {
+    fs::create_dir_all(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    crate::files::write_atomic(dir.join(OUTPUTS[1]), |w| {
+        std::io::Write::write_all(w, markdown(results).as_bytes())
+    })?;
+    figures::roc_figure(&dir.join(OUTPUTS[2]), &results.roc)?;
+    figures::curve_figure(&dir.join(OUTPUTS[3]), &results.curves)?;
+    if let (Some(config), Some(efficiency)) = (&results.config.efficiency, &results.efficiency) {
+        super::efficiency::efficiency_figure(
+            &dir.join(OUTPUTS[5]),
+            &efficiency.summary.curves,
+            &config.budgets,
+        )?;
+    }
+    Ok(())
 }
 
 fn ms(value: &MeanStd, percent: bool) -> String {

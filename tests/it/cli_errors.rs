@@ -15,7 +15,7 @@ fn uail(args: &[&str]) -> (i32, String) {
 
 #[test]
 fn invalid_arguments_are_one_line_errors() {
-    let cases: [(&[&str], &str); 5] = [
+    let cases: [(&[&str], &str); 6] = [
         (
             &["eval", "--town", "atlantis", "--episodes", "2"],
             "atlantis",
@@ -33,6 +33,10 @@ fn invalid_arguments_are_one_line_errors() {
             "/proc/uail-cannot-write",
         ),
         (&["eval", "--suite", "rally"], "unknown suite"),
+        (
+            &["report", "--results", "/nonexistent/uail/results.json"],
+            "/nonexistent/uail/results.json",
+        ),
     ];
     for (args, needle) in cases {
         let (code, stderr) = uail(args);

@@ -1,6 +1,8 @@
 //! The reproduction pipeline end to end, at a tiny size.
 
-use uail::reproduce::{run, write_outputs, EfficiencyConfig, ReproduceConfig, Results};
+use uail::reproduce::{
+    run, write_outputs, write_report, EfficiencyConfig, ReproduceConfig, Results,
+};
 
 fn tiny() -> ReproduceConfig {
     let mut config = ReproduceConfig::quick();
@@ -69,6 +71,19 @@ fn a_tiny_protocol_writes_every_output_and_repeats_exactly() {
     }
     let report = std::fs::read_to_string(dir.join("REPORT.md")).unwrap();
     assert!(report.contains("| UAIL |") && report.contains("13.83 %"));
+    // `uail report`'s path: the saved results alone give the same report
+    // and the same figures (all but the map, drawn from trajectories).
+    let again_dir = dir.join("re-rendered");
+    write_report(&results, &again_dir).unwrap();
+    for file in ["REPORT.md", "fig3_roc.png", "learning_curves.png"] {
+        let (a, b) = (dir.join(file), again_dir.join(file));
+        assert_eq!(
+            std::fs::read(a).unwrap(),
+            std::fs::read(b).unwrap(),
+            "{file}"
+        );
+    }
+    assert!(!again_dir.join("fig4_town2_map.png").exists());
 
     // Same configuration, same bytes.
     let again = run(&config, &|_| {}).unwrap();

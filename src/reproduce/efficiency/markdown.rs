@@ -24,6 +24,23 @@ fn signed(i: &Interval) -> String {
     format!("{:+.3} [{:+.3}, {:+.3}]", i.estimate, i.lo, i.hi)
 }
 
+/// The seeds' starter-set sizes: "600 frames" when they agree, else each
+/// seed's ("612, 640 and 607 frames: whole episodes, at least 600 asked
+/// for").
+fn starter_sizes(frames: &[usize], asked: usize) -> String {
+    match frames {
+        [] => "0 frames".into(),
+        [first, rest @ ..] if rest.iter().all(|n| n == first) => format!("{first} frames"),
+        [init @ .., last] => {
+            let init: Vec<String> = init.iter().map(usize::to_string).collect();
+            format!(
+                "{} and {last} frames (whole episodes, at least {asked} asked for)",
+                init.join(", ")
+            )
+        }
+    }
+}
+
 /// The label-efficiency section, Table I's intervals, Fig. 3 pooled and the
 /// verdicts.
 pub(crate) fn markdown(
@@ -36,7 +53,7 @@ pub(crate) fn markdown(
     let _ = writeln!(out, "\n## Label efficiency (paired seeds)\n");
     let _ = writeln!(
         out,
-        "Seeds {:?}, each with its own starter set of {} frames shared by every algorithm; \
+        "Seeds {:?}, each with its own starter set of {} shared by every algorithm; \
          label budgets {:?} (one aggregation round per budget, retrained after each); \
          {} evaluation episodes per model and town on the `intersections` suite, the same \
          routes, weathers and traffic for every algorithm of a seed; simulator difficulty: {}. \
@@ -46,7 +63,14 @@ pub(crate) fn markdown(
          the mean success with every doubling of the budget weighted equally. *Δ vs UAIL* \
          is a paired difference (same seeds and routes resampled together).\n",
         config.seeds,
-        results.seeds.first().map_or(0, |s| s.starter_frames),
+        starter_sizes(
+            &results
+                .seeds
+                .iter()
+                .map(|s| s.starter_frames)
+                .collect::<Vec<_>>(),
+            config.starter_frames,
+        ),
         config.budgets,
         s.eval_episodes,
         config.difficulty.map_or(
@@ -233,4 +257,20 @@ pub fn verdict_lines(results: &EfficiencyResults) -> Vec<String> {
             format!("{}: {} — {d}", c.verdict, c.claim)
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::starter_sizes;
+
+    #[test]
+    fn starter_sizes_name_each_seed_when_they_differ() {
+        assert_eq!(starter_sizes(&[600, 600], 600), "600 frames");
+        assert_eq!(starter_sizes(&[612], 600), "612 frames");
+        assert_eq!(
+            starter_sizes(&[1000, 1000, 807], 600),
+            "1000, 1000 and 807 frames (whole episodes, at least 600 asked for)"
+        );
+        assert_eq!(starter_sizes(&[], 600), "0 frames");
+    }
 }
