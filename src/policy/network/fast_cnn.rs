@@ -16,10 +16,10 @@
 //!   instead of convolving the 40 % it kept. The correction is gathered
 //!   ([`gather`]): each output position, its channels in registers, adds
 //!   the weight rows of the dropped non-zero inputs it reads, in the order
-//!   a scatter over the inputs would (every dropped input adding its rows to
-//!   the outputs it reaches, which shapes the gather does not cover still
-//!   do). Later convolutions (none by default) scatter their kept non-zero
-//!   inputs.
+//!   a scatter over the inputs would. Shapes the gather does not cover
+//!   scatter: every dropped input adds its weight rows to the outputs it
+//!   reaches. Later convolutions (none by default) scatter their kept
+//!   non-zero inputs.
 //! - Maps are stored position-major (`[position][channel]`, channels padded
 //!   to a multiple of 8), so a scatter step is a few vector FMAs. Mask bits
 //!   stay in burn's channel-major order; a map's bits are transposed to the
