@@ -970,26 +970,21 @@ fn push_inputs<const FMA: bool>(
     // buffers' own lengths and pointers. Position-major units and bytes of
     // `kept` are in the same order: a byte per 8 values.
     let (row, kept) = (&mut row[..], &kept[..]);
-    let mut count;
     let units = positions * pad;
     let (chunks, _) = values[..units].as_chunks::<8>();
-    #[cfg(target_arch = "x86_64")]
-    if FMA && PAIR_IS_UNIT_THEN_VALUE {
+    let mut count = match () {
         // SAFETY: `FMA` is true only in the passes entered after runtime
         // detection of AVX2 and FMA; `row` holds `units + 8` entries; the
         // pairs' layout was checked.
-        count = unsafe { compress_active_avx2(chunks, kept, scale, row) };
-    } else {
-        count = list_map(chunks, kept, scale, row);
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        count = list_map(chunks, kept, scale, row);
-    }
-    let first_feature = positions * pad;
+        #[cfg(target_arch = "x86_64")]
+        () if FMA && PAIR_IS_UNIT_THEN_VALUE => unsafe {
+            compress_active_avx2(chunks, kept, scale, row)
+        },
+        () => list_map(chunks, kept, scale, row),
+    };
     for (f, &x) in features.iter().enumerate() {
         if x != 0.0 {
-            row[count] = ((first_feature + f) as u32, x);
+            row[count] = ((units + f) as u32, x);
             count += 1;
         }
     }

@@ -156,34 +156,27 @@ impl Gather {
         };
         debug_assert_eq!(N * 8, self.out_pad);
         let width = 8 * N;
-        let ow = self.out_width;
-        for oy in 0..self.out_height {
-            self.row_words(selected, oy, words);
-            for ox in 0..ow {
-                let o = oy * ow + ox;
-                let p0 = (oy * self.in_width + ox) * self.stride * self.in_pad;
-                let from = &base[o * width..(o + 1) * width];
-                // SAFETY (loads and stores below): `from`, `to` and `row`
-                // hold `8 · N` floats, so each 8-lane access at `8 · n`
-                // (`n < N`) stays inside them.
-                let mut a: [__m256; N] =
-                    std::array::from_fn(|n| unsafe { _mm256_loadu_ps(from.as_ptr().add(8 * n)) });
-                let term = |zo: usize, wo: usize, a: &mut [__m256; N]| {
-                    let coef = _mm256_set1_ps(sign * z[p0 + zo]);
-                    let row = &weights[wo..wo + width];
-                    for (n, a) in a.iter_mut().enumerate() {
-                        *a = unsafe {
-                            _mm256_fmadd_ps(coef, _mm256_loadu_ps(row.as_ptr().add(8 * n)), *a)
-                        };
-                    }
-                };
-                self.for_each_term(&words[ox..], ow, |zo, wo| term(zo, wo, &mut a));
-                let to = &mut acc[o * width..(o + 1) * width];
-                for (n, a) in a.iter().enumerate() {
-                    unsafe { _mm256_storeu_ps(to.as_mut_ptr().add(8 * n), *a) };
+        self.walk(selected, words, |o, p0, output_words, step| {
+            let from = &base[o * width..(o + 1) * width];
+            // SAFETY (loads and stores below): `from`, `to` and `row` hold
+            // `8 · N` floats, so each 8-lane access at `8 · n` (`n < N`)
+            // stays inside them.
+            let mut a: [__m256; N] =
+                std::array::from_fn(|n| unsafe { _mm256_loadu_ps(from.as_ptr().add(8 * n)) });
+            self.for_each_term(output_words, step, |zo, wo| {
+                let coef = _mm256_set1_ps(sign * z[p0 + zo]);
+                let row = &weights[wo..wo + width];
+                for (n, a) in a.iter_mut().enumerate() {
+                    *a = unsafe {
+                        _mm256_fmadd_ps(coef, _mm256_loadu_ps(row.as_ptr().add(8 * n)), *a)
+                    };
                 }
+            });
+            let to = &mut acc[o * width..(o + 1) * width];
+            for (n, a) in a.iter().enumerate() {
+                unsafe { _mm256_storeu_ps(to.as_mut_ptr().add(8 * n), *a) };
             }
-        }
+        });
     }
 
     /// The words of every output of row `oy`: `words[j · out_width + ox]`.
