@@ -29,6 +29,9 @@ use super::weights::linear_values;
 use super::{BranchedNet, Masks};
 use crate::{Error, Result};
 
+#[cfg(target_arch = "x86_64")]
+pub(super) mod avx2;
+
 /// Sample rows per pass of [`FastMlp::forward_many`] (at least one
 /// observation's): 64 rows of 128 activations are 32 KiB.
 const ROWS_PER_PASS: usize = 64;
@@ -562,14 +565,20 @@ impl FastMlp {
                 for r in 0..copies {
                     let row = o * copies + r;
                     let mask = input_site.map(|k| (masks, k, row0 + row));
-                    apply_mask(values, mask, &mut s.masked);
-                    self.output_row::<FMA>(command, &s.masked, &mut out[row * self.actions..]);
+                    self.masked_output::<FMA>(
+                        command,
+                        values,
+                        mask,
+                        &mut s.masked,
+                        &mut out[row * self.actions..][..self.actions],
+                    );
                 }
             }
             return;
         }
-        // At most `width` active inputs per sample.
-        s.active.resize(m * copies * width, (0, 0.0));
+        // At most `width` active inputs per sample, and 8 the AVX2 list may
+        // write past the last one.
+        s.active.resize(m * copies * width + 8, (0, 0.0));
         s.offsets.clear();
         s.offsets.push(0);
         for o in 0..m {
@@ -578,7 +587,7 @@ impl FastMlp {
             for r in 0..copies {
                 let mask = input_site.map(|k| (masks, k, row0 + o * copies + r));
                 let at = s.offsets[o * copies + r];
-                let count = list_active(values, nonzero, mask, &mut s.active[at..]);
+                let count = list_active::<FMA>(values, nonzero, mask, &mut s.active[at..]);
                 s.offsets.push(at + count);
             }
         }
@@ -679,13 +688,13 @@ impl FastMlp {
             for row in s.h.chunks_exact(width) {
                 nonzero_bits(row, &mut s.h_nonzero);
             }
-            s.active.resize(rows * width, (0, 0.0));
+            s.active.resize(rows * width + 8, (0, 0.0));
             s.offsets.clear();
             s.offsets.push(0);
             for r in 0..rows {
                 let mask = Some((masks, site0 + pos - 1, row0 + r));
                 let at = s.offsets[r];
-                let count = list_active(
+                let count = list_active::<FMA>(
                     &s.h[r * width..(r + 1) * width],
                     &s.h_nonzero[r * words..(r + 1) * words],
                     mask,
@@ -698,14 +707,39 @@ impl FastMlp {
         for (o, &command) in commands.iter().enumerate() {
             for r in 0..copies {
                 let row = o * copies + r;
-                apply_mask(
+                self.masked_output::<FMA>(
+                    command,
                     &s.h[row * width..(row + 1) * width],
                     Some((masks, site, row0 + row)),
                     &mut s.masked,
+                    &mut out[row * self.actions..][..self.actions],
                 );
-                self.output_row::<FMA>(command, &s.masked, &mut out[row * self.actions..]);
             }
         }
+    }
+
+    /// The output layer of `command`'s head on one row under its mask; on
+    /// AVX2 the masked row stays in registers (the same sums).
+    #[inline(always)]
+    fn masked_output<const FMA: bool>(
+        &self,
+        command: usize,
+        values: &[f32],
+        mask: RowMask,
+        masked: &mut Vec<f32>,
+        out: &mut [f32],
+    ) {
+        let mask = row_mask(mask);
+        #[cfg(target_arch = "x86_64")]
+        if let Some((kept, scale)) = mask.filter(|_| FMA && self.actions <= 4) {
+            let head = &self.heads[command];
+            // SAFETY: `FMA` is true only in the passes entered after runtime
+            // detection of AVX2 and FMA.
+            unsafe { avx2::masked_dots(values, kept, scale, &head.out_t, &head.out_b, out) };
+            return;
+        }
+        apply_mask(values, mask, masked);
+        self.output_row::<FMA>(command, masked, out);
     }
 
     /// The output layer of `command`'s head on one dense, masked row.
@@ -722,6 +756,12 @@ impl FastMlp {
 /// The mask of one row at one site: `(masks, site, row)`; `None` keeps everything.
 type RowMask<'a> = Option<(&'a Masks, usize, usize)>;
 
+/// A row's kept bits and scale (`None`: the site keeps everything).
+#[inline(always)]
+fn row_mask(mask: RowMask<'_>) -> Option<(&[u64], f32)> {
+    mask.and_then(|(m, site, row)| m.kept(site, row).map(|k| (k, m.scale(site))))
+}
+
 /// Appends one word per 64 values to `bits`: bit `i` set where `v[i] != 0`.
 #[inline(always)]
 fn nonzero_bits(v: &[f32], bits: &mut Vec<u64>) {
@@ -736,17 +776,43 @@ fn nonzero_bits(v: &[f32], bits: &mut Vec<u64>) {
 
 /// Writes the inputs a layer must visit — non-zero and kept by the row's
 /// mask, ascending — with their masked values to the start of `active`
-/// (at least `values.len()` long) and returns how many there are.
+/// (at least `values.len() + 8` long: the AVX2 list stores 8 entries at a
+/// time) and returns how many there are.
 #[inline(always)]
-fn list_active(values: &[f32], nonzero: &[u64], mask: RowMask, active: &mut [(u32, f32)]) -> usize {
-    let kept = mask.and_then(|(m, site, row)| m.kept(site, row).map(|k| (k, m.scale(site))));
+fn list_active<const FMA: bool>(
+    values: &[f32],
+    nonzero: &[u64],
+    mask: RowMask,
+    active: &mut [(u32, f32)],
+) -> usize {
+    let (kept, scale) = match row_mask(mask) {
+        Some((kept, scale)) => (Some(kept), scale),
+        None => (None, 1.0),
+    };
+    match () {
+        // SAFETY: `FMA` is true only in the passes entered after runtime
+        // detection of AVX2 and FMA; the pairs' layout is checked.
+        #[cfg(target_arch = "x86_64")]
+        () if FMA && avx2::PAIR_IS_UNIT_THEN_VALUE => unsafe {
+            avx2::list_active(values, nonzero, kept, scale, active)
+        },
+        () => list_active_portable(values, nonzero, kept, scale, active),
+    }
+}
+
+/// [`list_active`] one set bit at a time.
+#[inline(always)]
+fn list_active_portable(
+    values: &[f32],
+    nonzero: &[u64],
+    kept: Option<&[u64]>,
+    scale: f32,
+    active: &mut [(u32, f32)],
+) -> usize {
     // A local count (not `Vec::push`) keeps the length in a register.
     let mut count = 0;
     for (w, &nz) in nonzero.iter().enumerate() {
-        let (mut bits, scale) = match kept {
-            Some((k, scale)) => (nz & k[w], scale),
-            None => (nz, 1.0),
-        };
+        let mut bits = kept.map_or(nz, |k| nz & k[w]);
         while bits != 0 {
             let i = 64 * w + bits.trailing_zeros() as usize;
             active[count] = (i as u32, values[i] * scale);
@@ -759,9 +825,9 @@ fn list_active(values: &[f32], nonzero: &[u64], mask: RowMask, active: &mut [(u3
 
 /// `masked = values ⊙ mask` (the mask's `0` or scale per unit).
 #[inline(always)]
-fn apply_mask(values: &[f32], mask: RowMask, masked: &mut Vec<f32>) {
+fn apply_mask(values: &[f32], mask: Option<(&[u64], f32)>, masked: &mut Vec<f32>) {
     masked.clear();
-    match mask.and_then(|(m, site, row)| m.kept(site, row).map(|k| (k, m.scale(site)))) {
+    match mask {
         None => masked.extend_from_slice(values),
         Some((kept, scale)) => {
             for (chunk, &word) in values.chunks(64).zip(kept) {
@@ -817,7 +883,12 @@ fn sparse_layer<const FMA: bool, const TILE: usize>(
     let n = layer.n_out;
     let rows = offsets.len() - 1;
     let list = |r: usize| &active[offsets[r]..offsets[r + 1]];
-    for k in 0..layer.num_blocks() {
+    let mut first = 0;
+    #[cfg(target_arch = "x86_64")]
+    if FMA && TILE == 32 {
+        first = sparse_block_pairs_avx2(active, offsets, layer, out);
+    }
+    for k in first..layer.num_blocks() {
         let (start, width, block) = layer.block(k);
         let bias = &layer.b[start..start + width];
         if width < TILE {
@@ -851,6 +922,41 @@ fn sparse_layer<const FMA: bool, const TILE: usize>(
             out[r * n + start..][..TILE].copy_from_slice(&acc);
         }
     }
+}
+
+/// [`sparse_layer`]'s full 32-wide blocks on AVX2 + FMA, two at a time and
+/// one row at a time: 64 accumulators per row take one broadcast per input
+/// for eight multiply-adds, where two rows of one block take two. Returns
+/// the first block it left to [`sparse_layer`].
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn sparse_block_pairs_avx2(
+    active: &[(u32, f32)],
+    offsets: &[usize],
+    layer: &Dense,
+    out: &mut [f32],
+) -> usize {
+    debug_assert_eq!(layer.tile, 32);
+    let n = layer.n_out;
+    let pairs = n / 64;
+    for p in 0..pairs {
+        // Blocks `2p` and `2p + 1`, back to back.
+        let start = 64 * p;
+        let all: &[f32] = bytemuck::cast_slice(&layer.blocks);
+        let (blocks, _) = all[start * layer.n_in..(start + 64) * layer.n_in].as_chunks::<32>();
+        let bias = &layer.b[start..start + 64];
+        for (r, o) in offsets.windows(2).zip(out.chunks_exact_mut(n)) {
+            let mut acc = [[0.0f32; 32]; 2];
+            acc[0].copy_from_slice(&bias[..32]);
+            acc[1].copy_from_slice(&bias[32..]);
+            // SAFETY: `FMA` is true only in the passes entered after runtime
+            // detection of AVX2 and FMA.
+            unsafe { avx2::accumulate_64(&mut acc, &active[r[0]..r[1]], blocks) };
+            o[start..start + 32].copy_from_slice(&acc[0]);
+            o[start + 32..start + 64].copy_from_slice(&acc[1]);
+        }
+    }
+    2 * pairs
 }
 
 /// [`sparse_layer`], or for a `blocked` layer wider than one block of input
@@ -949,7 +1055,7 @@ fn sparse_layer_blocked<const FMA: bool, const TILE: usize>(
                     // SAFETY: `FMA` is true only in the passes entered after
                     // runtime detection of AVX2 and FMA (`forward_avx2`,
                     // `forward_avx512` and their camera counterparts).
-                    unsafe { accumulate_pair_32(acc_a, acc_b, list(r), b, weights) };
+                    unsafe { avx2::accumulate_pair_32(acc_a, acc_b, list(r), b, weights) };
                     for (k, acc) in acc.iter().enumerate().take(1 + usize::from(pair)) {
                         out[(r + k) * n + start..][..32].copy_from_slice(acc);
                     }
@@ -988,69 +1094,6 @@ fn sparse_layer_blocked<const FMA: bool, const TILE: usize>(
         }
         cursor.copy_from_slice(ends);
         lo = hi;
-    }
-}
-
-/// Two rows' sums over one 32-wide weight block on AVX2 + FMA, accumulators
-/// in registers: `acc_x += Σ_{(i, v) ∈ x} v · weights[i]`, each row's inputs
-/// in order, one fused multiply-add per product, as the portable FMA loop
-/// computes them (so the same bits).
-///
-/// # Safety
-///
-/// The CPU must support AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[inline]
-unsafe fn accumulate_pair_32(
-    acc_a: &mut [f32; 32],
-    acc_b: &mut [f32; 32],
-    a: &[(u32, f32)],
-    b: &[(u32, f32)],
-    weights: &[[f32; 32]],
-) {
-    use std::arch::x86_64::{
-        __m256, _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_storeu_ps,
-    };
-    // SAFETY (every load and store below): each pointer is the start of a
-    // `[f32; 32]` (an accumulator or a weight row) plus 0, 8, 16 or 24, so
-    // each 8-lane unaligned access stays inside those 32 floats.
-    let load4 = |p: *const f32| -> [__m256; 4] {
-        unsafe {
-            [
-                _mm256_loadu_ps(p),
-                _mm256_loadu_ps(p.add(8)),
-                _mm256_loadu_ps(p.add(16)),
-                _mm256_loadu_ps(p.add(24)),
-            ]
-        }
-    };
-    let mut x = load4(acc_a.as_ptr());
-    let mut y = load4(acc_b.as_ptr());
-    let common = a.len().min(b.len());
-    for (&(ia, va), &(ib, vb)) in a[..common].iter().zip(&b[..common]) {
-        let (wa, wb) = (weights[ia as usize].as_ptr(), weights[ib as usize].as_ptr());
-        let (va, vb) = (_mm256_set1_ps(va), _mm256_set1_ps(vb));
-        for k in 0..4 {
-            unsafe {
-                x[k] = _mm256_fmadd_ps(va, _mm256_loadu_ps(wa.add(8 * k)), x[k]);
-                y[k] = _mm256_fmadd_ps(vb, _mm256_loadu_ps(wb.add(8 * k)), y[k]);
-            }
-        }
-    }
-    for (acc, list) in [(&mut x, &a[common..]), (&mut y, &b[common..])] {
-        for &(i, v) in list {
-            let (w, v) = (weights[i as usize].as_ptr(), _mm256_set1_ps(v));
-            for (k, acc) in acc.iter_mut().enumerate() {
-                unsafe { *acc = _mm256_fmadd_ps(v, _mm256_loadu_ps(w.add(8 * k)), *acc) };
-            }
-        }
-    }
-    for k in 0..4 {
-        unsafe {
-            _mm256_storeu_ps(acc_a.as_mut_ptr().add(8 * k), x[k]);
-            _mm256_storeu_ps(acc_b.as_mut_ptr().add(8 * k), y[k]);
-        }
     }
 }
 

@@ -40,6 +40,8 @@ mod gather;
 
 use burn::tensor::backend::Backend;
 
+#[cfg(target_arch = "x86_64")]
+use super::fast::avx2::{compress_table, store_selected, PAIR_IS_UNIT_THEN_VALUE};
 use super::fast::{fmadd, relu, FastMlp, FastScratch, Simd};
 use super::gemm::{sgemm, View};
 use super::weights::{bias_values, tensor_values};
@@ -1014,14 +1016,6 @@ fn list_map(chunks: &[[f32; 8]], kept: &[u8], scale: f32, row: &mut [(u32, f32)]
     count
 }
 
-/// Whether a `(u32, f32)` is the unit's 4 bytes, then the value's (Rust does
-/// not promise a tuple's layout; [`compress_active_avx2`] writes pairs as
-/// bytes and runs only where this holds).
-#[cfg(target_arch = "x86_64")]
-const PAIR_IS_UNIT_THEN_VALUE: bool = std::mem::size_of::<(u32, f32)>() == 8
-    && std::mem::offset_of!((u32, f32), 0) == 0
-    && std::mem::offset_of!((u32, f32), 1) == 4;
-
 /// [`list_map`] on AVX2: 8 units at a time, the active
 /// ones (positive and kept) packed to the front of a vector by a
 /// permutation from a table, their `(unit, value · scale)` pairs stored 8 at
@@ -1040,64 +1034,23 @@ unsafe fn compress_active_avx2(
     scale: f32,
     row: &mut [(u32, f32)],
 ) -> usize {
-    use std::arch::x86_64::{
-        __m256i, _mm256_add_epi32, _mm256_castps_si256, _mm256_loadu_si256, _mm256_mul_ps,
-        _mm256_permute2x128_si256, _mm256_permutevar8x32_epi32, _mm256_set1_epi32, _mm256_set1_ps,
-        _mm256_setr_epi32, _mm256_storeu_si256, _mm256_unpackhi_epi32, _mm256_unpacklo_epi32,
-    };
+    use std::arch::x86_64::{_mm256_loadu_ps, _mm256_mul_ps, _mm256_set1_ps};
     assert!(row.len() >= 8 * chunks.len() + 8);
     let table = compress_table();
-    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
     let scale = _mm256_set1_ps(scale);
-    let out = row.as_mut_ptr().cast::<__m256i>();
+    let out = row.as_mut_ptr();
     let mut count = 0;
     for (g, (v8, &k)) in chunks.iter().zip(kept).enumerate() {
         let bits = positive_byte(v8) & k;
-        // SAFETY: `v8` and the table's entry are 8 lanes of 4 bytes each.
-        let (perm, values) = unsafe {
-            (
-                _mm256_loadu_si256(table[usize::from(bits)].as_ptr().cast()),
-                _mm256_mul_ps(std::arch::x86_64::_mm256_loadu_ps(v8.as_ptr()), scale),
-            )
+        // SAFETY: `v8` is 8 floats; `count <= 8 · g`, so entries `count ..
+        // count + 8` lie below `8 · chunks.len() + 8`, inside `row`
+        // (asserted above); the pairs' layout is the caller's to check.
+        count = unsafe {
+            let values = _mm256_mul_ps(_mm256_loadu_ps(v8.as_ptr()), scale);
+            store_selected(table, out, count, (8 * g) as u32, values, bits)
         };
-        let units = _mm256_add_epi32(lanes, _mm256_set1_epi32((8 * g) as i32));
-        let units = _mm256_permutevar8x32_epi32(units, perm);
-        let values = _mm256_permutevar8x32_epi32(_mm256_castps_si256(values), perm);
-        // (unit, value) pairs: 0..4 in the low halves, 4..8 in the high ones.
-        let (lo, hi) = (
-            _mm256_unpacklo_epi32(units, values),
-            _mm256_unpackhi_epi32(units, values),
-        );
-        // SAFETY: `count <= 8 · g`, so entries `count .. count + 8` lie below
-        // `8 · chunks.len() + 8`, inside `row` (asserted above); an entry is
-        // 8 bytes, two 32-byte stores write 8 of them.
-        unsafe {
-            let at = out.cast::<(u32, f32)>().add(count).cast::<__m256i>();
-            _mm256_storeu_si256(at, _mm256_permute2x128_si256::<0x20>(lo, hi));
-            _mm256_storeu_si256(at.add(1), _mm256_permute2x128_si256::<0x31>(lo, hi));
-        }
-        count += bits.count_ones() as usize;
     }
     count
-}
-
-/// For each byte, the lanes of its set bits, ascending, then zeros: the
-/// permutation that packs those lanes to the front.
-fn compress_table() -> &'static [[u32; 8]; 256] {
-    static TABLE: std::sync::OnceLock<[[u32; 8]; 256]> = std::sync::OnceLock::new();
-    TABLE.get_or_init(|| {
-        let mut table = [[0; 8]; 256];
-        for (byte, lanes) in table.iter_mut().enumerate() {
-            let mut n = 0;
-            for bit in 0..8 {
-                if (byte >> bit) & 1 == 1 {
-                    lanes[n] = bit as u32;
-                    n += 1;
-                }
-            }
-        }
-        table
-    })
 }
 
 /// `values[i] *= scale` where bit `first + i` of `bits` is set, else 0.
