@@ -451,6 +451,44 @@ impl Ended {
     }
 }
 
+/// The uncommitted episodes of a [`RoundLoop`] at one moment, by index:
+/// `sums[k]` holds the first `k` episodes' frames and labels (each counted
+/// at least one frame), the same with running ones raised to the ended
+/// episodes' means, and how many of them run.
+struct Tally {
+    indices: Vec<usize>,
+    sums: Vec<[usize; 5]>,
+}
+
+impl Tally {
+    /// [`RoundLoop::before`] from these sums.
+    fn before(&self, round: &RoundLoop<'_>, index: usize, estimate: bool) -> (usize, usize) {
+        let earlier = &self.sums[self.indices.partition_point(|&i| i < index)];
+        let committed = round.stats.frames + round.stats.dropped_frames;
+        let [frames, labels] = if estimate {
+            [earlier[2], earlier[3]]
+        } else {
+            [earlier[0], earlier[1]]
+        };
+        let (mut frames, mut labels) = (
+            committed.saturating_add(frames),
+            round.stats.labels.saturating_add(labels),
+        );
+        let running = if estimate { earlier[4] } else { 0 };
+        if running > 0 {
+            let ended = &round.ended;
+            let (_, sd_frames) = ended.moments(ended.frames, ended.frames_sq);
+            let (_, sd_labels) = ended.moments(ended.labels, ended.labels_sq);
+            let margin = |sd: Option<f64>, whole: usize| {
+                sd.map_or(whole, |sd| ended.margin(sd, running).ceil() as usize)
+            };
+            frames = frames.saturating_add(margin(sd_frames, round.budget.frames));
+            labels = labels.saturating_add(margin(sd_labels, round.budget.labels.unwrap_or(0)));
+        }
+        (frames, labels)
+    }
+}
+
 /// The state of one batched round.
 struct RoundLoop<'b> {
     round: usize,
@@ -578,39 +616,47 @@ impl RoundLoop<'_> {
         index: usize,
         estimate: bool,
     ) -> (usize, usize) {
-        let mut frames = self.stats.frames + self.stats.dropped_frames;
-        let mut labels = self.stats.labels;
-        let earlier = self
+        self.tally(lanes).before(self, index, estimate)
+    }
+
+    /// The earlier episodes' counts that [`before`](Self::before) sums, in
+    /// index order and summed once, so that each lane's bound is a binary
+    /// search rather than another pass over every lane.
+    fn tally<E, X>(&self, lanes: &[Lane<'_, E, X>]) -> Tally {
+        let (mean_frames, _) = self.ended.moments(self.ended.frames, self.ended.frames_sq);
+        let (mean_labels, _) = self.ended.moments(self.ended.labels, self.ended.labels_sq);
+        // Rounded up: the estimate never falls below the bound.
+        let (mean_frames, mean_labels) = (mean_frames.ceil() as usize, mean_labels.ceil() as usize);
+        let mut runs: Vec<(usize, [usize; 5])> = self
             .finished
             .values()
             .chain(lanes.iter().filter_map(|l| l.run.as_ref()))
-            .filter(|r| r.index < index);
-        let (mean_frames, sd_frames) = self.ended.moments(self.ended.frames, self.ended.frames_sq);
-        let (mean_labels, sd_labels) = self.ended.moments(self.ended.labels, self.ended.labels_sq);
-        // Rounded up: the estimate never falls below the bound.
-        let (mean_frames, mean_labels) = (mean_frames.ceil() as usize, mean_labels.ceil() as usize);
-        let mut running = 0;
-        for r in earlier {
-            // An episode that was started counts at least one frame: its
-            // first frame is recorded, dropped, or fails (and then the
-            // sequential loop stops there, before `index`).
-            let (mut f, mut l) = (r.frames().max(1), r.labels);
-            if estimate && r.end.is_none() {
-                running += 1;
-                f = f.max(mean_frames);
-                l = l.max(mean_labels);
-            }
-            frames = frames.saturating_add(f);
-            labels = labels.saturating_add(l);
+            .map(|r| {
+                // An episode that was started counts at least one frame: its
+                // first frame is recorded, dropped, or fails (and then the
+                // sequential loop stops there, before any later index).
+                let (f, l) = (r.frames().max(1), r.labels);
+                let running = r.end.is_none();
+                let (ef, el) = if running {
+                    (f.max(mean_frames), l.max(mean_labels))
+                } else {
+                    (f, l)
+                };
+                (r.index, [f, l, ef, el, usize::from(running)])
+            })
+            .collect();
+        runs.sort_unstable_by_key(|&(index, _)| index);
+        // Saturating sums of non-negative counts: the same in any order.
+        let mut sums: Vec<[usize; 5]> = Vec::with_capacity(runs.len() + 1);
+        sums.push([0; 5]);
+        for (_, counts) in &runs {
+            let last = sums[sums.len() - 1];
+            sums.push(std::array::from_fn(|k| last[k].saturating_add(counts[k])));
         }
-        if running > 0 {
-            let margin = |sd: Option<f64>, whole: usize| {
-                sd.map_or(whole, |sd| self.ended.margin(sd, running).ceil() as usize)
-            };
-            frames = frames.saturating_add(margin(sd_frames, self.budget.frames));
-            labels = labels.saturating_add(margin(sd_labels, self.budget.labels.unwrap_or(0)));
+        Tally {
+            indices: runs.into_iter().map(|(index, _)| index).collect(),
+            sums,
         }
-        (frames, labels)
     }
 
     fn spent(&self, frames: usize, labels: usize) -> bool {
@@ -630,13 +676,14 @@ impl RoundLoop<'_> {
     /// Ends (as [`End::Cut`]) every running episode whose next frame the
     /// sequential loop would never reach.
     fn cut<E, X>(&self, lanes: &mut [Lane<'_, E, X>]) {
+        let tally = self.tally(lanes);
         let bounds: Vec<Option<(usize, usize)>> = lanes
             .iter()
             .map(|l| {
                 l.run
                     .as_ref()
                     .filter(|r| r.end.is_none())
-                    .map(|r| self.before(lanes, r.index, false))
+                    .map(|r| tally.before(self, r.index, false))
             })
             .collect();
         for (lane, bound) in lanes.iter_mut().zip(bounds) {
@@ -655,13 +702,14 @@ impl RoundLoop<'_> {
     /// the exact bound, below the budget after [`cut`](Self::cut).
     fn hold<E, X>(&self, lanes: &mut [Lane<'_, E, X>]) {
         let estimate = self.speculation == Speculation::Estimated;
+        let tally = self.tally(lanes);
         let held: Vec<bool> = lanes
             .iter()
             .map(|l| {
                 let running = l.run.as_ref().filter(|r| r.end.is_none());
                 estimate
                     && running.is_some_and(|r| {
-                        let (frames, labels) = self.before(lanes, r.index, true);
+                        let (frames, labels) = tally.before(self, r.index, true);
                         self.spent(
                             frames.saturating_add(r.frames()),
                             labels.saturating_add(r.labels),
