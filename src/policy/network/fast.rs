@@ -16,12 +16,15 @@
 //! cache, so the weights are stored in column blocks of `TILE` outputs that
 //! fit in L1, and every block is applied to all samples before the next is
 //! touched; two samples share each pass so that eight independent FMA chains
-//! hide the FMA latency. Inner loops are written so LLVM vectorises them and
-//! are compiled for AVX-512 / AVX2+FMA where the CPU has them (chosen once, at
-//! construction). Every output is summed in the same order on every call (the
-//! bias, then the active inputs in ascending order), so a seed gives the same
-//! samples every time on a given machine; rounding may differ from burn's
-//! matmul in the last bits (the test allows 1e-4).
+//! hide the FMA latency (on AVX2, one sample's 64 outputs, two blocks read
+//! side by side: one broadcast per eight multiply-adds). Inner loops are
+//! written so LLVM vectorises them and are compiled for AVX-512 / AVX2+FMA
+//! where the CPU has them (chosen once, at construction); the AVX2 kernels
+//! written with intrinsics are in `fast/avx2.rs`. Every output is summed in
+//! the same order on every call (the bias, then the active inputs in
+//! ascending order), so a seed gives the same samples every time on a given
+//! machine; rounding may differ from burn's matmul in the last bits (the
+//! test allows 1e-4).
 
 use burn::tensor::backend::Backend;
 
@@ -731,7 +734,7 @@ impl FastMlp {
     ) {
         let mask = row_mask(mask);
         #[cfg(target_arch = "x86_64")]
-        if let Some((kept, scale)) = mask.filter(|_| FMA && self.actions <= 4) {
+        if let Some((kept, scale)) = mask.filter(|_| FMA) {
             let head = &self.heads[command];
             // SAFETY: `FMA` is true only in the passes entered after runtime
             // detection of AVX2 and FMA.

@@ -148,11 +148,11 @@ fn lanes_of(byte: u8) -> __m256i {
 }
 
 /// `out[k] = bias[k] + dot(masked, rows[k])` for every row of `rows`
-/// (`out.len()` rows of `values.len()` weights, at most 4), with `masked`
-/// the values times `scale` where `kept` has the unit's bit, else `0.0`:
-/// the masked values stay in registers, and each output is summed as the
-/// portable `dot` sums it (16 lanes over the chunks of 16, then the lanes
-/// in order, then the tail's chain).
+/// (`out.len()` rows of `values.len()` weights), with `masked` the values
+/// times `scale` where `kept` has the unit's bit, else `0.0`: the masked
+/// values stay in registers, and each output is summed as the portable `dot`
+/// sums it (16 lanes over the chunks of 16, then the lanes in order, then
+/// the tail's chain). Rows go 4 at a time.
 ///
 /// # Safety
 ///
@@ -168,16 +168,17 @@ pub(in crate::policy::network) unsafe fn masked_dots(
 ) {
     let n = values.len();
     assert!(rows.len() >= out.len() * n && bias.len() >= out.len() && kept.len() * 64 >= n);
-    // SAFETY (all four): the CPU support is the caller's; the lengths were
-    // checked above.
-    unsafe {
-        match out.len() {
-            0 => {}
-            1 => masked_dots_of::<1>(values, kept, scale, rows, bias, out),
-            2 => masked_dots_of::<2>(values, kept, scale, rows, bias, out),
-            3 => masked_dots_of::<3>(values, kept, scale, rows, bias, out),
-            4 => masked_dots_of::<4>(values, kept, scale, rows, bias, out),
-            more => panic!("masked_dots of {more} rows (at most 4)"),
+    for (g, out) in out.chunks_mut(4).enumerate() {
+        let (rows, bias) = (&rows[4 * g * n..], &bias[4 * g..]);
+        // SAFETY (all four): the CPU support is the caller's; the lengths
+        // were checked above.
+        unsafe {
+            match out.len() {
+                1 => masked_dots_of::<1>(values, kept, scale, rows, bias, out),
+                2 => masked_dots_of::<2>(values, kept, scale, rows, bias, out),
+                3 => masked_dots_of::<3>(values, kept, scale, rows, bias, out),
+                _ => masked_dots_of::<4>(values, kept, scale, rows, bias, out),
+            }
         }
     }
 }
@@ -400,11 +401,11 @@ mod tests {
                     assert_eq!((a.0, a.1.to_bits()), (b.0, b.1.to_bits()), "{n} values");
                 }
             }
-            let rows: Vec<f32> = (0..4 * n).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let bias = [0.5, -0.25, 0.0, 1.0];
+            let rows: Vec<f32> = (0..6 * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let bias = [0.5, -0.25, 0.0, 1.0, -2.0, 0.125];
             let mut masked = Vec::new();
             super::super::apply_mask(&values, Some((&kept, 0.5)), &mut masked);
-            for actions in 1..=4 {
+            for actions in 1..=6 {
                 let portable: Vec<f32> = (0..actions)
                     .map(|k| bias[k] + super::super::dot::<true>(&masked, &rows[k * n..][..n]))
                     .collect();
