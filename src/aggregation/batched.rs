@@ -701,20 +701,20 @@ impl RoundLoop<'_> {
     /// episode is never held: nothing before it runs, so its estimate is
     /// the exact bound, below the budget after [`cut`](Self::cut).
     fn hold<E, X>(&self, lanes: &mut [Lane<'_, E, X>]) {
-        let estimate = self.speculation == Speculation::Estimated;
-        let tally = self.tally(lanes);
+        // With `Bound` nothing is held, and no tally is needed.
+        let tally = (self.speculation == Speculation::Estimated).then(|| self.tally(lanes));
         let held: Vec<bool> = lanes
             .iter()
             .map(|l| {
                 let running = l.run.as_ref().filter(|r| r.end.is_none());
-                estimate
-                    && running.is_some_and(|r| {
-                        let (frames, labels) = tally.before(self, r.index, true);
-                        self.spent(
-                            frames.saturating_add(r.frames()),
-                            labels.saturating_add(r.labels),
-                        )
-                    })
+                let (Some(tally), Some(r)) = (&tally, running) else {
+                    return false;
+                };
+                let (frames, labels) = tally.before(self, r.index, true);
+                self.spent(
+                    frames.saturating_add(r.frames()),
+                    labels.saturating_add(r.labels),
+                )
             })
             .collect();
         for (lane, held) in lanes.iter_mut().zip(held) {
