@@ -401,7 +401,8 @@ impl KlTable {
 pub(crate) struct DenseCounts {
     pub(crate) total: usize,
     bins: usize,
-    counts: [u32; DENSE],
+    /// At most [`DENSE`] samples each: `u16` keeps a histogram small.
+    counts: [u16; DENSE],
     /// Bit `b` set when bin `b` holds a sample: sums visit only these bins,
     /// in ascending order as [`Histogram`] does.
     occupied: u64,
@@ -419,12 +420,13 @@ fn bits(mut mask: u64) -> impl Iterator<Item = usize> {
 }
 
 /// [`DenseCounts`] plus what the terms other than `TD` need: the samples
-/// sorted and the per-bin sums (accumulated in sorted order).
+/// sorted (as `f32`, which they are: 256 bytes rather than 512, so that a
+/// sample set's histograms fit one small allocation). The mode bin's sum is
+/// summed from them when asked for, in sorted order as [`Histogram`] sums.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct DenseHistogram {
     pub(crate) counts: DenseCounts,
-    sorted: [f64; DENSE],
-    sums: [f64; DENSE],
+    sorted: [f32; DENSE],
 }
 
 impl DenseCounts {
@@ -446,9 +448,10 @@ impl DenseCounts {
             partial[i & 1][b] += 1;
             occupied |= 1 << b;
         }
-        let mut counts = partial[0];
-        for (c, p) in counts.iter_mut().zip(&partial[1]) {
-            *c += p;
+        let mut counts = [0u16; DENSE];
+        for ((c, p), q) in counts.iter_mut().zip(&partial[0]).zip(&partial[1]) {
+            // At most `DENSE` samples in all: the sum fits.
+            *c = (p + q) as u16;
         }
         Some(DenseCounts {
             total,
@@ -499,28 +502,20 @@ impl DenseHistogram {
         }
         let keys = rank_sort(&keys[..total]);
         let last = (bins - 1) as f64;
-        let mut counts = [0u32; DENSE];
-        let mut sums = [0.0f64; DENSE];
-        let mut sorted = [0.0f64; DENSE];
+        let mut counts = [0u16; DENSE];
+        let mut sorted = [0.0f32; DENSE];
         let mut occupied = 0u64;
-        // Sorted values fill each bin in one run: the run's count and sum
-        // stay in registers (stored every step, the last store wins), and a
-        // new run restarts them without a branch. -0.0 is the identity of
-        // addition (0.0 + -0.0 would lose a sign).
-        let (mut run_bin, mut run_count, mut run_sum) = (usize::MAX, 0u32, -0.0f64);
+        // Sorted values fill each bin in one run: the run's count stays in a
+        // register (stored every step, the last store wins), and a new run
+        // restarts it without a branch.
+        let (mut run_bin, mut run_count) = (usize::MAX, 0u16);
         for (slot, &k) in sorted.iter_mut().zip(&keys[..total]) {
-            let v32 = from_order_key(k);
-            let v = f64::from(v32);
+            let v = from_order_key(k);
             *slot = v;
-            let b = binning.bin_below(v32, last);
-            let same = b == run_bin;
-            let keep = u64::from(same).wrapping_neg();
-            run_count = u32::from(same) * run_count + 1;
-            run_sum =
-                f64::from_bits((run_sum.to_bits() & keep) | ((-0.0f64).to_bits() & !keep)) + v;
+            let b = binning.bin_below(v, last);
+            run_count = u16::from(b == run_bin) * run_count + 1;
             run_bin = b;
             counts[b] = run_count;
-            sums[b] = run_sum;
             occupied |= 1 << b;
         }
         Some(DenseHistogram {
@@ -531,12 +526,11 @@ impl DenseHistogram {
                 occupied,
             },
             sorted,
-            sums,
         })
     }
 
     /// The mode bin's index and count (lowest bin on ties).
-    fn mode(&self) -> (usize, u32) {
+    fn mode(&self) -> (usize, u16) {
         let mut best = (0, 0);
         for b in bits(self.counts.occupied) {
             let c = self.counts.counts[b];
@@ -554,12 +548,14 @@ impl DenseHistogram {
             (b, c) => {
                 let below = self.counts.occupied & ((1u64 << b) - 1);
                 let start: usize = bits(below).map(|k| self.counts.counts[k] as usize).sum();
-                let count = c as usize;
+                let run = &self.sorted[start..start + c as usize];
+                // From -0.0, the identity of addition, as the run's first value.
+                let sum = run.iter().fold(-0.0f64, |s, &v| s + f64::from(v));
                 mean_within(
-                    self.sums[b],
-                    count,
-                    self.sorted[start],
-                    self.sorted[start + count - 1],
+                    sum,
+                    run.len(),
+                    f64::from(run[0]),
+                    f64::from(run[run.len() - 1]),
                 )
             }
         }
@@ -590,7 +586,11 @@ impl DenseHistogram {
             return 0.0;
         }
         let c = self.mode_value();
-        self.sorted[..n].iter().map(|v| (v - c).abs()).sum::<f64>() / n as f64
+        self.sorted[..n]
+            .iter()
+            .map(|&v| (f64::from(v) - c).abs())
+            .sum::<f64>()
+            / n as f64
     }
 }
 
