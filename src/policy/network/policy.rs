@@ -385,7 +385,9 @@ impl NetworkPolicy {
         let lanes: Vec<usize> = (0..observations.len())
             .filter(|&i| results[i].is_none())
             .collect();
-        let saved: Vec<UailRng> = lanes.iter().map(|&i| rngs[i].clone()).collect();
+        // Where each generator stands: ChaCha seeks back exactly, so the
+        // fallback below needs no clone of its state.
+        let saved: Vec<u128> = lanes.iter().map(|&i| rngs[i].get_word_pos()).collect();
         let mut scratch = std::mem::take(&mut self.scratch);
         self.plan.prepare(lanes.len() * n, &mut scratch.masks);
         for (k, &i) in lanes.iter().enumerate() {
@@ -406,8 +408,8 @@ impl NetworkPolicy {
             Err(_) => {
                 // Not expected after the checks; fall back to one lane at a
                 // time from the generators' states before this call.
-                for (&i, rng) in lanes.iter().zip(saved) {
-                    *rngs[i] = rng;
+                for (&i, position) in lanes.iter().zip(saved) {
+                    rngs[i].set_word_pos(position);
                     results[i] = Some(self.sample(observations[i], n, rngs[i]));
                 }
             }
