@@ -531,8 +531,13 @@ impl RoundLoop<'_> {
             // Start episodes on idle lanes while they may still be needed.
             let mut started_any = false;
             for i in 0..lanes.len() {
-                if lanes[i].run.is_some() || !self.may_start(lanes) {
+                if lanes[i].run.is_some() {
                     continue;
+                }
+                // Nothing it reads changes until an episode starts: once the
+                // next episode is not needed, no idle lane starts it.
+                if !self.may_start(lanes) {
+                    break;
                 }
                 let run = self.start(&mut lanes[i]);
                 if matches!(run.end, Some(End::ResetFailed(_))) {
