@@ -1010,7 +1010,11 @@ fn sparse_layer_blocked<const FMA: bool, const TILE: usize>(
     cursor.extend_from_slice(&offsets[..rows]);
     ends.clear();
     ends.resize(rows, 0);
-    let chunk = input_chunk(TILE);
+    let chunk = if FMA && TILE == 32 {
+        64
+    } else {
+        input_chunk(TILE)
+    };
     let mut lo = 0;
     while lo < layer.n_in {
         let hi = (lo + chunk).min(layer.n_in);
@@ -1024,7 +1028,36 @@ fn sparse_layer_blocked<const FMA: bool, const TILE: usize>(
         }
         let fresh = lo == 0;
         let list = |r: usize| &active[cursor[r]..ends[r]];
-        for k in 0..layer.num_blocks() {
+        let mut first_block = 0;
+        #[cfg(target_arch = "x86_64")]
+        if FMA && TILE == 32 {
+            // Full blocks two at a time, one row at a time, as
+            // `sparse_block_pairs_avx2` runs them: one broadcast per input
+            // for eight multiply-adds.
+            let all: &[f32] = bytemuck::cast_slice(&layer.blocks);
+            for p in 0..n / 64 {
+                let start = 64 * p;
+                let (blocks, _) =
+                    all[start * layer.n_in..(start + 64) * layer.n_in].as_chunks::<32>();
+                let bias = &layer.b[start..start + 64];
+                for r in 0..rows {
+                    let o = &mut out[r * n + start..][..64];
+                    if fresh {
+                        o.copy_from_slice(bias);
+                    }
+                    let mut acc = [[0.0f32; 32]; 2];
+                    acc[0].copy_from_slice(&o[..32]);
+                    acc[1].copy_from_slice(&o[32..]);
+                    // SAFETY: `FMA` is true only in the passes entered after
+                    // runtime detection of AVX2 and FMA.
+                    unsafe { avx2::accumulate_64(&mut acc, list(r), blocks) };
+                    o[..32].copy_from_slice(&acc[0]);
+                    o[32..].copy_from_slice(&acc[1]);
+                }
+            }
+            first_block = 2 * (n / 64);
+        }
+        for k in first_block..layer.num_blocks() {
             let (start, width, block) = layer.block(k);
             let bias = &layer.b[start..start + width];
             if width < TILE {
