@@ -632,24 +632,26 @@ impl RoundLoop<'_> {
         let (mean_labels, _) = self.ended.moments(self.ended.labels, self.ended.labels_sq);
         // Rounded up: the estimate never falls below the bound.
         let (mean_frames, mean_labels) = (mean_frames.ceil() as usize, mean_labels.ceil() as usize);
-        let mut runs: Vec<(usize, [usize; 5])> = self
-            .finished
-            .values()
-            .chain(lanes.iter().filter_map(|l| l.run.as_ref()))
-            .map(|r| {
-                // An episode that was started counts at least one frame: its
-                // first frame is recorded, dropped, or fails (and then the
-                // sequential loop stops there, before any later index).
-                let (f, l) = (r.frames().max(1), r.labels);
-                let running = r.end.is_none();
-                let (ef, el) = if running {
-                    (f.max(mean_frames), l.max(mean_labels))
-                } else {
-                    (f, l)
-                };
-                (r.index, [f, l, ef, el, usize::from(running)])
-            })
-            .collect();
+        let mut runs: Vec<(usize, [usize; 5])> =
+            Vec::with_capacity(self.finished.len() + lanes.len());
+        runs.extend(
+            self.finished
+                .values()
+                .chain(lanes.iter().filter_map(|l| l.run.as_ref()))
+                .map(|r| {
+                    // An episode that was started counts at least one frame: its
+                    // first frame is recorded, dropped, or fails (and then the
+                    // sequential loop stops there, before any later index).
+                    let (f, l) = (r.frames().max(1), r.labels);
+                    let running = r.end.is_none();
+                    let (ef, el) = if running {
+                        (f.max(mean_frames), l.max(mean_labels))
+                    } else {
+                        (f, l)
+                    };
+                    (r.index, [f, l, ef, el, usize::from(running)])
+                }),
+        );
         runs.sort_unstable_by_key(|&(index, _)| index);
         // Saturating sums of non-negative counts: the same in any order.
         let mut sums: Vec<[usize; 5]> = Vec::with_capacity(runs.len() + 1);

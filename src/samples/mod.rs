@@ -123,9 +123,13 @@ impl Samples {
     pub(crate) fn dense_histograms(&self, binning: &Binning) -> Option<Cow<'_, [DenseHistogram]>> {
         let make = || -> Option<Box<[DenseHistogram]>> {
             let bins = binning.num_bins();
-            (0..self.dim)
-                .map(|j| DenseHistogram::new(binning, bins, self.column(j)))
-                .collect()
+            // Exactly `dim` slots: collecting through `Option` would guess a
+            // larger capacity and then shrink, two allocations per sample set.
+            let mut histograms = Vec::with_capacity(self.dim);
+            for j in 0..self.dim {
+                histograms.push(DenseHistogram::new(binning, bins, self.column(j))?);
+            }
+            Some(histograms.into_boxed_slice())
         };
         match self.columns.0.get_or_init(|| make().map(|h| (*binning, h))) {
             Some((kept, histograms)) if kept == binning => Some(Cow::Borrowed(&histograms[..])),

@@ -350,10 +350,11 @@ impl NetworkPolicy {
         self.scratch = scratch;
         result?;
         let a = self.shape.actions;
+        let mut sets = Vec::with_capacity(observations.len());
         let sets = out
             .chunks_exact(n * a)
-            .map(|chunk| Samples::new(a, chunk.to_vec()))
-            .collect::<Result<Vec<_>>>();
+            .try_for_each(|chunk| Samples::new(a, chunk.to_vec()).map(|s| sets.push(s)))
+            .map(|()| sets);
         self.scratch.out = out;
         sets
     }
