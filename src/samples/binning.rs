@@ -154,19 +154,6 @@ impl Binning {
         guess - down + up
     }
 
-    /// The `f32` edge at which a value leaves bin `bin` for the next, as
-    /// [`bin_below`](Self::bin_below) computes it; `+∞` for the last bin,
-    /// which keeps every larger value.
-    #[inline(always)]
-    fn upper_edge(&self, bin: usize, last: f64) -> f32 {
-        let g = bin as f64;
-        if g < last {
-            (self.low + (g + 1.0) * self.width) as f32
-        } else {
-            f32::INFINITY
-        }
-    }
-
     /// The occupied bins of `values`, ascending, with their counts and the
     /// mean of the values inside each.
     pub fn histogram(&self, values: impl IntoIterator<Item = f32>) -> Histogram {
@@ -518,28 +505,24 @@ impl DenseHistogram {
         let mut counts = [0u16; DENSE];
         let mut sorted = [0.0f32; DENSE];
         let mut occupied = 0u64;
-        // Sorted values fill each bin in one run. A value below the run's
-        // upper edge is in the run's bin (it is at least the value before
-        // it), so only a value that reaches the edge is binned afresh: a
-        // step's samples mostly share a few bins.
-        let (mut run_bin, mut run_count, mut run_upper) = (0usize, 0u16, f32::NEG_INFINITY);
-        for (slot, &k) in sorted.iter_mut().zip(&keys[..total]) {
+        // Every value's bin first, each independent of the others (so the
+        // divisions overlap), then the counts: sorted values fill each bin
+        // in one run, whose count stays in a register (stored every step,
+        // the last store wins) and restarts without a branch.
+        let mut bin_of = [0u8; DENSE];
+        for ((slot, b), &k) in sorted.iter_mut().zip(&mut bin_of).zip(&keys[..total]) {
             let v = from_order_key(k);
             *slot = v;
-            if v >= run_upper {
-                if run_count > 0 {
-                    counts[run_bin] = run_count;
-                    occupied |= 1 << run_bin;
-                }
-                run_bin = binning.bin_below(v, last);
-                run_upper = binning.upper_edge(run_bin, last);
-                run_count = 0;
-            }
-            run_count += 1;
+            // At most `DENSE` (64) bins: the index fits a byte.
+            *b = binning.bin_below(v, last) as u8;
         }
-        if run_count > 0 {
-            counts[run_bin] = run_count;
-            occupied |= 1 << run_bin;
+        let (mut run_bin, mut run_count) = (usize::MAX, 0u16);
+        for &b in &bin_of[..total] {
+            let b = usize::from(b);
+            run_count = u16::from(b == run_bin) * run_count + 1;
+            run_bin = b;
+            counts[b] = run_count;
+            occupied |= 1 << b;
         }
         Some(DenseHistogram {
             counts: DenseCounts {
