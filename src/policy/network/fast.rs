@@ -991,7 +991,9 @@ const fn input_chunk(tile: usize) -> usize {
 /// first dense layer reads 6,000+ inputs): the inputs in chunks of
 /// [`input_chunk`] rows, and within a chunk block by block, every row before
 /// the next block, so each chunk of a block is read from memory once per
-/// call and then from L1 by every row. The accumulators go to `out` between
+/// call and then from L1 by every row. On AVX2 + FMA full blocks go two at
+/// a time (`avx2::accumulate_64`), in chunks of 64 rows: again 16 KiB of
+/// weights per chunk. The accumulators go to `out` between
 /// chunks and come back unchanged, so every output is still the bias plus
 /// its active inputs in ascending order, as in [`sparse_layer`].
 #[inline(always)]
