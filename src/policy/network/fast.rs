@@ -943,23 +943,29 @@ fn sparse_block_pairs_avx2(
     let n = layer.n_out;
     let pairs = n / 64;
     for p in 0..pairs {
-        // Blocks `2p` and `2p + 1`, back to back.
-        let start = 64 * p;
-        let all: &[f32] = bytemuck::cast_slice(&layer.blocks);
-        let (blocks, _) = all[start * layer.n_in..(start + 64) * layer.n_in].as_chunks::<32>();
+        let (start, blocks) = (64 * p, block_pair(layer, p));
         let bias = &layer.b[start..start + 64];
         for (r, o) in offsets.windows(2).zip(out.chunks_exact_mut(n)) {
-            let mut acc = [[0.0f32; 32]; 2];
-            acc[0].copy_from_slice(&bias[..32]);
-            acc[1].copy_from_slice(&bias[32..]);
-            // SAFETY: `FMA` is true only in the passes entered after runtime
-            // detection of AVX2 and FMA.
-            unsafe { avx2::accumulate_64(&mut acc, &active[r[0]..r[1]], blocks) };
-            o[start..start + 32].copy_from_slice(&acc[0]);
-            o[start + 32..start + 64].copy_from_slice(&acc[1]);
+            if let Some(acc) = o[start..].first_chunk_mut::<64>() {
+                acc.copy_from_slice(bias);
+                // SAFETY: `FMA` is true only in the passes entered after
+                // runtime detection of AVX2 and FMA.
+                unsafe { avx2::accumulate_64(acc, &active[r[0]..r[1]], blocks) };
+            }
         }
     }
     2 * pairs
+}
+
+/// Full blocks `2p` and `2p + 1` of `layer`, back to back, as
+/// [`avx2::accumulate_64`] reads them (outputs `64p .. 64p + 64`).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn block_pair(layer: &Dense, p: usize) -> &[[f32; 32]] {
+    let all: &[f32] = bytemuck::cast_slice(&layer.blocks);
+    all[64 * p * layer.n_in..64 * (p + 1) * layer.n_in]
+        .as_chunks::<32>()
+        .0
 }
 
 /// [`sparse_layer`], or for a `blocked` layer wider than one block of input
@@ -1036,25 +1042,18 @@ fn sparse_layer_blocked<const FMA: bool, const TILE: usize>(
             // Full blocks two at a time, one row at a time, as
             // `sparse_block_pairs_avx2` runs them: one broadcast per input
             // for eight multiply-adds.
-            let all: &[f32] = bytemuck::cast_slice(&layer.blocks);
             for p in 0..n / 64 {
-                let start = 64 * p;
-                let (blocks, _) =
-                    all[start * layer.n_in..(start + 64) * layer.n_in].as_chunks::<32>();
+                let (start, blocks) = (64 * p, block_pair(layer, p));
                 let bias = &layer.b[start..start + 64];
                 for r in 0..rows {
-                    let o = &mut out[r * n + start..][..64];
-                    if fresh {
-                        o.copy_from_slice(bias);
+                    if let Some(acc) = out[r * n + start..].first_chunk_mut::<64>() {
+                        if fresh {
+                            acc.copy_from_slice(bias);
+                        }
+                        // SAFETY: `FMA` is true only in the passes entered
+                        // after runtime detection of AVX2 and FMA.
+                        unsafe { avx2::accumulate_64(acc, list(r), blocks) };
                     }
-                    let mut acc = [[0.0f32; 32]; 2];
-                    acc[0].copy_from_slice(&o[..32]);
-                    acc[1].copy_from_slice(&o[32..]);
-                    // SAFETY: `FMA` is true only in the passes entered after
-                    // runtime detection of AVX2 and FMA.
-                    unsafe { avx2::accumulate_64(&mut acc, list(r), blocks) };
-                    o[..32].copy_from_slice(&acc[0]);
-                    o[32..].copy_from_slice(&acc[1]);
                 }
             }
             first_block = 2 * (n / 64);

@@ -245,8 +245,8 @@ unsafe fn masked_dots_of<const A: usize>(
 }
 
 /// One row's sums over two 32-wide weight blocks (64 outputs) at once, the
-/// blocks back to back in `blocks` (rows `0..n` and `n..2n`):
-/// `acc[b] += Σ_{(i, v) ∈ list} v · block_b[i]`, the inputs in order, one
+/// blocks back to back in `blocks` (rows `0..n` and `n..2n`), in place:
+/// `acc[32b..32b + 32] += Σ_{(i, v) ∈ list} v · block_b[i]`, the inputs in order, one
 /// fused multiply-add per product. Eight accumulators stay in registers and
 /// give eight independent FMA chains; each input costs one broadcast for
 /// eight multiply-adds.
@@ -257,18 +257,18 @@ unsafe fn masked_dots_of<const A: usize>(
 #[target_feature(enable = "avx2,fma")]
 #[inline]
 pub(in crate::policy::network) unsafe fn accumulate_64(
-    acc: &mut [[f32; 32]; 2],
+    acc: &mut [f32; 64],
     list: &[(u32, f32)],
     blocks: &[[f32; 32]],
 ) {
     let rows = blocks.len() / 2;
     let first = &blocks[..rows];
-    // SAFETY (every load and store below): each pointer is the start of a
-    // `[f32; 32]` (an accumulator, or a weight row `i` of the first block or
-    // `rows + i` of the second, `i < rows`) plus 0, 8, 16 or 24, so each
-    // 8-lane access stays inside those 32 floats.
+    // SAFETY (every load and store below): each pointer is the start of the
+    // 64 accumulators plus `8k` (`k < 8`), or of a `[f32; 32]` weight row (`i`
+    // of the first block or `rows + i` of the second, `i < rows`) plus 0, 8,
+    // 16 or 24, so each 8-lane access stays inside them.
     let load = |p: *const f32, k: usize| unsafe { _mm256_loadu_ps(p.add(8 * k)) };
-    let mut x: [__m256; 8] = std::array::from_fn(|k| load(acc[k / 4].as_ptr(), k % 4));
+    let mut x: [__m256; 8] = std::array::from_fn(|k| load(acc.as_ptr(), k));
     for &(i, v) in list {
         let a = first[i as usize].as_ptr();
         // SAFETY: row `rows + i` exists since row `i` of `first` does.
@@ -281,7 +281,7 @@ pub(in crate::policy::network) unsafe fn accumulate_64(
     }
     for (k, x) in x.iter().enumerate() {
         // SAFETY: as above.
-        unsafe { _mm256_storeu_ps(acc[k / 4].as_mut_ptr().add(8 * (k % 4)), *x) };
+        unsafe { _mm256_storeu_ps(acc.as_mut_ptr().add(8 * k), *x) };
     }
 }
 
@@ -457,11 +457,11 @@ mod tests {
                 }
                 acc
             };
-            let mut wide = start;
+            let mut wide: [f32; 64] = std::array::from_fn(|k| start[k / 32][k % 32]);
             // SAFETY: AVX2 and FMA were checked above.
             unsafe { accumulate_64(&mut wide, &a, &both) };
-            assert_eq!(bits(&wide[0]), bits(&portable(&start[0], &a, &w0)));
-            assert_eq!(bits(&wide[1]), bits(&portable(&start[1], &a, &w1)));
+            assert_eq!(bits(&wide[..32]), bits(&portable(&start[0], &a, &w0)));
+            assert_eq!(bits(&wide[32..]), bits(&portable(&start[1], &a, &w1)));
             let [mut x, mut y] = start;
             // SAFETY: as above.
             unsafe { accumulate_pair_32(&mut x, &mut y, &a, &b, &w0) };
