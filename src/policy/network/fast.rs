@@ -939,18 +939,39 @@ fn sparse_block_pairs_avx2(
     layer: &Dense,
     out: &mut [f32],
 ) -> usize {
+    let rows = offsets.len() - 1;
+    block_pairs_avx2(layer, out, rows, true, |r| {
+        &active[offsets[r]..offsets[r + 1]]
+    })
+}
+
+/// Full blocks of `layer` two at a time, one row at a time: row `r` of
+/// `out` (outputs `64p .. 64p + 64` for every pair `p`) starts from the bias
+/// when `fresh`, else from its value, and adds the inputs of `list(r)`.
+/// Returns the first block it left to the caller.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn block_pairs_avx2<'a>(
+    layer: &Dense,
+    out: &mut [f32],
+    rows: usize,
+    fresh: bool,
+    list: impl Fn(usize) -> &'a [(u32, f32)],
+) -> usize {
     debug_assert_eq!(layer.tile, 32);
     let n = layer.n_out;
     let pairs = n / 64;
     for p in 0..pairs {
         let (start, blocks) = (64 * p, block_pair(layer, p));
         let bias = &layer.b[start..start + 64];
-        for (r, o) in offsets.windows(2).zip(out.chunks_exact_mut(n)) {
+        for (r, o) in out.chunks_exact_mut(n).take(rows).enumerate() {
             if let Some(acc) = o[start..].first_chunk_mut::<64>() {
-                acc.copy_from_slice(bias);
-                // SAFETY: `FMA` is true only in the passes entered after
-                // runtime detection of AVX2 and FMA.
-                unsafe { avx2::accumulate_64(acc, &active[r[0]..r[1]], blocks) };
+                if fresh {
+                    acc.copy_from_slice(bias);
+                }
+                // SAFETY: callers run only in the passes entered after
+                // runtime detection of AVX2 and FMA (`FMA` true, `TILE` 32).
+                unsafe { avx2::accumulate_64(acc, list(r), blocks) };
             }
         }
     }
@@ -1018,8 +1039,9 @@ fn sparse_layer_blocked<const FMA: bool, const TILE: usize>(
     cursor.extend_from_slice(&offsets[..rows]);
     ends.clear();
     ends.resize(rows, 0);
+    // On AVX2 + FMA full blocks go in pairs: 64 outputs wide.
     let chunk = if FMA && TILE == 32 {
-        64
+        input_chunk(64)
     } else {
         input_chunk(TILE)
     };
@@ -1039,24 +1061,9 @@ fn sparse_layer_blocked<const FMA: bool, const TILE: usize>(
         let mut first_block = 0;
         #[cfg(target_arch = "x86_64")]
         if FMA && TILE == 32 {
-            // Full blocks two at a time, one row at a time, as
-            // `sparse_block_pairs_avx2` runs them: one broadcast per input
-            // for eight multiply-adds.
-            for p in 0..n / 64 {
-                let (start, blocks) = (64 * p, block_pair(layer, p));
-                let bias = &layer.b[start..start + 64];
-                for r in 0..rows {
-                    if let Some(acc) = out[r * n + start..].first_chunk_mut::<64>() {
-                        if fresh {
-                            acc.copy_from_slice(bias);
-                        }
-                        // SAFETY: `FMA` is true only in the passes entered
-                        // after runtime detection of AVX2 and FMA.
-                        unsafe { avx2::accumulate_64(acc, list(r), blocks) };
-                    }
-                }
-            }
-            first_block = 2 * (n / 64);
+            // As `sparse_block_pairs_avx2` runs them: one broadcast per
+            // input for eight multiply-adds.
+            first_block = block_pairs_avx2(layer, out, rows, fresh, list);
         }
         for k in first_block..layer.num_blocks() {
             let (start, width, block) = layer.block(k);
