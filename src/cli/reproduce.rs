@@ -164,11 +164,15 @@ pub fn report(args: &ReportArgs) -> Result<()> {
             eprintln!("  {line}");
         }
     }
-    eprintln!(
-        "wrote {} and its figures (fig4_town2_map.png is drawn from the run's trajectories, \
-         which results.json does not keep: not redrawn)",
-        out.join("REPORT.md").display()
-    );
+    if results.map.is_some() {
+        eprintln!("wrote {} and its figures", out.join("REPORT.md").display());
+    } else {
+        eprintln!(
+            "wrote {} and its figures but fig4_town2_map.png: this results.json was written \
+             before runs kept the map's frames (rerun `uail reproduce` to draw it)",
+            out.join("REPORT.md").display()
+        );
+    }
     Ok(())
 }
 

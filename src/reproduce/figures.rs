@@ -5,7 +5,8 @@ use std::path::Path;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::study::{FrameSignals, COMMANDS};
+use super::map_trace::MapTrace;
+use super::study::COMMANDS;
 use super::{Curve, RocResult};
 use crate::drive::geometry::Vec2;
 use crate::drive::render::{ensure_font, MapView, MarkerKind, FONT_FAMILY};
@@ -182,7 +183,7 @@ pub(crate) fn curve_figure(path: &Path, curves: &[Curve]) -> Result<()> {
 pub(crate) fn map_view(
     path: &Path,
     town: &Town,
-    episodes: &[Vec<FrameSignals>],
+    trace: &MapTrace,
     window: usize,
     eta: f64,
     lights: bool,
@@ -195,17 +196,10 @@ pub(crate) fn map_view(
             "{}: starter model at turns, red: windowed U >= {eta:.1}",
             town.name
         ));
-    let turning = episodes
-        .iter()
-        .filter(|e| e.iter().any(|f| f.command == 1 || f.command == 2))
-        .take(8);
     // Infractions go on top of the uncertainty markers, so they stay visible.
     let mut infractions = Vec::new();
-    for (i, episode) in turning.enumerate() {
-        let points: Vec<Vec2> = episode
-            .iter()
-            .map(|f| Vec2::new(f.position.0, f.position.1))
-            .collect();
+    for (i, episode) in trace.episodes.iter().enumerate() {
+        let points: Vec<Vec2> = episode.iter().map(|f| Vec2::new(f.east, f.north)).collect();
         let shade = 90 + (i as u8 % 4) * 30;
         view.add_trajectory(points, [0, shade, 0]);
         let mut windowed = std::collections::VecDeque::with_capacity(window);
@@ -214,7 +208,7 @@ pub(crate) fn map_view(
                 windowed.pop_front();
             }
             windowed.push_back(frame.total_u);
-            let at = Vec2::new(frame.position.0, frame.position.1);
+            let at = Vec2::new(frame.east, frame.north);
             if eta.is_finite() && windowed.iter().sum::<f64>() >= eta {
                 view.add_marker(at, MarkerKind::Uncertain);
             }

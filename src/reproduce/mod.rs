@@ -11,6 +11,7 @@ pub mod collect_bench;
 pub mod efficiency;
 mod figures;
 mod jobs;
+mod map_trace;
 mod pipeline;
 mod protocol;
 mod report;
@@ -19,6 +20,7 @@ mod study;
 mod world;
 
 pub use efficiency::{CustomGate, EfficiencyConfig, EfficiencyResults, GateKind, GateSpec};
+pub use map_trace::{MapFrame, MapTrace, MAP_EPISODES};
 pub use pipeline::{run, run_resumable, run_with_gates, run_with_gates_resumable};
 pub use protocol::{starter_check, Progress, Run, StarterCheck};
 pub use report::{write_outputs, write_report};
@@ -390,6 +392,10 @@ pub struct Results {
     /// The label-efficiency comparison, when configured.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub efficiency: Option<EfficiencyResults>,
+    /// The frames of Fig. 4's map view (first seed's starter model in
+    /// town2); absent from a `results.json` written before it was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map: Option<MapTrace>,
 }
 
 #[cfg(test)]

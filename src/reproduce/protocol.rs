@@ -5,6 +5,7 @@ use std::sync::{Arc, Mutex};
 use rand::seq::SliceRandom;
 
 use super::jobs;
+use super::map_trace::MapTrace;
 use super::stages::{FirstState, Stages};
 use super::study::{self, SAMPLES};
 use super::world::{CycleExpert, WeatherCycle};
@@ -44,17 +45,15 @@ pub(crate) const ENSEMBLE_MEMBERS: usize = 5;
 /// The drivers behind the passive dataset (the paper's came from several people).
 const STYLES: [Style; 3] = [Style::Cautious, Style::Normal, Style::Sporty];
 
-/// What [`run`](crate::reproduce::run) returns: the results, plus the per-frame trajectories the
-/// map views are drawn from (not part of `results.json`).
+/// What [`run`](crate::reproduce::run) returns: the results, plus the ROC
+/// study's per-frame signals (not part of `results.json`; the map view's
+/// share of them is, as [`Results::map`]).
 #[derive(Debug, Clone)]
 pub struct Run {
     /// Everything measured.
     pub results: Results,
     /// The starter model's town2 episodes of the ROC study, frame by frame.
     pub town2_episodes: Vec<Vec<study::FrameSignals>>,
-    /// The threshold on the windowed uncertainty that marks frames red in the
-    /// map views (the first seed's UAIL η).
-    pub map_eta: f64,
 }
 
 /// The protocol's two towns: town1 (training) and town2 (unseen).
@@ -170,7 +169,6 @@ pub fn run_resumable(
         jobs::join(table1_job, || jobs::join(roc_job, curves_job))?;
 
     let (table2, table2_extra) = summarise(&seeds);
-    let map_eta = seeds.first().map_or(f64::NAN, |s| s.uail_eta);
     Ok(Run {
         results: Results {
             config: config.clone(),
@@ -181,9 +179,9 @@ pub fn run_resumable(
             roc,
             curves,
             efficiency: None,
+            map: Some(MapTrace::from_episodes(&roc_episodes)),
         },
         town2_episodes: roc_episodes,
-        map_eta,
     })
 }
 

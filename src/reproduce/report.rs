@@ -61,24 +61,15 @@ pub fn write_outputs(run: &Run, dir: &Path) -> Result<()> {
         serde_json::to_string_pretty(&run.results).map_err(|e| Error::json("results.json", e))?;
     json.push('\n');
     write(OUTPUTS[0], json.as_bytes())?;
-    write_report(&run.results, dir)?;
-    let town2 = Town::named_or_file("town2")?;
-    figures::map_view(
-        &dir.join(OUTPUTS[4]),
-        &town2,
-        &run.town2_episodes,
-        run.results.config.uail_window,
-        run.map_eta,
-        run.results.config.difficulty.preset().lights,
-    )
+    write_report(&run.results, dir)
 }
 
-/// Writes what a run's [`Results`] alone determine into `dir` (created if
-/// needed): `REPORT.md`, `fig3_roc.png`, `learning_curves.png` and, with the
-/// label-efficiency comparison, `label_efficiency.png` — everything
-/// [`write_outputs`] writes but `results.json` and `fig4_town2_map.png`
-/// (drawn from the episodes' trajectories, which `results.json` does not
-/// keep). `uail report` re-renders a saved run with it.
+/// Writes the figures and `REPORT.md` of a run's [`Results`] into `dir`
+/// (created if needed) — everything [`write_outputs`] writes but
+/// `results.json`: `REPORT.md`, `fig3_roc.png`, `learning_curves.png`,
+/// `fig4_town2_map.png` where the results keep the map's frames
+/// ([`Results::map`]) and `label_efficiency.png` with the label-efficiency
+/// comparison. `uail report` re-renders a saved run with it.
 pub fn write_report(results: &Results, dir: &Path) -> Result<()> {
     fs::create_dir_all(dir).map_err(|source| Error::Io {
         path: dir.to_path_buf(),
@@ -94,6 +85,18 @@ pub fn write_report(results: &Results, dir: &Path) -> Result<()> {
             &dir.join(OUTPUTS[5]),
             &efficiency.summary.curves,
             &config.budgets,
+        )?;
+    }
+    if let Some(map) = &results.map {
+        // Red frames: the first seed's UAIL η on the windowed uncertainty.
+        let eta = results.seeds.first().map_or(f64::NAN, |s| s.uail_eta);
+        figures::map_view(
+            &dir.join(OUTPUTS[4]),
+            &*Town::named_or_file("town2")?,
+            map,
+            results.config.uail_window,
+            eta,
+            results.config.difficulty.preset().lights,
         )?;
     }
     Ok(())

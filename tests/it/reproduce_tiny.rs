@@ -72,10 +72,17 @@ fn a_tiny_protocol_writes_every_output_and_repeats_exactly() {
     let report = std::fs::read_to_string(dir.join("REPORT.md")).unwrap();
     assert!(report.contains("| UAIL |") && report.contains("13.83 %"));
     // `uail report`'s path: the saved results alone give the same report
-    // and the same figures (all but the map, drawn from trajectories).
+    // and the same figures, the map from the frames they keep.
+    let map = results.map.as_ref().expect("results.json keeps the map");
+    assert!(!map.episodes.is_empty() && map.episodes.len() <= uail::reproduce::MAP_EPISODES);
     let again_dir = dir.join("re-rendered");
     write_report(&results, &again_dir).unwrap();
-    for file in ["REPORT.md", "fig3_roc.png", "learning_curves.png"] {
+    for file in [
+        "REPORT.md",
+        "fig3_roc.png",
+        "learning_curves.png",
+        "fig4_town2_map.png",
+    ] {
         let (a, b) = (dir.join(file), again_dir.join(file));
         assert_eq!(
             std::fs::read(a).unwrap(),
@@ -83,7 +90,13 @@ fn a_tiny_protocol_writes_every_output_and_repeats_exactly() {
             "{file}"
         );
     }
-    assert!(!again_dir.join("fig4_town2_map.png").exists());
+    // A results.json from before the map was kept still renders, without it.
+    let mut without_map = results.clone();
+    without_map.map = None;
+    let older_dir = dir.join("older");
+    write_report(&without_map, &older_dir).unwrap();
+    assert!(older_dir.join("REPORT.md").exists());
+    assert!(!older_dir.join("fig4_town2_map.png").exists());
 
     // Same configuration, same bytes.
     let again = run(&config, &|_| {}).unwrap();
