@@ -60,6 +60,7 @@ pub mod files;
 pub mod guide;
 #[cfg(feature = "ui")]
 pub mod human;
+pub mod limits;
 pub mod policy;
 pub mod prelude;
 pub mod report;

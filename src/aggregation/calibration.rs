@@ -6,6 +6,7 @@ use std::collections::VecDeque;
 use crate::dataset::Dataset;
 use crate::env::Observation;
 use crate::error::check_probability;
+use crate::limits::{check_count, MAX_WINDOW};
 use crate::rng::UailRng;
 use crate::uncertainty::{Samples, UncertaintyEstimator, UncertaintyScore};
 use crate::Result;
@@ -78,7 +79,7 @@ pub fn windowed_scores(
     window: usize,
     rng: &mut UailRng,
 ) -> Result<Vec<f64>> {
-    crate::error::check_positive("window", window)?;
+    check_count("window", window, MAX_WINDOW)?;
     let mut out = Vec::with_capacity(dataset.len());
     for episode in dataset.episodes() {
         let observations: Vec<Observation> = episode

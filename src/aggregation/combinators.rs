@@ -33,7 +33,7 @@ use super::{
     AggregationPolicy, BoxedGate, Controller, Decision, FrameUncertainty, GateInput, RoundContext,
     StepFeedback,
 };
-use crate::error::check_positive;
+use crate::limits::{check_count, MAX_WINDOW};
 use crate::rng::UailRng;
 use crate::Result;
 
@@ -143,7 +143,7 @@ pub struct Windowed<G> {
 impl<G: AggregationPolicy> Windowed<G> {
     /// `inner`, judging sums over `window` frames (>= 1).
     pub fn new(inner: G, window: usize) -> Result<Self> {
-        check_positive("window", window)?;
+        check_count("window", window, MAX_WINDOW)?;
         Ok(Windowed {
             inner,
             window,

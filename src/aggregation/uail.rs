@@ -8,7 +8,8 @@ use super::{
     AggregationPolicy, Controller, Decision, GateInput, HeldOut, RoundContext, TargetRate,
     Thresholds,
 };
-use crate::error::{check_non_negative, check_positive};
+use crate::error::check_non_negative;
+use crate::limits::{check_count, MAX_WINDOW};
 use crate::rng::UailRng;
 use crate::Result;
 
@@ -35,7 +36,7 @@ impl UailConfig {
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
         check_non_negative("eta", self.eta)?;
-        check_positive("window", self.window)
+        check_count("window", self.window, MAX_WINDOW)
     }
 }
 

@@ -27,6 +27,7 @@ use crate::drive::{DriveConfig, DriveEnv, DriveExpert, ExpertConfig, HumanRespon
 use crate::env::{Environment, Event, Observation};
 use crate::error::{check_finite, check_len};
 use crate::expert::Expert;
+use crate::limits::{check_count, MAX_SAMPLES, MAX_WINDOW};
 use crate::policy::network::NetworkPolicy;
 use crate::policy::Policy;
 use crate::rng::{episode_seed, rng_from_seed, UailRng};
@@ -123,8 +124,8 @@ impl SessionConfig {
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
         crate::error::check_non_negative("eta", self.eta)?;
-        crate::error::check_positive("window", self.window)?;
-        crate::error::check_positive("samples", self.samples)?;
+        check_count("window", self.window, MAX_WINDOW)?;
+        check_count("samples", self.samples, MAX_SAMPLES)?;
         crate::error::check_non_negative("min_hold_s", self.min_hold_s)?;
         crate::error::check_non_negative("release_s", self.release_s)?;
         if self.mode == Mode::Gate && self.gate.is_none() {

@@ -24,6 +24,7 @@ use crate::dataset::Dataset;
 use crate::drive::{Difficulty, DriveConfig, ExpertConfig, ObservationMode, Town, Weather};
 use crate::env::Environment;
 use crate::error::check_positive;
+use crate::limits::{check_count, MAX_SAMPLES};
 use crate::policy::network::{ActionConfig, InputShape, NetworkConfig, NetworkPolicy};
 use crate::uncertainty::{McDropout, PaperScore, UncertaintyEstimator, UncertaintyScore};
 use crate::Result;
@@ -77,7 +78,7 @@ impl Default for CollectBenchConfig {
 impl CollectBenchConfig {
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
-        check_positive("samples", self.samples)?;
+        check_count("samples", self.samples, MAX_SAMPLES)?;
         check_positive("envs", self.envs)?;
         check_positive("feature_frames", self.feature_frames)?;
         check_positive("camera_frames", self.camera_frames)?;

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{BedParts, TestBed};
 use crate::drive::{DriveConfig, DriveEnv, DriveExpert, ExpertConfig};
-use crate::error::check_positive;
+use crate::limits::{check_count, MAX_SAMPLES};
 use crate::policy::network::ActionMode;
 use crate::policy::{NetworkLearner, NetworkLearnerConfig};
 use crate::uncertainty::{McDropoutBuilder, PaperScore};
@@ -57,7 +57,7 @@ impl TestBed for DriveBed {
     fn build(
         &self,
     ) -> Result<BedParts<DriveEnv, DriveExpert, NetworkLearner, McDropoutBuilder, PaperScore>> {
-        check_positive("samples", self.samples)?;
+        check_count("samples", self.samples, MAX_SAMPLES)?;
         Ok(BedParts {
             env: DriveEnv::new(self.env.clone())?,
             expert: DriveExpert::new(self.expert)?,

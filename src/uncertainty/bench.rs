@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::{McDropout, PaperScore, Samples, UncertaintyEstimator, UncertaintyScore};
 use crate::env::Observation;
 use crate::error::check_positive;
+use crate::limits::{check_count, MAX_SAMPLES};
 use crate::policy::network::{ActionConfig, InputShape, Masks, NetworkConfig, NetworkPolicy};
 use crate::rng::{rng_from_seed, UailRng};
 use crate::Result;
@@ -56,7 +57,7 @@ impl LatencyConfig {
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
         check_positive("features", self.features)?;
-        check_positive("samples", self.samples)?;
+        check_count("samples", self.samples, MAX_SAMPLES)?;
         check_positive("batch", self.batch)?;
         check_positive("iterations", self.iterations)?;
         check_positive("repeats", self.repeats)

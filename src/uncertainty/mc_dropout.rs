@@ -3,7 +3,7 @@
 use super::{EstimatorBuilder, Samples, UncertaintyEstimator};
 use crate::dataset::Dataset;
 use crate::env::Observation;
-use crate::error::check_positive;
+use crate::limits::{check_count, MAX_SAMPLES};
 use crate::policy::network::NetworkPolicy;
 use crate::rng::UailRng;
 use crate::Result;
@@ -40,7 +40,7 @@ pub struct McDropout {
 impl McDropout {
     /// `samples` (>= 1; the paper uses 20) passes of `policy`.
     pub fn new(policy: NetworkPolicy, samples: usize) -> Result<Self> {
-        check_positive("samples", samples)?;
+        check_count("samples", samples, MAX_SAMPLES)?;
         Ok(McDropout { policy, samples })
     }
 

@@ -2,7 +2,7 @@
 
 use std::collections::VecDeque;
 
-use crate::error::check_positive;
+use crate::limits::{check_count, MAX_WINDOW};
 use crate::{Error, Result};
 
 /// The sum of the last `T` per-frame scores, `Σ_{k<T} U[k]` in Algorithm 1.
@@ -28,7 +28,7 @@ pub struct WindowedSum {
 impl WindowedSum {
     /// A window of `window` (>= 1) frames.
     pub fn new(window: usize) -> Result<Self> {
-        check_positive("window", window)?;
+        check_count("window", window, MAX_WINDOW)?;
         Ok(WindowedSum {
             window,
             scores: VecDeque::with_capacity(window),
@@ -83,6 +83,14 @@ mod tests {
             WindowedSum::new(0),
             Err(Error::InvalidParameter { name: "window", .. })
         ));
+        // Bounded before anything is allocated from it (docs/LIMITS.md).
+        assert!(WindowedSum::new(MAX_WINDOW).is_ok());
+        for huge in [MAX_WINDOW + 1, usize::MAX] {
+            assert!(matches!(
+                WindowedSum::new(huge),
+                Err(Error::InvalidParameter { name: "window", .. })
+            ));
+        }
         let mut w = WindowedSum::new(2).unwrap();
         assert!(w.push(f64::NAN).is_err());
         assert!(w.is_empty());

@@ -14,7 +14,8 @@ use super::{
     NetworkConfig,
 };
 use crate::env::{Action, Observation};
-use crate::error::{check_finite, check_len, check_positive};
+use crate::error::{check_finite, check_len};
+use crate::limits::{check_count, MAX_SAMPLES};
 use crate::policy::Policy;
 use crate::rng::{derive_seed, rng_from_seed, UailRng};
 use crate::samples::{mode_action, Binning, Samples};
@@ -58,7 +59,7 @@ impl Default for ActionConfig {
 impl ActionConfig {
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
-        check_positive("samples", self.samples)?;
+        check_count("samples", self.samples, MAX_SAMPLES)?;
         self.binning.validate()
     }
 }
@@ -338,7 +339,7 @@ impl NetworkPolicy {
         n: usize,
         rng: &mut UailRng,
     ) -> Result<Vec<Samples>> {
-        check_positive("samples", n)?;
+        check_count("samples", n, MAX_SAMPLES)?;
         for o in observations {
             self.check(o)?;
         }
