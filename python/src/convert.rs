@@ -22,16 +22,18 @@ pub fn float_array(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<usize>, 
     if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
         let ro = a.readonly();
         let view = ro.as_array();
-        return Ok((
-            view.shape().to_vec(),
-            view.iter().map(|&v| v as f32).collect(),
-        ));
+        let mut values = Vec::with_capacity(view.len());
+        for (i, &v) in view.iter().enumerate() {
+            values.push(to_f32(what, i, v)?);
+        }
+        return Ok((view.shape().to_vec(), values));
     }
     if let Ok(a) = obj.cast::<PyUntypedArray>() {
         let dtype = a.dtype();
         if dtype.kind() == b'f' {
-            // float16 or longdouble: let numpy convert it.
-            let converted = a.call_method1("astype", ("float32",))?;
+            // float16 or longdouble: let numpy convert it (to float64, so
+            // that a value beyond float32's range is reported, not made inf).
+            let converted = a.call_method1("astype", ("float64",))?;
             return float_array(&converted, what);
         }
         return Err(PyTypeError::new_err(format!(
@@ -55,13 +57,27 @@ pub fn float_array(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<usize>, 
     }
     if let Ok(v) = obj.extract::<f64>() {
         if !obj.is_instance_of::<pyo3::types::PyBool>() {
-            return Ok((Vec::new(), vec![v as f32]));
+            return Ok((Vec::new(), vec![to_f32(what, 0, v)?]));
         }
     }
     Err(PyTypeError::new_err(format!(
         "{what} must be a numpy float array, got {}",
         obj.get_type().name()?
     )))
+}
+
+/// `v` as `f32`, refusing a finite value beyond `f32`'s range (it would
+/// become an infinity and be reported as one). NaN and infinities pass, for
+/// [`check_finite`] to report as they are.
+fn to_f32(what: &str, index: usize, v: f64) -> PyResult<f32> {
+    let x = v as f32;
+    if v.is_finite() && !x.is_finite() {
+        return Err(PyValueError::new_err(format!(
+            "{what} holds {v:e} at flat index {index}, beyond float32's range (±{:e})",
+            f32::MAX
+        )));
+    }
+    Ok(x)
 }
 
 /// Reads one action: a 1-D float array of length `dim`.
@@ -147,4 +163,25 @@ pub fn observation_from(obj: &Bound<'_, PyAny>, command: u8) -> PyResult<Observa
         image: None,
         command,
     })
+}
+
+/// Reads the integer parameter `name` in `[0, max]`: a Python int or a numpy
+/// integer (not a float, which would be truncated, nor a bool), with an
+/// error naming the parameter for anything else.
+pub fn uint(obj: &Bound<'_, PyAny>, name: &str, max: u64) -> PyResult<u64> {
+    let type_name = obj.get_type().name()?.to_string();
+    if obj.is_instance_of::<pyo3::types::PyBool>() || !obj.hasattr("__index__")? {
+        return Err(PyTypeError::new_err(format!(
+            "{name} must be an int, got {type_name} {}",
+            obj.repr()?
+        )));
+    }
+    let index = obj.py().import("operator")?.call_method1("index", (obj,))?;
+    match index.extract::<u64>() {
+        Ok(v) if v <= max => Ok(v),
+        _ => Err(PyValueError::new_err(format!(
+            "{name} must lie in [0, {max}], got {}",
+            index.str()?
+        ))),
+    }
 }

@@ -126,9 +126,26 @@ impl SimTemplate {
             },
         };
         let difficulty = Difficulty::from_name(&spec.difficulty)?;
+        if let Some(n) = spec.traffic {
+            // Checked here so that the error names the keyword (`traffic`),
+            // not the crate's field (`npcs`).
+            if n > uail::drive::traffic::MAX_NPCS {
+                return Err(Error::invalid(
+                    "traffic",
+                    n,
+                    "must be at most 62 (NPC cars)",
+                ));
+            }
+        }
         let npcs = spec
             .traffic
             .unwrap_or_else(|| suite.map_or(20, |s| s.default_npcs(&spec.town)));
+        // The suite's lateral disturbances, as the crate's suite runner
+        // applies them (gusts and road crown for lane keeping, else none).
+        let disturbance = match suite {
+            Some(Suite::LaneKeeping) => uail::drive::env::Disturbance::lane_keeping(),
+            _ => uail::drive::env::Disturbance::default(),
+        };
         let config = DriveConfig {
             town: spec.town.clone(),
             npcs,
@@ -136,6 +153,7 @@ impl SimTemplate {
             weather: weathers[0],
             collision_terminates: spec.collision_terminates,
             difficulty,
+            disturbance,
             ..Default::default()
         };
         config.validate()?;
@@ -233,25 +251,26 @@ impl Sim {
     /// Starts an episode. `seed = Some(s)` starts a new seed sequence at `s`;
     /// `None` continues it (episode `k` of base seed `s` runs on
     /// `derive_seed(s, k)`). `case` and `weather` override the choice drawn
-    /// from the episode's seed.
+    /// from the episode's seed. A reset that fails (a case out of range)
+    /// leaves the seed sequence as it was.
     pub fn reset(
         &mut self,
         seed: Option<u64>,
         case: Option<usize>,
         weather: Option<Weather>,
     ) -> Result<()> {
-        let episode_seed = match seed {
-            Some(s) => {
-                self.base_seed = s;
-                self.episode = 0;
-                s
-            }
-            None => {
-                self.episode += 1;
-                derive_seed(self.base_seed, self.episode)
-            }
+        let (base, episode) = match seed {
+            Some(s) => (s, 0),
+            None => (self.base_seed, self.episode.wrapping_add(1)),
         };
-        self.reset_exact(episode_seed, case, weather)
+        let episode_seed = match seed {
+            Some(s) => s,
+            None => derive_seed(base, episode),
+        };
+        self.reset_exact(episode_seed, case, weather)?;
+        self.base_seed = base;
+        self.episode = episode;
+        Ok(())
     }
 
     /// Starts an episode on exactly `episode_seed` (the collector's seeds).

@@ -3,7 +3,7 @@
 
 use numpy::ndarray::{Array2, Array4};
 use numpy::{PyArray1, PyArray2, PyArray4, PyArrayMethods};
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use rayon::prelude::*;
@@ -142,6 +142,18 @@ pub struct VecCore {
     sims: Vec<Slot>,
 }
 
+/// Borrows the vector environment mutably, or says it is in use by another
+/// thread (a step releases the GIL while the simulations run).
+fn borrow<'py>(slf: &Bound<'py, VecCore>) -> PyResult<PyRefMut<'py, VecCore>> {
+    slf.try_borrow_mut().map_err(|_| {
+        PyRuntimeError::new_err(
+            "this uail vector environment is being stepped or reset by another thread: a vector \
+             environment is not thread-safe; give each thread its own (its N environments already \
+             step in parallel)",
+        )
+    })
+}
+
 impl VecCore {
     fn n(&self) -> usize {
         self.sims.len()
@@ -238,20 +250,19 @@ impl VecCore {
 
     /// Resets every environment: environment `i` gets `seeds[i]` (`None`
     /// continues its seed sequence). Returns a dict of batched arrays.
-    fn reset<'py>(
-        &mut self,
-        py: Python<'py>,
-        seeds: Vec<Option<u64>>,
-    ) -> PyResult<Bound<'py, PyDict>> {
-        if seeds.len() != self.n() {
+    fn reset<'py>(slf: &Bound<'py, Self>, seeds: Vec<Option<u64>>) -> PyResult<Bound<'py, PyDict>> {
+        let py = slf.py();
+        let mut this = borrow(slf)?;
+        let this = &mut *this;
+        if seeds.len() != this.n() {
             return Err(PyValueError::new_err(format!(
                 "reset needs {} seeds, got {}",
-                self.n(),
+                this.n(),
                 seeds.len()
             )));
         }
-        let mut batch = self.batch();
-        let sims = &mut self.sims;
+        let mut batch = this.batch();
+        let sims = &mut this.sims;
         py.detach(|| {
             batch.fill(sims, &seeds, 1, |slot, seed| {
                 slot.pending_reset = false;
@@ -259,18 +270,20 @@ impl VecCore {
             })
         })
         .py_err()?;
-        self.outputs(py, batch, true)
+        this.outputs(py, batch, true)
     }
 
     /// Steps every environment with its row of `actions` (shape (N, 2),
     /// floating point, finite). Environments that ended on the previous step
     /// are reset instead (their action is ignored; reward 0, not done).
     fn step<'py>(
-        &mut self,
-        py: Python<'py>,
+        slf: &Bound<'py, Self>,
         actions: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let n = self.n();
+        let py = slf.py();
+        let mut this = borrow(slf)?;
+        let this = &mut *this;
+        let n = this.n();
         let actions: Vec<f32> = if let Ok(a) = actions.cast::<PyArray2<f32>>() {
             let ro = a.readonly();
             let v = ro.as_array();
@@ -291,8 +304,8 @@ impl VecCore {
             values
         };
         convert::check_finite("actions", &actions)?;
-        let mut batch = self.batch();
-        let sims = &mut self.sims;
+        let mut batch = this.batch();
+        let sims = &mut this.sims;
         py.detach(|| {
             batch.fill(sims, &actions, 2, |slot, action| {
                 if slot.pending_reset {
@@ -306,7 +319,7 @@ impl VecCore {
             })
         })
         .py_err()?;
-        self.outputs(py, batch, false)
+        this.outputs(py, batch, false)
     }
 }
 

@@ -194,7 +194,7 @@ def test_unknown_ids_and_keywords_raise():
         gym.make("uail/Drive-v0", weather="snow")
     with pytest.raises(uail.UailError, match="observation"):
         gym.make("uail/Drive-v0", observation="lidar")
-    with pytest.raises(uail.UailError, match="npcs"):
+    with pytest.raises(uail.UailError, match="`traffic` = 1000"):
         gym.make("uail/Drive-v0", traffic=1000)
     with pytest.raises(ValueError, match="traffic"):
         gym.make("uail/Drive-v0", traffic=-1)

@@ -9,7 +9,9 @@ the car at row 48 / column 32 facing up, plus ``[speed / 10, command
 one-hot (follow, left, right, straight)]``.
 
 Actions are ``[steer, throttle]`` in [-1, 1] (float32; negative throttle
-brakes), held for one 0.1 s control step.
+brakes), held for one 0.1 s control step. A finite value outside [-1, 1]
+acts as the nearest bound (the car clips it); the collector stores actions
+clipped the same way, so its ``executed`` and labels are what the car did.
 
 ``info`` after :meth:`DriveEnv.reset` holds ``command``, ``expert_action``,
 ``seed``, ``case`` and ``weather``; after :meth:`DriveEnv.step` it holds
@@ -22,6 +24,7 @@ bundled expert's action in the new state), ``progress_m`` (metres driven),
 from __future__ import annotations
 
 import json
+import os
 from typing import Any, Optional
 
 import gymnasium as gym
@@ -29,7 +32,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ClosedEnvironmentError
 
-from . import _native
+from . import _checks, _native
 
 FEATURE_NAMES: tuple = tuple(_native.feature_names())
 WEATHERS: tuple = tuple(_native.weather_names())
@@ -57,18 +60,24 @@ def env_spec(
     collision_terminates: bool = False,
     difficulty: str = "easy",
 ) -> dict:
-    """The environment's keyword arguments as the native core reads them."""
+    """The environment's keyword arguments as the native core reads them.
+
+    Types are checked here (an error names the keyword; ``"no"`` is not a
+    bool, ``2.0`` not a count), values by the crate.
+    """
     if traffic is not None and (isinstance(traffic, bool) or not isinstance(traffic, (int, np.integer)) or traffic < 0):
         raise ValueError(f"traffic must be a non-negative int, got {traffic!r}")
+    if isinstance(town, os.PathLike):
+        town = os.fspath(town)
     return {
-        "town": str(town),
-        "suite": suite,
-        "traffic": None if traffic is None else int(traffic),
-        "weather": weather,
-        "observation": observation,
-        "expert": expert,
-        "collision_terminates": bool(collision_terminates),
-        "difficulty": difficulty,
+        "town": _checks.string("town", town),
+        "suite": _checks.string("suite", suite, none=True),
+        "traffic": None if traffic is None else _checks.integer("traffic", traffic),
+        "weather": _checks.string("weather", weather),
+        "observation": _checks.string("observation", observation),
+        "expert": _checks.string("expert", expert),
+        "collision_terminates": _checks.boolean("collision_terminates", collision_terminates),
+        "difficulty": _checks.string("difficulty", difficulty),
     }
 
 
@@ -94,8 +103,10 @@ class DriveEnv(gym.Env):
     Args:
         town: ``"town1"``, ``"town2"`` or the path of a map file.
         suite: a suite name (``intersections``, ``straight``, ``one_turn``,
-            ``navigation``, ``navigation_dynamic``): each episode drives one of
-            its cases; ``None`` draws random routes.
+            ``navigation``, ``navigation_dynamic``, ``lane_keeping``; the
+            ids are in :data:`ENV_IDS`): each episode drives one of its
+            cases; ``None`` draws random routes. ``lane_keeping`` drives long
+            routes under lateral gusts and a road crown, no traffic.
         traffic: number of NPC cars (default: the suite's; 20 without one).
         weather: a weather name, or ``"all"``, ``"train"``, ``"test"`` to draw
             one per episode from that set.
@@ -109,9 +120,11 @@ class DriveEnv(gym.Env):
         render_mode: ``None`` or ``"rgb_array"`` (a 256 × 256 bird's-eye view).
 
     ``reset(seed=s)`` starts a seed sequence: the episode runs on seed ``s``
-    and each later ``reset()`` without a seed on the next seed of the
-    sequence. ``options`` may hold ``case`` (a suite case index) and
-    ``weather`` (one weather name).
+    (an int in [0, 2**64 - 1]) and each later ``reset()`` without a seed on
+    the next seed of the sequence. ``options`` may hold ``case`` (a suite
+    case index) and ``weather`` (one weather name). A reset that raises
+    (an unknown option, a case out of range) changes nothing: the seed
+    sequence, ``np_random`` and the episode in progress stay as they were.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -149,19 +162,39 @@ class DriveEnv(gym.Env):
         return self._core
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
-        super().reset(seed=seed)
         core = self._live()
+        # Everything is checked before any state changes, and the native
+        # reset (which checks the case) runs before the seed sequence and
+        # np_random move on: a reset that raises leaves them as they were.
+        if seed is not None:
+            seed = _checks.seed("seed", seed)
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
         options = dict(options or {})
         unknown = set(options) - _OPTIONS
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)} (known: {sorted(_OPTIONS)})")
-        if seed is None and not self._seeded:
-            seed = int(self.np_random.integers(0, 2**63))
+        case = options.get("case")
+        if case is not None:
+            case = _checks.integer("options['case']", case)
+        weather = _checks.string("options['weather']", options.get("weather"), none=True)
         if seed is not None:
-            if seed < 0:
-                raise ValueError(f"seed must be >= 0, got {seed}")
+            out = core.reset(seed, case, weather)
+            super().reset(seed=seed)
             self._seeded = True
-        return core.reset(seed, options.get("case"), options.get("weather"))
+            return out
+        if not self._seeded:
+            rng = self.np_random
+            state = rng.bit_generator.state
+            drawn = int(rng.integers(0, 2**63))
+            try:
+                out = core.reset(drawn, case, weather)
+            except BaseException:
+                rng.bit_generator.state = state
+                raise
+            self._seeded = True
+            return out
+        return core.reset(None, case, weather)
 
     def step(self, action):
         if self._core is None:

@@ -6,10 +6,19 @@ simulations on Rust threads (rayon) with the GIL released. Autoreset is
 Gymnasium's default NEXT_STEP: the step after an environment's episode ended
 resets it (its action is ignored, reward 0, not terminated or truncated).
 
-``reset(seed=s)`` seeds environment ``i`` with ``s + i``; later episodes of
-environment ``i`` follow its seed sequence exactly as a single
-:class:`~uail.envs.DriveEnv` reset with seed ``s + i`` and then reset without a
-seed would. ``infos`` is a dict of arrays: ``expert_action`` (N, 2),
+``reset(seed=s)`` seeds environment ``i`` with ``(s + i) mod 2**64`` (seeds
+are u64: ``s`` may be any int in [0, 2**64 - 1], as for a single
+:class:`~uail.envs.DriveEnv`, and the last environments wrap around to 0, 1,
+... instead of overflowing; Gymnasium's own vector envs also give
+environment ``i`` the seed ``s + i``); later episodes of environment ``i``
+follow its seed sequence exactly as a single :class:`~uail.envs.DriveEnv`
+reset with that seed and then reset without a seed would. ``seed`` may also
+be a sequence of N seeds (``None`` entries continue that environment's
+sequence).
+
+One vector environment must not be stepped or reset from two threads at
+once (its N environments already step in parallel): the second call raises
+``RuntimeError`` saying so. ``infos`` is a dict of arrays: ``expert_action`` (N, 2),
 ``command`` (N,), ``progress_m`` (N,), ``goal_reached`` (N,), ``infractions``
 (N, 3: collision, offroad, opposite lane counts of the step), ``seed`` (N,).
 """
@@ -24,7 +33,7 @@ from gymnasium.error import ClosedEnvironmentError
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from . import _native
+from . import _checks, _native
 from .envs import env_spec, spaces_for
 
 
@@ -77,24 +86,27 @@ class DriveVectorEnv(VectorEnv):
         core = self._live()
         if options:
             raise ValueError(f"the vector environment takes no reset options, got {sorted(options)}")
-        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-            super().reset(seed=int(seed))
-            seeds = [int(seed) + i for i in range(self.num_envs)]
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_)):
+            seed = _checks.seed("seed", seed)
+            seeds = [(seed + i) % 2**64 for i in range(self.num_envs)]
+            d = core.reset(seeds)
+            super().reset(seed=seed)
         elif seed is None:
-            super().reset(seed=None)
             if not self._seeded:
                 base = int(self.np_random.integers(0, 2**62))
                 seeds = [base + i for i in range(self.num_envs)]
             else:
                 seeds = [None] * self.num_envs
+            d = core.reset(seeds)
+        elif isinstance(seed, (str, bytes, float, bool, np.bool_, np.floating)):
+            raise TypeError(f"seed must be an int, a sequence of {self.num_envs} ints or None, got {seed!r}")
         else:
             seeds = list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"reset needs {self.num_envs} seeds, got {len(seeds)}")
-        if any(s is not None and s < 0 for s in seeds):
-            raise ValueError("seeds must be >= 0")
+            seeds = [None if s is None else _checks.seed(f"seed[{i}]", s) for i, s in enumerate(seeds)]
+            d = core.reset(seeds)
         self._seeded = True
-        d = core.reset(seeds)
         return d.pop("obs"), d
 
     def step(self, actions):
