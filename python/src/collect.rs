@@ -20,7 +20,7 @@ use uail::uncertainty::{Samples, UncertaintyEstimator};
 use uail::{Error, Result};
 
 use crate::env::parse_spec;
-use crate::gates::{samples_from, Gate, Score};
+use crate::gates::{borrow_gate, samples_from, Gate, Score};
 use crate::sim::{Sim, SimTemplate};
 use crate::{convert, IntoPy, UailError};
 
@@ -50,12 +50,87 @@ impl CallbackError {
 
 type Stash = Rc<RefCell<Option<Samples>>>;
 
+/// What a Python callback's actions must be: their length (when known here;
+/// the collector checks its own) and the box they are clipped to (the
+/// driving environment's `[-1, 1]`, so that the dataset's `executed` and
+/// labels hold what the car executed).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ActionSpec {
+    pub dim: Option<usize>,
+    pub clip: Option<(f32, f32)>,
+}
+
+impl ActionSpec {
+    /// The driving environment's actions: `[steer, throttle]`, clipped to [-1, 1].
+    pub const DRIVE: ActionSpec = ActionSpec {
+        dim: None,
+        clip: Some((-1.0, 1.0)),
+    };
+
+    /// Reads one action of the callback `who` (`"policy"`, `"expert"`).
+    pub fn action(&self, obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Action> {
+        let (shape, mut action) = convert::float_array(obj, what)?;
+        match self.dim {
+            Some(d) if shape != [d] => {
+                return Err(UailError::new_err(format!(
+                    "{what} must have shape ({d},), got {shape:?}"
+                )))
+            }
+            None if shape.len() != 1 => {
+                return Err(UailError::new_err(format!(
+                    "{what} must be 1-D, got shape {shape:?}"
+                )))
+            }
+            _ => {}
+        }
+        if self.dim.is_some() {
+            convert::check_finite(what, &action)?;
+        }
+        if let Some((lo, hi)) = self.clip {
+            // NaN stays NaN, for the collector to report.
+            for v in &mut action {
+                *v = v.clamp(lo, hi);
+            }
+        }
+        Ok(action)
+    }
+}
+
+/// Whether `obj` is one number (a Python or numpy scalar).
+fn is_scalar(obj: &Bound<'_, PyAny>) -> bool {
+    convert::float_array(obj, "").is_ok_and(|(shape, _)| shape.is_empty())
+}
+
+/// A policy's return value: an action, or `(action, samples)`. A tuple of
+/// two numbers is an action (`(steer, throttle)`), not a pair.
+pub fn policy_output(
+    out: &Bound<'_, PyAny>,
+    spec: &ActionSpec,
+) -> PyResult<(Action, Option<Samples>)> {
+    if let Ok(t) = out.cast::<PyTuple>() {
+        if t.len() == 2 && !(is_scalar(&t.get_item(0)?) && is_scalar(&t.get_item(1)?)) {
+            let action = spec.action(&t.get_item(0)?, "policy action (of (action, samples))")?;
+            let samples = samples_from(&t.get_item(1)?)?;
+            if samples.dim() != action.len() {
+                return Err(UailError::new_err(format!(
+                    "the policy's samples must have shape (N, {}) like its action, got {} columns",
+                    action.len(),
+                    samples.dim()
+                )));
+            }
+            return Ok((action, Some(samples)));
+        }
+    }
+    Ok((spec.action(out, "policy action")?, None))
+}
+
 /// A Python callable `policy(obs) -> action` or `-> (action, samples)`; its
 /// `reset(seed)` method, when present, is called at each episode's start.
 pub struct PyPolicy {
     callback: Py<PyAny>,
     stash: Stash,
     errors: CallbackError,
+    spec: ActionSpec,
 }
 
 impl PyPolicy {
@@ -64,7 +139,20 @@ impl PyPolicy {
             callback,
             stash: Stash::default(),
             errors,
+            spec: ActionSpec::default(),
         }
+    }
+
+    /// Refuses actions of another length than `dim`, or with NaN or infinity.
+    pub fn with_dim(mut self, dim: usize) -> Self {
+        self.spec.dim = Some(dim);
+        self
+    }
+
+    /// Reads actions as `spec` says.
+    pub fn with_spec(mut self, spec: ActionSpec) -> Self {
+        self.spec = spec;
+        self
     }
 
     /// Where the samples a policy returned with its action wait for the estimator.
@@ -95,18 +183,9 @@ impl Policy for PyPolicy {
         Python::attach(|py| -> PyResult<Action> {
             let obs = convert::observation(py, observation)?;
             let out = self.callback.bind(py).call1((obs,))?;
-            if let Ok(t) = out.cast::<PyTuple>() {
-                if t.len() == 2 {
-                    let (_, action) = convert::float_array(&t.get_item(0)?, "policy action")?;
-                    *self.stash.borrow_mut() = Some(samples_from(&t.get_item(1)?)?);
-                    return Ok(action);
-                }
-            }
-            let (shape, action) = convert::float_array(&out, "policy action")?;
-            if shape.len() > 1 {
-                return Err(pyo3::exceptions::PyValueError::new_err(format!(
-                    "policy action must be 1-D, got shape {shape:?}"
-                )));
+            let (action, samples) = policy_output(&out, &self.spec)?;
+            if samples.is_some() {
+                *self.stash.borrow_mut() = samples;
             }
             Ok(action)
         })
@@ -126,6 +205,8 @@ pub struct PyEstimator {
     policy: Option<Py<PyAny>>,
     /// The action that came with the last samples.
     drawn: RefCell<Option<Action>>,
+    /// What the policy's actions and the samples must be.
+    spec: ActionSpec,
 }
 
 impl PyEstimator {
@@ -137,6 +218,29 @@ impl PyEstimator {
             last_n: 0,
             policy: None,
             drawn: RefCell::new(None),
+            spec: ActionSpec::default(),
+        }
+    }
+
+    /// Refuses samples of another action length than `dim`.
+    pub fn with_dim(mut self, dim: usize) -> Self {
+        self.spec.dim = Some(dim);
+        self
+    }
+
+    /// Reads the policy's actions as `spec` says.
+    pub fn with_spec(mut self, spec: ActionSpec) -> Self {
+        self.spec = spec;
+        self
+    }
+
+    fn check(&self, samples: Samples) -> PyResult<Samples> {
+        match self.spec.dim {
+            Some(d) if samples.dim() != d => Err(UailError::new_err(format!(
+                "samples must have shape (N, {d}) like the actions, got {} columns",
+                samples.dim()
+            ))),
+            _ => Ok(samples),
         }
     }
 
@@ -153,13 +257,10 @@ impl PyEstimator {
         let drawn = Python::attach(|py| -> PyResult<Option<(Action, Samples)>> {
             let obs = convert::observation(py, observation)?;
             let out = cb.bind(py).call1((obs,))?;
-            if let Ok(t) = out.cast::<PyTuple>() {
-                if t.len() == 2 {
-                    let (_, action) = convert::float_array(&t.get_item(0)?, "policy action")?;
-                    return Ok(Some((action, samples_from(&t.get_item(1)?)?)));
-                }
+            match policy_output(&out, &self.spec)? {
+                (action, Some(samples)) => Ok(Some((action, self.check(samples)?))),
+                (_, None) => Ok(None),
             }
-            Ok(None)
         })
         .map_err(|e| self.errors.keep(e, "policy"))?;
         Ok(drawn.map(|(action, samples)| {
@@ -178,7 +279,7 @@ impl UncertaintyEstimator for PyEstimator {
         let samples = match &self.sampler {
             Some(cb) => Python::attach(|py| -> PyResult<Samples> {
                 let obs = convert::observation(py, observation)?;
-                samples_from(&cb.bind(py).call1((obs,))?)
+                self.check(samples_from(&cb.bind(py).call1((obs,))?)?)
             })
             .map_err(|e| self.errors.keep(e, "sampler"))?,
             None => match self.stash.borrow_mut().take() {
@@ -256,7 +357,9 @@ impl Expert<CollectEnv> for AnyExpert {
                 info.set_item("command", env.sim.observation.command)?;
                 info.set_item("pose", env.sim.pose())?;
                 let out = cb.bind(py).call1((obs, info))?;
-                Ok(convert::float_array(&out, "expert action")?.1)
+                // Clipped to the action space as the car clips it, so the
+                // label and `executed` are what was executed.
+                ActionSpec::DRIVE.action(&out, "expert action")
             })
             .map_err(|e| errors.keep(e, "expert")),
         }
@@ -312,7 +415,7 @@ fn collect(
     env_spec: &str,
     out: PathBuf,
     policy: Py<PyAny>,
-    mut gate: PyRefMut<'_, Gate>,
+    gate: &Bound<'_, Gate>,
     expert: Option<Py<PyAny>>,
     sampler: Option<Py<PyAny>>,
     score: Option<PyRef<'_, Score>>,
@@ -351,10 +454,18 @@ fn collect(
         )),
         Some(cb) => AnyExpert::Python(cb, errors.clone()),
     };
-    let mut policy = PyPolicy::new(policy, errors.clone());
-    let callback = Python::attach(|py| policy.callback(py));
-    let mut estimator =
-        PyEstimator::new(sampler, policy.stash(), errors.clone()).with_policy(callback);
+    // The policy's actions are clipped to [-1, 1] as the car clips them, so
+    // that the dataset's `executed` is what was executed.
+    let mut policy = PyPolicy::new(policy, errors.clone()).with_spec(ActionSpec::DRIVE);
+    let callback = policy.callback(py);
+    // The samples (a sampler's or the policy's) must be of 2-D actions.
+    let mut estimator = PyEstimator::new(sampler, policy.stash(), errors.clone())
+        .with_policy(callback)
+        .with_spec(ActionSpec {
+            dim: Some(2),
+            ..ActionSpec::DRIVE
+        });
+    let mut gate = borrow_gate(gate)?;
     let uses = gate.gate().uses_uncertainty();
     if uses && score.is_none() {
         return Err(UailError::new_err(format!(
@@ -387,6 +498,7 @@ fn collect(
         )),
         _ => None,
     };
+    gate.touch();
     let result = Collector::new(&mut env, &mut expert).resume(
         &mut policy,
         uncertainty,

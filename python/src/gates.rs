@@ -1,7 +1,7 @@
 //! Gates and scores on numpy arrays (`uail.gates`, `uail.scores` wrap them).
 
 use numpy::PyArray1;
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use serde::Deserialize;
 use uail::aggregation::{
@@ -19,11 +19,8 @@ use uail::uncertainty::{
 };
 
 use crate::collect::{CallbackError, PyEstimator, PyPolicy};
+use crate::params::{config, Param};
 use crate::{convert, IntoPy, UailError};
-
-fn config<T: for<'de> Deserialize<'de>>(kind: &str, json: &str) -> PyResult<T> {
-    serde_json::from_str(json).map_err(|e| UailError::new_err(format!("{kind} parameters: {e}")))
-}
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -48,18 +45,40 @@ fn missing(kind: &str, what: &str) -> PyErr {
     UailError::new_err(format!("{kind} needs `{what}`"))
 }
 
-/// Builds a gate from its kind and JSON parameters.
-pub fn build_gate(kind: &str, json: &str) -> PyResult<Box<dyn AggregationPolicy + Send>> {
+/// Fails when `schedule` is given a parameter of another schedule (it would
+/// be ignored).
+fn only_for(schedule: &str, given: &[(&str, bool)]) -> PyResult<()> {
+    match given.iter().find(|(_, set)| *set) {
+        Some((name, _)) => Err(UailError::new_err(format!(
+            "dagger: `{name}` does not apply to schedule=\"{schedule}\" (constant takes `beta` or `agent_share`, linear `rounds`, exponential `p`)"
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// Builds a gate from its kind and parameters (a dict, see [`crate::params`]).
+pub fn build_gate(kind: &str, params: &Param) -> PyResult<Box<dyn AggregationPolicy + Send>> {
     Ok(match kind {
         "bc" => {
-            if !json_is_empty(json) {
+            if !params.is_empty_map() {
                 return Err(UailError::new_err("bc takes no parameters"));
             }
             Box::new(BehaviorCloning)
         }
-        "uail" => Box::new(Uail::new(config::<UailConfig>(kind, json)?).py_err()?),
+        "uail" => Box::new(Uail::new(config::<UailConfig>(kind, params)?).py_err()?),
         "dagger" => {
-            let s: DaggerSpec = config(kind, json)?;
+            let s: DaggerSpec = config(kind, params)?;
+            let (beta, share) = (s.beta.is_some(), s.agent_share.is_some());
+            let (rounds, p) = (s.rounds.is_some(), s.p.is_some());
+            match s.schedule.as_str() {
+                "constant" => only_for("constant", &[("rounds", rounds), ("p", p)])?,
+                "linear" => only_for("linear", &[("beta", beta), ("agent_share", share), ("p", p)])?,
+                "exponential" => only_for(
+                    "exponential",
+                    &[("beta", beta), ("agent_share", share), ("rounds", rounds)],
+                )?,
+                _ => {}
+            }
             let schedule = match s.schedule.as_str() {
                 "constant" => {
                     if s.beta.is_some() && s.agent_share.is_some() {
@@ -94,15 +113,15 @@ pub fn build_gate(kind: &str, json: &str) -> PyResult<Box<dyn AggregationPolicy 
             }
             Box::new(Dagger::new(schedule).py_err()?)
         }
-        "dart" => Box::new(Dart::new(config::<DartNoise>(kind, json)?).py_err()?),
-        "safe_dagger" => Box::new(SafeDagger::new(config::<SafeDaggerConfig>(kind, json)?).py_err()?),
-        "hg_dagger" => Box::new(HgDagger::new(config::<HgDaggerConfig>(kind, json)?).py_err()?),
+        "dart" => Box::new(Dart::new(config::<DartNoise>(kind, params)?).py_err()?),
+        "safe_dagger" => Box::new(SafeDagger::new(config::<SafeDaggerConfig>(kind, params)?).py_err()?),
+        "hg_dagger" => Box::new(HgDagger::new(config::<HgDaggerConfig>(kind, params)?).py_err()?),
         "ensemble_dagger" => {
-            Box::new(EnsembleDagger::new(config::<EnsembleDaggerConfig>(kind, json)?).py_err()?)
+            Box::new(EnsembleDagger::new(config::<EnsembleDaggerConfig>(kind, params)?).py_err()?)
         }
-        "lazy_dagger" => Box::new(LazyDagger::new(config::<LazyDaggerConfig>(kind, json)?).py_err()?),
+        "lazy_dagger" => Box::new(LazyDagger::new(config::<LazyDaggerConfig>(kind, params)?).py_err()?),
         "thrifty_dagger" => {
-            Box::new(ThriftyDagger::new(config::<ThriftyDaggerConfig>(kind, json)?).py_err()?)
+            Box::new(ThriftyDagger::new(config::<ThriftyDaggerConfig>(kind, params)?).py_err()?)
         }
         other => {
             return Err(UailError::new_err(format!(
@@ -123,6 +142,11 @@ pub struct Gate {
     step: usize,
     previous: Option<Controller>,
     round: usize,
+    /// The action length of the last decision (what `observe` must get).
+    action_dim: Option<usize>,
+    /// Whether the gate holds state beyond its parameters (prepared, or in
+    /// an episode): a copy then needs the crate's `fork`.
+    touched: bool,
 }
 
 fn controller_name(c: Controller) -> &'static str {
@@ -137,7 +161,7 @@ fn parse_controller(name: &str) -> PyResult<Controller> {
         "agent" => Ok(Controller::Agent),
         "expert" => Ok(Controller::Expert),
         other => Err(PyValueError::new_err(format!(
-            "controller must be `agent` or `expert`, got `{other}`"
+            "previous must be `agent` or `expert`, got `{other}`"
         ))),
     }
 }
@@ -153,6 +177,21 @@ pub fn samples_from(obj: &Bound<'_, PyAny>) -> PyResult<Samples> {
     Samples::new(shape[1], values).py_err()
 }
 
+/// The error of a gate used while it is already in use: from another
+/// thread, or from a callback of the collect or prepare_round running on it.
+pub fn gate_busy() -> PyErr {
+    PyRuntimeError::new_err(
+        "this uail gate is already in use (a collect, prepare_round or decide in progress, on \
+         another thread or in a callback of that call): a gate is not thread-safe and not \
+         reentrant; give each thread its own gate",
+    )
+}
+
+/// Borrows the gate mutably, or says it is in use by another thread.
+pub fn borrow_gate<'py>(slf: &Bound<'py, Gate>) -> PyResult<PyRefMut<'py, Gate>> {
+    slf.try_borrow_mut().map_err(|_| gate_busy())
+}
+
 impl Gate {
     /// The library's gate (the lock is never contended: methods hold `&mut`).
     pub(crate) fn gate(&mut self) -> &mut (dyn AggregationPolicy + Send) {
@@ -161,48 +200,83 @@ impl Gate {
             .unwrap_or_else(|poisoned| poisoned.into_inner())
             .as_mut()
     }
+
+    /// Marks the gate as holding state (the collector ran it).
+    pub(crate) fn touch(&mut self) {
+        self.touched = true;
+    }
 }
 
 #[pymethods]
 impl Gate {
-    /// A gate of `kind` with JSON parameters.
+    /// A gate of `kind` with its parameters (a dict).
     #[new]
-    fn new(kind: &str, config_json: &str) -> PyResult<Self> {
+    fn new(kind: &str, params: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let params = crate::params::from_py(params, "")?;
         Ok(Gate {
-            inner: std::sync::Mutex::new(build_gate(kind, config_json)?),
+            inner: std::sync::Mutex::new(build_gate(kind, &params)?),
             rng: rng_from_seed(0x5EED),
             step: 0,
             previous: None,
             round: 0,
+            action_dim: None,
+            touched: false,
         })
     }
 
     #[getter]
-    fn name(&mut self) -> String {
-        self.gate().name().to_string()
+    fn name(slf: &Bound<'_, Self>) -> PyResult<String> {
+        Ok(borrow_gate(slf)?.gate().name().to_string())
     }
 
     #[getter]
-    fn uses_uncertainty(&mut self) -> bool {
-        self.gate().uses_uncertainty()
+    fn uses_uncertainty(slf: &Bound<'_, Self>) -> PyResult<bool> {
+        Ok(borrow_gate(slf)?.gate().uses_uncertainty())
+    }
+
+    /// Whether the gate holds state beyond its parameters.
+    #[getter]
+    fn touched(slf: &Bound<'_, Self>) -> PyResult<bool> {
+        Ok(borrow_gate(slf)?.touched)
+    }
+
+    /// A copy with all its state (the crate's `fork`), or `None` where the
+    /// crate cannot copy this gate (it keeps state across episodes).
+    fn fork(slf: &Bound<'_, Self>) -> PyResult<Option<Gate>> {
+        let mut this = borrow_gate(slf)?;
+        let Some(inner) = this.gate().fork() else {
+            return Ok(None);
+        };
+        Ok(Some(Gate {
+            inner: std::sync::Mutex::new(inner),
+            rng: this.rng.clone(),
+            step: this.step,
+            previous: this.previous,
+            round: this.round,
+            action_dim: this.action_dim,
+            touched: this.touched,
+        }))
     }
 
     /// Starts an episode: clears the gate's windows and hysteresis, resets the
     /// frame counter and seeds the random stream as the collector does
     /// (`seed ^ 0x5EED`).
-    fn begin_episode(&mut self, seed: u64) {
-        self.gate().begin_episode(seed);
-        self.rng = rng_from_seed(seed ^ 0x5EED);
-        self.step = 0;
-        self.previous = None;
+    fn begin_episode(slf: &Bound<'_, Self>, seed: u64) -> PyResult<()> {
+        let mut this = borrow_gate(slf)?;
+        this.gate().begin_episode(seed);
+        this.rng = rng_from_seed(seed ^ 0x5EED);
+        this.step = 0;
+        this.previous = None;
+        this.action_dim = None;
+        this.touched = true;
+        Ok(())
     }
 
     /// Decides one frame; returns `(controller, label, perturbation)`.
     #[pyo3(signature = (agent_action, expert_action, *, observation=None, command=0, samples=None, score=None, step=None, round=None, previous=None))]
     #[allow(clippy::too_many_arguments)]
     fn decide<'py>(
-        &mut self,
-        py: Python<'py>,
+        slf: &Bound<'py, Self>,
         agent_action: &Bound<'py, PyAny>,
         expert_action: &Bound<'py, PyAny>,
         observation: Option<&Bound<'py, PyAny>>,
@@ -213,6 +287,7 @@ impl Gate {
         round: Option<usize>,
         previous: Option<&str>,
     ) -> PyResult<DecisionTuple<'py>> {
+        let py = slf.py();
         let (ashape, agent) = convert::float_array(agent_action, "agent_action")?;
         let (eshape, expert) = convert::float_array(expert_action, "expert_action")?;
         if ashape.len() != 1 || ashape != eshape {
@@ -231,6 +306,15 @@ impl Gate {
         };
         convert::check_finite("observation", &observation.features)?;
         let samples = samples.map(samples_from).transpose()?;
+        if let Some(s) = &samples {
+            if s.dim() != agent.len() {
+                return Err(PyValueError::new_err(format!(
+                    "samples must have shape (N, {}) like the actions, got {} columns",
+                    agent.len(),
+                    s.dim()
+                )));
+            }
+        }
         if let Some(s) = score {
             if !s.is_finite() {
                 return Err(PyValueError::new_err(format!(
@@ -238,31 +322,32 @@ impl Gate {
                 )));
             }
         }
-        let uses = self.gate().uses_uncertainty();
+        let mut this = borrow_gate(slf)?;
+        let uses = this.gate().uses_uncertainty();
         let uncertainty = match (&samples, score) {
             (Some(samples), Some(score)) => Some(FrameUncertainty { samples, score }),
             _ if !uses => None,
             (None, _) => {
                 return Err(UailError::new_err(format!(
                     "gate `{}` uses uncertainty: pass samples= (N, action_dim) and score=",
-                    self.gate().name()
+                    this.gate().name()
                 )))
             }
             (_, None) => {
                 return Err(UailError::new_err(format!(
                     "gate `{}` uses uncertainty: pass score= (for example uail.scores.PaperScore().score(samples, previous))",
-                    self.gate().name()
+                    this.gate().name()
                 )))
             }
         };
         let previous = match previous {
             Some(p) => Some(parse_controller(p)?),
             None if step == Some(0) => None,
-            None => self.previous,
+            None => this.previous,
         };
-        let episode_step = step.unwrap_or(self.step);
+        let episode_step = step.unwrap_or(this.step);
         let input = GateInput {
-            round: round.unwrap_or(self.round),
+            round: round.unwrap_or(this.round),
             episode_step,
             observation: &observation,
             agent_action: &agent,
@@ -270,13 +355,16 @@ impl Gate {
             uncertainty,
             previous,
         };
-        let gate = self
+        let this = &mut *this;
+        this.touched = true;
+        let gate = this
             .inner
             .get_mut()
             .unwrap_or_else(|poisoned| poisoned.into_inner());
-        let decision = gate.decide(&input, &mut self.rng).py_err()?;
-        self.previous = Some(decision.controller);
-        self.step = episode_step + 1;
+        let decision = gate.decide(&input, &mut this.rng).py_err()?;
+        this.previous = Some(decision.controller);
+        this.step = episode_step + 1;
+        this.action_dim = Some(agent.len());
         Ok((
             controller_name(decision.controller),
             decision.label,
@@ -287,7 +375,7 @@ impl Gate {
     /// Tells the gate what the executed frame led to.
     #[pyo3(signature = (executed, *, terminated=false, truncated=false, infractions=Vec::new(), progress_m=0.0, goal_reached=false))]
     fn observe(
-        &mut self,
+        slf: &Bound<'_, Self>,
         executed: &Bound<'_, PyAny>,
         terminated: bool,
         truncated: bool,
@@ -295,7 +383,26 @@ impl Gate {
         progress_m: f64,
         goal_reached: bool,
     ) -> PyResult<()> {
-        let (_, executed) = convert::float_array(executed, "executed")?;
+        let (shape, executed) = convert::float_array(executed, "executed")?;
+        if shape.len() != 1 || shape[0] == 0 {
+            return Err(PyValueError::new_err(format!(
+                "executed must be the 1-D executed action, got shape {shape:?}"
+            )));
+        }
+        convert::check_finite("executed", &executed)?;
+        if !(progress_m.is_finite() && progress_m >= 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "progress_m must be a finite number of metres >= 0, got {progress_m}"
+            )));
+        }
+        let mut this = borrow_gate(slf)?;
+        if let Some(dim) = this.action_dim {
+            if dim != executed.len() {
+                return Err(PyValueError::new_err(format!(
+                    "executed must have shape ({dim},) like the actions of the last decide, got {shape:?}"
+                )));
+            }
+        }
         let mut events: Vec<Event> = infractions
             .into_iter()
             .map(|k| {
@@ -315,7 +422,8 @@ impl Gate {
         if goal_reached {
             events.push(Event::GoalReached);
         }
-        self.gate().observe(&StepFeedback {
+        this.touched = true;
+        this.gate().observe(&StepFeedback {
             executed: &executed,
             events: &events,
             terminated,
@@ -331,8 +439,7 @@ impl Gate {
     #[pyo3(signature = (observations, labels, policy, *, sampler=None, score=None, round=0, seed=0))]
     #[allow(clippy::too_many_arguments)]
     fn prepare_round(
-        &mut self,
-        py: Python<'_>,
+        slf: &Bound<'_, Self>,
         observations: &Bound<'_, PyAny>,
         labels: &Bound<'_, PyAny>,
         policy: Py<PyAny>,
@@ -341,6 +448,7 @@ impl Gate {
         round: usize,
         seed: u64,
     ) -> PyResult<()> {
+        let py = slf.py();
         let (oshape, obs) = convert::float_array(observations, "observations")?;
         let (lshape, lab) = convert::float_array(labels, "labels")?;
         if oshape.len() != 2 || lshape.len() != 2 || oshape[0] != lshape[0] || oshape[0] == 0 {
@@ -348,7 +456,14 @@ impl Gate {
                 "observations (n, F) and labels (n, A) need one n >= 1, got {oshape:?} and {lshape:?}"
             )));
         }
+        convert::check_finite("observations", &obs)?;
+        convert::check_finite("labels", &lab)?;
         let (f, a) = (oshape[1], lshape[1]);
+        if a == 0 {
+            return Err(PyValueError::new_err(
+                "labels (n, A) need A >= 1 action components",
+            ));
+        }
         let mut episode = Episode::new(0);
         for i in 0..oshape[0] {
             episode.push(Frame::expert(
@@ -359,9 +474,12 @@ impl Gate {
         }
         let dataset = Dataset::from_episodes([episode]).py_err()?;
         let errors = CallbackError::default();
-        let mut policy = PyPolicy::new(policy, errors.clone());
+        // The policy's and the sampler's outputs are checked against the
+        // labels' length (and for NaN) before the gate learns from them.
+        let mut policy = PyPolicy::new(policy, errors.clone()).with_dim(a);
         let mut estimator =
-            sampler.map(|s| PyEstimator::new(Some(s), policy.stash(), errors.clone()));
+            sampler.map(|s| PyEstimator::new(Some(s), policy.stash(), errors.clone()).with_dim(a));
+        let mut this = borrow_gate(slf)?;
         let context = RoundContext {
             round,
             dataset: &dataset,
@@ -372,9 +490,10 @@ impl Gate {
             score: score.as_ref().map(|s| &*s.inner as &dyn UncertaintyScore),
             seed,
         };
-        let result = self.gate().prepare_round(context);
+        let result = this.gate().prepare_round(context);
         errors.raise_or(py, result)?;
-        self.round = round;
+        this.round = round;
+        this.touched = true;
         Ok(())
     }
 }
@@ -395,18 +514,19 @@ struct ControlSpec {
 
 #[pymethods]
 impl Score {
-    /// A score of `kind` with JSON parameters.
+    /// A score of `kind` with its parameters (a dict).
     #[new]
-    fn new(kind: &str, config_json: &str) -> PyResult<Self> {
+    fn new(kind: &str, params: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let params = crate::params::from_py(params, "")?;
         let empty = |k: &str| -> PyResult<()> {
-            if json_is_empty(config_json) {
+            if params.is_empty_map() {
                 Ok(())
             } else {
                 Err(UailError::new_err(format!("{k} takes no parameters")))
             }
         };
         let inner: Box<dyn UncertaintyScore + Send + Sync> = match kind {
-            "paper" => Box::new(PaperScore::new(config::<PaperScoreConfig>(kind, config_json)?).py_err()?),
+            "paper" => Box::new(PaperScore::new(config::<PaperScoreConfig>(kind, &params)?).py_err()?),
             "sample_variance" => {
                 empty(kind)?;
                 Box::new(SampleVariance)
@@ -416,7 +536,7 @@ impl Score {
                 Box::new(EnsembleDisagreement)
             }
             "control_deviation" => {
-                let s: ControlSpec = config(kind, config_json)?;
+                let s: ControlSpec = config(kind, &params)?;
                 Box::new(ControlDeviation::new(s.control))
             }
             other => {
@@ -449,11 +569,6 @@ impl Score {
     }
 }
 
-fn json_is_empty(json: &str) -> bool {
-    serde_json::from_str::<serde_json::Map<String, serde_json::Value>>(json)
-        .is_ok_and(|m| m.is_empty())
-}
-
 /// The sum of the last `window` scores.
 #[pyclass(name = "WindowedSum", module = "uail._native")]
 pub struct PyWindowedSum {
@@ -463,7 +578,8 @@ pub struct PyWindowedSum {
 #[pymethods]
 impl PyWindowedSum {
     #[new]
-    fn new(window: usize) -> PyResult<Self> {
+    fn new(window: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let window = convert::uint(window, "window", usize::MAX as u64)? as usize;
         Ok(PyWindowedSum {
             inner: WindowedSum::new(window).py_err()?,
         })

@@ -13,6 +13,7 @@ mod collect;
 mod convert;
 mod env;
 mod gates;
+mod params;
 mod sim;
 mod vector;
 

@@ -101,7 +101,7 @@ def test_gates_pickle_by_parameters():
         copy = pickle.loads(pickle.dumps(gate))
         assert type(copy) is type(gate) and repr(copy) == repr(gate) and copy.name == gate.name
     s = pickle.loads(pickle.dumps(scores.PaperScore(lambda_=5.0)))
-    assert repr(s) == "PaperScore(lambda=5.0)"
+    assert repr(s) == "PaperScore(lambda_=5.0)"
 
 
 def test_windowed_sum():

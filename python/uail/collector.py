@@ -6,6 +6,20 @@ uncertainty gates) the samples and their score, let the gate decide, step,
 label, and hand every finished episode to the crate's crash-safe dataset
 writer (one ``.npz`` per episode plus a manifest, each written atomically).
 ``uail train --data DIR`` reads the result.
+
+Actions: the policy's and a callable expert's actions are clipped to the
+action space [-1, 1] before the gate sees them, as the car clips them, so
+the dataset's ``executed`` and ``labels`` hold what was executed (a NaN or
+a wrong length raises ``UailError``).
+
+When a callback raises (the policy, the expert, the sampler), the exception
+reaches you unchanged, and the crate's collector first hands the episode in
+flight to the dataset up to its last complete frame, so that no collected
+label is lost: the directory then holds every finished episode *and* that
+partial one, stored like the others (its ``visited`` frames are fewer than a
+finished episode's) and counted in the round's statistics (``episodes``,
+``frames``, ``labels``). Drop the last episode (the highest ``id``) when you
+want finished episodes only.
 """
 
 from __future__ import annotations
@@ -17,7 +31,7 @@ from typing import Any, Callable, Optional, Union
 
 import gymnasium as gym
 
-from . import _native
+from . import _checks, _native
 from .envs import ENV_IDS, env_spec
 from .gates import Gate
 from .scores import Score
@@ -134,7 +148,21 @@ class Collector:
         many labels) and/or ``episodes``. ``first_episode`` starts at that
         episode index (a shard of a larger collection): episode ``k`` always
         runs on ``episode_seed(seed, round, k)`` and keeps id ``k``.
+        ``metadata`` (a dict) goes into the dataset's JSON manifest: it may
+        not hold NaN or infinity. If a callback raises, see the module docs:
+        the episode in flight is kept up to its last frame.
         """
+        seed = _checks.seed("seed", seed)
+        round = _checks.integer("round", round)
+        frames = _checks.optional_integer("frames", frames)
+        labels = _checks.optional_integer("labels", labels)
+        episodes = _checks.optional_integer("episodes", episodes)
+        first_episode = _checks.integer("first_episode", first_episode)
+        max_episode_steps = _checks.optional_integer("max_episode_steps", max_episode_steps)
+        if metadata is not None:
+            if not isinstance(metadata, dict):
+                raise TypeError(f"metadata must be a dict, got {type(metadata).__name__}")
+            _checks.json_safe("metadata", metadata)
         record = {
             "tool": "uail-python",
             "env": self.env,
@@ -157,14 +185,14 @@ class Collector:
             expert=None if self.expert is None else _two_argument(self.expert),
             sampler=self.sampler,
             score=None if self.score is None else self.score._native,
-            seed=int(seed),
-            round=int(round),
+            seed=seed,
+            round=round,
             frames=frames,
             labels=labels,
             episodes=episodes,
-            first_episode=int(first_episode),
+            first_episode=first_episode,
             max_episode_steps=max_episode_steps,
-            collection=json.dumps(record, default=str),
+            collection=json.dumps(record, default=str, allow_nan=False),
         )
         return json.loads(stats)
 

@@ -10,25 +10,34 @@ higher meaning less sure::
 
 from __future__ import annotations
 
-import json
-from typing import Any, Optional
+from typing import Any, Dict, Optional
 
-from . import _native
+from . import _checks, _native
 
 __all__ = ["Score", "PaperScore", "SampleVariance", "ControlDeviation", "EnsembleDisagreement", "WindowedSum"]
 
 WindowedSum = _native.WindowedSum
-WindowedSum.__doc__ = "The sum of the last ``window`` scores: ``push(score) -> sum``, ``sum()``, ``clear()``."
+WindowedSum.__doc__ = (
+    "The sum of the last ``window`` scores (an int in [1, 1_000_000]): "
+    "``push(score) -> sum``, ``sum()``, ``clear()``."
+)
 
 
 class Score:
     """An uncertainty score; build one with the subclasses below."""
 
     kind: str = ""
+    #: Python keyword -> the crate's field, where they differ (``lambda_``).
+    _fields: Dict[str, str] = {}
 
     def __init__(self, **params: Any):
+        # Kept under the Python keywords (for repr and pickling), handed to
+        # the crate under its field names, as Python values (no JSON, so a
+        # NaN is refused naming its parameter and an infinity reaches the
+        # crate's checks).
         self._params = {k: v for k, v in params.items() if v is not None}
-        self._native = _native.Score(self.kind, json.dumps(self._params))
+        native = {self._fields.get(k, k): v for k, v in self._params.items()}
+        self._native = _native.Score(self.kind, native)
 
     def __reduce__(self):
         return (_rebuild, (type(self), self._params))
@@ -58,10 +67,12 @@ class PaperScore(Score):
         lambda_: weight λ of the deviation from the mode (default 10).
         alpha: weight of the second and later controls (default 0.6).
         smoothing: pseudo-count of the temporal divergence (default 0.1).
-        binning: the bins, as the crate's ``Binning`` in JSON form.
+        binning: the bins, as the crate's ``Binning``: a dict with ``low``,
+            ``high`` and ``width``.
     """
 
     kind = "paper"
+    _fields = {"lambda_": "lambda"}
 
     def __init__(
         self,
@@ -70,10 +81,7 @@ class PaperScore(Score):
         smoothing: Optional[float] = None,
         binning: Optional[dict] = None,
     ):
-        super().__init__(lambda_=None, alpha=alpha, smoothing=smoothing, binning=binning)
-        if lambda_ is not None:
-            self._params["lambda"] = float(lambda_)
-            self._native = _native.Score(self.kind, json.dumps(self._params))
+        super().__init__(lambda_=lambda_, alpha=alpha, smoothing=smoothing, binning=binning)
 
 
 class SampleVariance(Score):
@@ -91,7 +99,7 @@ class ControlDeviation(Score):
     kind = "control_deviation"
 
     def __init__(self, control: int = 0):
-        super().__init__(control=int(control))
+        super().__init__(control=_checks.integer("control", control))
 
 
 class EnsembleDisagreement(Score):

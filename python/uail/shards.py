@@ -9,7 +9,7 @@ episode for episode::
     # on worker i of n (JOB_COMPLETION_INDEX or SLURM_ARRAY_TASK_ID):
     uail.shards.run_shard(collector, "/shared/run", index=i, count=n, episodes=600, seed=0)
     # once all are done:
-    uail.shards.merge("/shared/run", count=n)
+    uail.shards.merge("/shared/run", count=n, episodes=600)
 """
 
 from __future__ import annotations
