@@ -39,6 +39,16 @@ impl CallbackError {
         Error::user(message)
     }
 
+    /// Fails once a callback has raised where the library could not be told
+    /// (a `reset` method returns nothing), so that the collection stops at
+    /// the next frame instead of running on.
+    pub fn check(&self) -> Result<()> {
+        if self.0.borrow().is_some() {
+            return Err(Error::user("a Python callback raised (see the exception)"));
+        }
+        Ok(())
+    }
+
     /// The callback's exception if one was raised, else `result` converted.
     pub fn raise_or<T>(&self, _py: Python<'_>, result: Result<T>) -> PyResult<T> {
         if let Some(e) = self.0.borrow_mut().take() {
@@ -180,6 +190,7 @@ impl Policy for PyPolicy {
     }
 
     fn act(&mut self, observation: &Observation) -> Result<Action> {
+        self.errors.check()?;
         Python::attach(|py| -> PyResult<Action> {
             let obs = convert::observation(py, observation)?;
             let out = self.callback.bind(py).call1((obs,))?;
@@ -276,6 +287,7 @@ impl UncertaintyEstimator for PyEstimator {
     }
 
     fn sample(&mut self, observation: &Observation, _rng: &mut UailRng) -> Result<Samples> {
+        self.errors.check()?;
         let samples = match &self.sampler {
             Some(cb) => Python::attach(|py| -> PyResult<Samples> {
                 let obs = convert::observation(py, observation)?;
@@ -348,6 +360,7 @@ impl Expert<CollectEnv> for AnyExpert {
         match self {
             AnyExpert::Bundled(x) => x.act(&env.sim.env),
             AnyExpert::Python(cb, errors) => Python::attach(|py| -> PyResult<Action> {
+                errors.check().map_err(crate::to_py)?;
                 let obs = convert::observation(py, &env.sim.observation)?;
                 let info = PyDict::new(py);
                 info.set_item(

@@ -113,7 +113,6 @@ def test_a_failed_reset_keeps_np_random_and_the_episode():
         (lambda: gates.SafeDagger(tau=float("nan")), "tau"),
         (lambda: gates.HgDagger(takeover_margin=np.float32("nan")), "takeover_margin"),
         (lambda: gates.Dart("heading", max_deviation_deg=float("nan")), "heading.max_deviation_deg"),
-        (lambda: scores.PaperScore(lambda_=float("nan")), "lambda"),
         (lambda: scores.PaperScore(binning={"low": -1.0, "high": float("nan"), "width": 0.1}), "binning.high"),
     ],
 )
@@ -132,7 +131,7 @@ def test_infinite_parameters_reach_the_crate():
         assert d.controller == "agent"
     with pytest.raises(uail.UailError, match="`tau` = inf"):
         gates.SafeDagger(tau=float("inf"))
-    with pytest.raises(uail.UailError, match="`lambda` = inf"):
+    with pytest.raises(uail.UailError, match=r"`lambda` \(keyword `lambda_`\) = inf"):
         scores.PaperScore(lambda_=float("inf"))
 
 
@@ -512,3 +511,34 @@ def test_a_samplers_samples_must_be_of_2d_actions(tmp_path):
     )
     with pytest.raises(uail.UailError, match=r"samples must have shape \(N, 2\)"):
         c.collect(tmp_path / "d", frames=5)
+
+
+def test_renamed_score_parameters_are_named_by_their_keyword():
+    with pytest.raises(uail.UailError, match="`lambda` \\(keyword `lambda_`\\) = nan"):
+        scores.PaperScore(lambda_=float("nan"))
+
+
+class ResetFails:
+    def __init__(self):
+        self.calls = 0
+
+    def reset(self, seed):
+        raise KeyError("reset failed")
+
+    def __call__(self, obs):
+        self.calls += 1
+        return np.zeros(2, np.float32)
+
+
+def test_a_raising_reset_stops_the_collection_at_once(tmp_path):
+    policy = ResetFails()
+    c = uail.Collector(policy, gates.BehaviorCloning(), town="town2")
+    with pytest.raises(KeyError, match="reset failed"):
+        c.collect(tmp_path / "p", frames=500)
+    assert policy.calls == 0
+    expert = ResetFails()
+    c = uail.Collector(zero_policy, gates.BehaviorCloning(), expert=lambda o, info: expert(o), town="town2")
+    c.expert.reset = expert.reset
+    with pytest.raises(KeyError, match="reset failed"):
+        c.collect(tmp_path / "e", frames=500)
+    assert expert.calls == 0

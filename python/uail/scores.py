@@ -37,7 +37,13 @@ class Score:
         # crate's checks).
         self._params = {k: v for k, v in params.items() if v is not None}
         native = {self._fields.get(k, k): v for k, v in self._params.items()}
-        self._native = _native.Score(self.kind, native)
+        try:
+            self._native = _native.Score(self.kind, native)
+        except _native.UailError as e:
+            message = str(e)
+            for keyword, field in self._fields.items():
+                message = message.replace(f"`{field}`", f"`{field}` (keyword `{keyword}`)")
+            raise _native.UailError(message) from None
 
     def __reduce__(self):
         return (_rebuild, (type(self), self._params))
