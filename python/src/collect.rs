@@ -94,7 +94,9 @@ impl ActionSpec {
             _ => {}
         }
         if self.dim.is_some() {
-            convert::check_finite(what, &action)?;
+            // A UailError like the collector's own check of the action.
+            convert::check_finite(what, &action)
+                .map_err(|e| UailError::new_err(e.value(obj.py()).to_string()))?;
         }
         if let Some((lo, hi)) = self.clip {
             // NaN stays NaN, for the collector to report.

@@ -396,12 +396,19 @@ impl Gate {
             )));
         }
         let mut this = borrow_gate(slf)?;
-        if let Some(dim) = this.action_dim {
-            if dim != executed.len() {
+        match this.action_dim {
+            None => {
+                return Err(PyValueError::new_err(
+                    "observe reports what the frame of the last decide led to: call decide \
+                     first in this episode",
+                ))
+            }
+            Some(dim) if dim != executed.len() => {
                 return Err(PyValueError::new_err(format!(
                     "executed must have shape ({dim},) like the actions of the last decide, got {shape:?}"
                 )));
             }
+            Some(_) => {}
         }
         let mut events: Vec<Event> = infractions
             .into_iter()

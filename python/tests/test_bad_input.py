@@ -55,7 +55,7 @@ def test_huge_windows_are_errors_naming_the_window():
 def test_prepare_round_refuses_a_nan_policy(make):
     gate = make()
     nan_policy = lambda o: np.array([np.nan, np.nan], np.float32)  # noqa: E731
-    with pytest.raises(ValueError, match="non-finite"):
+    with pytest.raises(uail.UailError, match="policy action holds a non-finite value NaN"):
         gate.prepare_round(OBS, LABELS, nan_policy, sampler=sampler, score=scores.PaperScore(), round=1)
 
 
@@ -266,6 +266,8 @@ def test_observe_checks_its_input():
         g.observe(np.zeros(2, np.float32), terminated="yes")
     d = gates.Dagger(1.0)
     d.begin_episode(0)
+    with pytest.raises(ValueError, match="call decide first"):
+        d.observe(np.zeros(3, np.float32))
     d.decide(np.zeros(2, np.float32), np.zeros(2, np.float32))
     with pytest.raises(ValueError, match=r"executed must have shape \(2,\)"):
         d.observe(np.zeros(3, np.float32))

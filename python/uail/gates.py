@@ -182,7 +182,8 @@ class Gate:
         progress_m: float = 0.0,
         goal_reached: bool = False,
     ) -> None:
-        """Tells the gate what the executed frame led to (ThriftyDAgger learns from it).
+        """Tells the gate what the frame of the last :meth:`decide` led to
+        (ThriftyDAgger learns from it); it follows a ``decide`` of the episode.
 
         Args:
             executed: the executed action (1-D, finite, as long as the
