@@ -53,8 +53,9 @@ pub use input::{HumanExpert, HumanInput, InputCell};
 pub use record::{
     load_logs, EpisodeLog, FrameRecord, Initiator, TakeoverEvent, LOG_DIR, MODEL_DIR,
 };
-pub use server::{random_token, run, token_matches, ServerConfig};
+pub use server::{random_token, run, token_matches, ServerConfig, MAX_SPEED};
 pub use session::{
-    EpisodeInfo, FrameReport, Mode, Session, SessionConfig, SessionStatus, TakeoverStatus,
+    check_dataset_fits, EpisodeInfo, FrameReport, Mode, Session, SessionConfig, SessionStatus,
+    TakeoverStatus, RECORDED_ACTIONS, RECORDED_COMMANDS, RECORDED_FEATURES, UNSAVED_DIR,
 };
 pub use train::{TrainProgress, Training, MAX_EPOCHS};

@@ -117,6 +117,9 @@ pub enum ServerMessage {
         dt: f64,
         /// Simulated seconds per wall-clock second.
         speed: f64,
+        /// Epochs of "train on what I drove" (`--train-epochs`): the page's
+        /// initial value.
+        train_epochs: usize,
     },
     /// A new episode.
     Episode(EpisodeInfo),

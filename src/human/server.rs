@@ -21,12 +21,15 @@ use tokio::sync::broadcast;
 use super::input::InputCell;
 use super::protocol::{ClientMessage, ServerMessage, MAX_MESSAGE_BYTES};
 use super::session::{Mode, Session, SessionConfig};
-use super::train::{TrainProgress, Training};
+use super::train::{TrainProgress, Training, MAX_EPOCHS};
 use crate::drive::Town;
 use crate::{Error, Result};
 
 /// The page, embedded in the binary.
 pub const PAGE: &str = include_str!("page/index.html");
+
+/// The fastest `speed` (simulated seconds per wall-clock second).
+pub const MAX_SPEED: f64 = 100.0;
 
 /// How the server runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -55,6 +58,28 @@ impl Default for ServerConfig {
             autostart: false,
             train_epochs: 30,
         }
+    }
+}
+
+impl ServerConfig {
+    /// Checks every field (the session's too), so a value that cannot be
+    /// honoured is an error before anything starts or is written.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.speed > 0.0 && self.speed <= MAX_SPEED) {
+            return Err(Error::invalid(
+                "speed",
+                self.speed,
+                "must be above 0 and at most 100",
+            ));
+        }
+        if !(1..=MAX_EPOCHS).contains(&self.train_epochs) {
+            return Err(Error::invalid(
+                "train_epochs",
+                self.train_epochs,
+                "must be between 1 and 500 (what the page allows)",
+            ));
+        }
+        self.session.validate()
     }
 }
 
@@ -139,11 +164,14 @@ struct Shared {
 
 /// Runs `uail drive-ui` until Ctrl-C: prints the URL, serves the page and
 /// drives the session.
+///
+/// Everything that can be checked is checked before anything is written:
+/// the flags, the port (bound first), the town, the model and whether the
+/// dataset directory can take drive-ui's frames. A session that stops for any
+/// reason while serving is reported on the terminal and to the page, and the
+/// server then exits with that error.
 pub fn run(cfg: ServerConfig) -> Result<()> {
-    if !(cfg.speed > 0.0 && cfg.speed <= 100.0) {
-        return Err(Error::invalid("speed", cfg.speed, "must be in (0, 100]"));
-    }
-    cfg.session.validate()?;
+    cfg.validate()?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -155,12 +183,64 @@ pub fn run(cfg: ServerConfig) -> Result<()> {
     runtime.block_on(serve(cfg))
 }
 
+/// How the session thread ended: `None` when told to stop, else why it stopped.
+type Ending = Option<String>;
+
+/// The text of a panic's payload.
+fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "a panic without a message".into()
+    }
+}
+
+/// Runs the session thread's `body`, catching a panic. Unless it ended
+/// because `stop` was set, why it ended is told to every page (the terminal
+/// hears it from [`run`]'s error) and returned.
+fn guarded(
+    events: &broadcast::Sender<Utf8Bytes>,
+    stop: &AtomicBool,
+    body: impl FnOnce() -> Result<()>,
+) -> Ending {
+    let ending = match std::panic::catch_unwind(std::panic::AssertUnwindSafe(body)) {
+        Ok(Ok(())) if stop.load(Ordering::SeqCst) => None,
+        Ok(Ok(())) => Some("the session stopped".into()),
+        Ok(Err(e)) => Some(e.to_string()),
+        Err(payload) => Some(format!(
+            "the session failed: {}",
+            panic_text(payload.as_ref())
+        )),
+    };
+    if let Some(reason) = &ending {
+        let _ = events.send(
+            ServerMessage::error(format!("{reason}; the server stops (see its terminal)")).into(),
+        );
+    }
+    ending
+}
+
 async fn serve(cfg: ServerConfig) -> Result<()> {
     let token = random_token()?;
+    // The port first: a busy one is refused before the dataset is touched.
+    let addr = SocketAddr::new(cfg.bind, cfg.port);
+    let listener = tokio::net::TcpListener::bind(addr)
+        .await
+        .map_err(|source| Error::Io {
+            path: addr.to_string().into(),
+            source,
+        })?;
+    let local = listener.local_addr().map_err(|source| Error::Io {
+        path: addr.to_string().into(),
+        source,
+    })?;
     let input = InputCell::new();
     let (tx, rx) = mpsc::channel();
     let (events, _) = broadcast::channel(64);
     let (ready_tx, ready_rx) = mpsc::channel();
+    let (ended_tx, mut ended_rx) = tokio::sync::oneshot::channel::<Ending>();
     let stop = Arc::new(AtomicBool::new(false));
 
     // The session lives on its own thread (burn models are not Sync).
@@ -171,7 +251,13 @@ async fn serve(cfg: ServerConfig) -> Result<()> {
         let events = events.clone();
         std::thread::Builder::new()
             .name("uail-session".into())
-            .spawn(move || session_thread(cfg, input, rx, events, ready_tx, stop))
+            .spawn(move || {
+                let ending = guarded(&events, &stop, || {
+                    session_thread(cfg, input, rx, events.clone(), ready_tx, Arc::clone(&stop))
+                });
+                let _ = ended_tx.send(ending.clone());
+                ending
+            })
             .map_err(|e| Error::System {
                 what: "cannot start the session thread",
                 source: Box::new(e),
@@ -184,10 +270,14 @@ async fn serve(cfg: ServerConfig) -> Result<()> {
             return Err(e);
         }
         Err(_) => {
-            let _ = thread.join();
+            let reason = match thread.join() {
+                Ok(Some(reason)) => reason,
+                Ok(None) => "the session thread stopped while starting".into(),
+                Err(payload) => panic_text(payload.as_ref()),
+            };
             return Err(Error::Internal {
                 what: "drive-ui",
-                reason: "the session thread stopped while starting".into(),
+                reason,
             });
         }
     };
@@ -229,17 +319,6 @@ async fn serve(cfg: ServerConfig) -> Result<()> {
         });
     }
 
-    let addr = SocketAddr::new(cfg.bind, cfg.port);
-    let listener = tokio::net::TcpListener::bind(addr)
-        .await
-        .map_err(|source| Error::Io {
-            path: addr.to_string().into(),
-            source,
-        })?;
-    let local = listener.local_addr().map_err(|source| Error::Io {
-        path: addr.to_string().into(),
-        source,
-    })?;
     if !cfg.bind.is_loopback() {
         eprintln!(
             "warning: listening on {local}, reachable from other machines; anyone with the URL can drive and write to {}",
@@ -271,6 +350,7 @@ async fn serve(cfg: ServerConfig) -> Result<()> {
             })
             .into_future(),
     );
+    let mut failed: Ending = None;
     let served = tokio::select! {
         r = &mut serving => r,
         _ = tokio::signal::ctrl_c() => {
@@ -281,10 +361,33 @@ async fn serve(cfg: ServerConfig) -> Result<()> {
                 Err(_) => Ok(Ok(())),
             }
         }
+        ending = &mut ended_rx => {
+            // The session stopped on its own: the pages were told; give them
+            // a moment to read it, then stop serving a dead session.
+            failed = Some(ending.ok().flatten().unwrap_or_else(|| "the session stopped".into()));
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            let _ = quit.send(true);
+            match tokio::time::timeout(Duration::from_secs(2), &mut serving).await {
+                Ok(r) => r,
+                Err(_) => Ok(Ok(())),
+            }
+        }
     };
     stop.store(true, Ordering::SeqCst);
     drop(shared);
-    let _ = tokio::task::spawn_blocking(move || thread.join()).await;
+    let joined = tokio::task::spawn_blocking(move || thread.join()).await;
+    if failed.is_none() {
+        // The session may have failed while the server was stopping.
+        if let Ok(Ok(Some(reason))) = joined {
+            failed = Some(reason);
+        }
+    }
+    if let Some(reason) = failed {
+        return Err(Error::State(format!(
+            "drive-ui stopped: {reason} (episodes recorded so far are in {})",
+            cfg.session.dir.display()
+        )));
+    }
     match served {
         Ok(r) => r.map_err(|source| Error::Io {
             path: local.to_string().into(),
@@ -436,12 +539,12 @@ fn session_thread(
     events: broadcast::Sender<Utf8Bytes>,
     ready: mpsc::Sender<Ready>,
     stop: Arc<AtomicBool>,
-) {
+) -> Result<()> {
     let mut session = match Session::new(cfg.session.clone(), input) {
         Ok(s) => s,
         Err(e) => {
             let _ = ready.send(Err(e));
-            return;
+            return Ok(());
         }
     };
     let dt = session.env().dt();
@@ -452,6 +555,7 @@ fn session_thread(
             gates: crate::aggregation::gate_names().collect(),
             dt,
             speed: cfg.speed,
+            train_epochs: cfg.train_epochs,
         }
         .to_json()
     };
@@ -462,6 +566,12 @@ fn session_thread(
     )));
     let send = |json: String| {
         let _ = events.send(json.into());
+    };
+    // Errors go to the page and to the terminal (an episode that could not
+    // be recorded says there where it was kept).
+    let report = |message: String| {
+        eprintln!("drive-ui: {message}");
+        send(ServerMessage::error(message));
     };
     let period = Duration::from_secs_f64(dt / cfg.speed);
     let clock = Instant::now();
@@ -511,7 +621,7 @@ fn session_thread(
                     }
                 };
                 if let Err(e) = outcome {
-                    send(ServerMessage::error(e.to_string()));
+                    report(e.to_string());
                 }
                 send(status(&session, running));
             }
@@ -533,7 +643,7 @@ fn session_thread(
                     .and_then(|(model, stem)| session.set_model(model, &stem, pending_then))
                 {
                     Ok(()) => {}
-                    Err(e) => send(ServerMessage::error(format!("training: {e}"))),
+                    Err(e) => report(format!("training: {e}")),
                 }
                 send(status(&session, running));
             }
@@ -547,7 +657,7 @@ fn session_thread(
             Ok(None) => {}
             Err(e) => {
                 running = false;
-                send(ServerMessage::error(e.to_string()));
+                report(e.to_string());
                 send(status(&session, running));
                 continue;
             }
@@ -563,7 +673,7 @@ fn session_thread(
             }
             Err(e) => {
                 running = false;
-                send(ServerMessage::error(e.to_string()));
+                report(e.to_string());
                 send(status(&session, running));
             }
         }
@@ -573,8 +683,8 @@ fn session_thread(
             next = now;
         }
     }
-    // Dropping the session records the episode in flight.
-    let _ = session.end_episode("shutdown");
+    // The episode in flight is recorded (or kept aside, the error says where).
+    session.end_episode("shutdown")
 }
 
 #[cfg(test)]
@@ -601,6 +711,65 @@ mod tests {
             assert!(!origin_allowed(Some(foreign), host), "{foreign}");
         }
         assert!(!origin_allowed(Some("http://127.0.0.1:8080"), None));
+    }
+
+    #[test]
+    fn a_session_thread_that_fails_or_panics_is_reported_to_the_page() {
+        let (events, mut rx) = broadcast::channel(8);
+        let stop = AtomicBool::new(false);
+        let ending = guarded(&events, &stop, || panic!("capacity overflow"));
+        let reason = ending.expect("a panic is a failure");
+        assert!(reason.contains("capacity overflow"), "{reason}");
+        let page = rx.try_recv().unwrap();
+        assert!(
+            page.as_str().contains(r#""type":"error""#),
+            "{}",
+            page.as_str()
+        );
+        assert!(
+            page.as_str().contains("capacity overflow"),
+            "{}",
+            page.as_str()
+        );
+
+        let ending = guarded(&events, &stop, || Err(Error::State("disk gone".into())));
+        assert_eq!(ending.as_deref(), Some("disk gone"));
+        assert!(rx.try_recv().unwrap().as_str().contains("disk gone"));
+        // Returning on its own while nobody asked it to stop is a failure too.
+        assert!(guarded(&events, &stop, || Ok(())).is_some());
+        assert!(rx.try_recv().is_ok());
+        // Told to stop: nothing to report.
+        stop.store(true, Ordering::SeqCst);
+        assert_eq!(guarded(&events, &stop, || Ok(())), None);
+        assert!(rx.try_recv().is_err());
+    }
+
+    #[test]
+    fn the_server_config_is_checked_whole() {
+        assert!(ServerConfig::default().validate().is_ok());
+        for epochs in [0, MAX_EPOCHS + 1, 10_000] {
+            let cfg = ServerConfig {
+                train_epochs: epochs,
+                ..Default::default()
+            };
+            let e = cfg.validate().unwrap_err().to_string();
+            assert!(e.contains("train_epochs") && e.contains("500"), "{e}");
+        }
+        for speed in [0.0, -1.0, 101.0, f64::NAN, f64::INFINITY] {
+            let cfg = ServerConfig {
+                speed,
+                ..Default::default()
+            };
+            assert!(cfg.validate().unwrap_err().to_string().contains("speed"));
+        }
+        let cfg = ServerConfig {
+            session: SessionConfig {
+                window: usize::MAX,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        assert!(cfg.validate().unwrap_err().to_string().contains("window"));
     }
 
     #[test]

@@ -22,7 +22,11 @@ use crate::aggregation::{
     AggregationPolicy, BehaviorCloning, Controller, FrameUncertainty, GateInput, RoundContext,
     StepFeedback,
 };
-use crate::dataset::{Dataset, DatasetWriter, Episode, EpisodeSink, Frame, Manifest};
+use crate::dataset::{
+    Dataset, DatasetWriter, Episode, EpisodeSink, Frame, Manifest, JOURNAL, LOCK_FILE, MANIFEST,
+};
+use crate::drive::observation::FEATURE_NAMES;
+use crate::drive::traffic::MAX_NPCS;
 use crate::drive::{DriveConfig, DriveEnv, DriveExpert, ExpertConfig, HumanResponse, Weather};
 use crate::env::{Environment, Event, Observation};
 use crate::error::{check_finite, check_len};
@@ -123,11 +127,14 @@ impl Default for SessionConfig {
 impl SessionConfig {
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
-        crate::error::check_non_negative("eta", self.eta)?;
+        check_finite_non_negative("eta", self.eta)?;
         check_count("window", self.window, MAX_WINDOW)?;
         check_count("samples", self.samples, MAX_SAMPLES)?;
-        crate::error::check_non_negative("min_hold_s", self.min_hold_s)?;
-        crate::error::check_non_negative("release_s", self.release_s)?;
+        check_finite_non_negative("min_hold_s", self.min_hold_s)?;
+        check_finite_non_negative("release_s", self.release_s)?;
+        if self.npcs > MAX_NPCS {
+            return Err(Error::invalid("npcs", self.npcs, "must be at most 62"));
+        }
         if self.mode == Mode::Gate && self.gate.is_none() {
             return Err(Error::Inconsistent("mode `gate` needs a gate name".into()));
         }
@@ -350,28 +357,29 @@ pub struct Session {
 impl Session {
     /// Opens (or creates) the dataset directory, loads the model if one is
     /// given, and prepares the first mode. `input` carries the person's controls.
+    ///
+    /// Everything that can be checked is checked before the directory is
+    /// touched: the config, the town, the model (it must drive on the
+    /// observations drive-ui records) and whether an existing dataset can
+    /// take drive-ui's frames ([`check_dataset_fits`]). If the session still
+    /// fails to start, what this call created is removed again (never data
+    /// that was there before).
     pub fn new(cfg: SessionConfig, input: InputCell) -> Result<Self> {
         cfg.validate()?;
-        let writer = if cfg.dir.join("manifest.json").exists() {
-            DatasetWriter::open(&cfg.dir)?
-        } else {
-            let mut writer = DatasetWriter::create(&cfg.dir)?;
-            writer.set_collection(serde_json::json!({
-                "source": "uail drive-ui",
-                "town": cfg.town,
-                "npcs": cfg.npcs,
-                "difficulty": cfg.difficulty,
-                "seed": cfg.seed,
-                "logs": LOG_DIR,
-            }))?;
-            writer
-        };
         let env = DriveEnv::new(DriveConfig {
             town: cfg.town.clone(),
             npcs: cfg.npcs,
             weather: cfg.weather,
             difficulty: cfg.difficulty,
             ..Default::default()
+        })
+        .map_err(|e| match e {
+            Error::Io { ref path, .. } if path == Path::new(&cfg.town) => Error::invalid(
+                "town",
+                &cfg.town,
+                "is neither a bundled town (town1, town2, town3, track) nor a map file that exists",
+            ),
+            e => e,
         })?;
         let expert = if cfg.simulated_expert {
             SessionExpert::Simulated(Box::new(DriveExpert::new(ExpertConfig {
@@ -382,12 +390,40 @@ impl Session {
             SessionExpert::Person(HumanExpert::new(input))
         };
         let model = match &cfg.model {
-            Some(stem) => Some(Self::make_model(
-                NetworkPolicy::load(stem)?,
-                stem,
-                cfg.samples,
-            )?),
+            Some(stem) => {
+                let policy = NetworkPolicy::load(stem)?;
+                check_model_fits(stem, &policy)?;
+                Some(Self::make_model(policy, stem, cfg.samples)?)
+            }
             None => None,
+        };
+        let existing = cfg.dir.join(MANIFEST).exists();
+        if existing {
+            check_dataset_fits(&cfg.dir, &Manifest::load(&cfg.dir)?)?;
+        }
+        let before = Created::before(&cfg.dir);
+        let writer = if existing {
+            DatasetWriter::open(&cfg.dir)
+        } else {
+            DatasetWriter::create_recording(
+                &cfg.dir,
+                Some(serde_json::json!({
+                    "source": "uail drive-ui",
+                    "town": cfg.town,
+                    "npcs": cfg.npcs,
+                    "difficulty": cfg.difficulty,
+                    "seed": cfg.seed,
+                    "logs": LOG_DIR,
+                })),
+                Some(RECORDED_COMMANDS),
+            )
+        };
+        let writer = match writer {
+            Ok(w) => w,
+            Err(e) => {
+                before.undo();
+                return Err(e);
+            }
         };
         let seed_offset = writer.manifest().episodes.len();
         let mut session = Session {
@@ -405,8 +441,20 @@ impl Session {
             episodes_begun: 0,
             seed_offset,
         };
-        session.gate = session.build_gate(session.mode, session.gate_name.clone(), session.eta)?;
-        Ok(session)
+        match session.build_gate(session.mode, session.gate_name.clone(), session.eta) {
+            Ok(gate) => {
+                session.gate = gate;
+                Ok(session)
+            }
+            Err(e) => {
+                // Release the lock before removing what this call made.
+                drop(session);
+                if !existing {
+                    before.undo();
+                }
+                Err(e)
+            }
+        }
     }
 
     fn make_model(policy: NetworkPolicy, stem: &Path, samples: usize) -> Result<Model> {
@@ -526,7 +574,7 @@ impl Session {
     /// and recorded first. On error nothing changes.
     pub fn set_mode(&mut self, mode: Mode, gate: Option<String>, eta: Option<f64>) -> Result<()> {
         let eta = eta.unwrap_or(self.eta);
-        crate::error::check_non_negative("eta", eta)?;
+        check_finite_non_negative("eta", eta)?;
         let built = self.build_gate(mode, gate.clone(), eta)?;
         self.end_episode("ended")?;
         self.gate = built;
@@ -666,8 +714,33 @@ impl Session {
         }
         // The log first: an orphan log is ignored, a missing one would lose
         // the takeover events of a listed episode.
-        live.log.write(&self.cfg.dir)?;
-        self.writer.append(&live.episode)
+        let recorded = live
+            .log
+            .write(&self.cfg.dir)
+            .and_then(|()| self.writer.append(&live.episode));
+        let Err(error) = recorded else {
+            return Ok(());
+        };
+        // Never lose a driven episode: keep it aside and say where.
+        let id = live.episode.id;
+        let labels = live.episode.frames.len();
+        let dir = self.cfg.dir.display();
+        Err(match keep_aside(&self.cfg.dir, &live.episode, &live.log) {
+            Ok(kept) => Error::State(format!(
+                "episode {id} ({labels} labelled frames) could not be added to {dir}: {error}; \
+                 it is kept in {} ({}, see docs/HUMAN.md)",
+                kept.display(),
+                if kept.is_dir() {
+                    "a dataset of its own"
+                } else {
+                    "the episode and its log as JSON"
+                }
+            )),
+            Err(why) => Error::State(format!(
+                "episode {id} ({labels} labelled frames) could not be added to {dir}: {error}; \
+                 keeping it aside failed too ({why}), so it is lost"
+            )),
+        })
     }
 
     /// Steps one frame (starting an episode first if needed). `now_ms` is
@@ -676,9 +749,13 @@ impl Session {
     pub fn tick(&mut self, now_ms: f64) -> Result<FrameReport> {
         self.ensure_episode()?;
         let result = self.step_frame(now_ms);
-        if result.is_err() {
+        if let Err(e) = &result {
             // Keep what was driven; the state behind the error is not trusted.
-            self.end_episode("error")?;
+            if let Err(saving) = self.end_episode("error") {
+                return Err(Error::State(format!(
+                    "{e}; then, recording the episode: {saving}"
+                )));
+            }
         }
         result
     }
@@ -933,6 +1010,189 @@ impl Session {
         }
         Ok(report)
     }
+}
+
+/// Feature count of the observations drive-ui records (the simulator's
+/// feature vector, `drive::observation::FEATURE_NAMES`).
+pub const RECORDED_FEATURES: usize = FEATURE_NAMES.len();
+/// Action dimension drive-ui records: steer, throttle.
+pub const RECORDED_ACTIONS: usize = 2;
+/// Commands of the driving task (follow, left, right, straight).
+pub const RECORDED_COMMANDS: u32 = 4;
+/// Where an episode that could not be appended is kept, inside `DATA/human`.
+pub const UNSAVED_DIR: &str = "unsaved";
+
+fn check_finite_non_negative(name: &'static str, value: f64) -> Result<()> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(Error::invalid(name, value, "must be finite and >= 0"))
+    }
+}
+
+/// What drive-ui records, for the refusals below.
+const RECORDS: &str = "drive-ui records the driving simulator's feature observations \
+     (28 features, no camera image), 2-dimensional actions (steer, throttle) and commands 0..4";
+
+/// Fails unless the dataset `manifest` (of directory `dir`) can take the
+/// frames drive-ui records: an episode driven into a dataset of other
+/// observations could never be appended. The error names what the dataset
+/// holds and what drive-ui records.
+pub fn check_dataset_fits(dir: &Path, manifest: &Manifest) -> Result<()> {
+    let held = if let Some([c, h, w]) = manifest.image_shape {
+        Some(format!("camera observations ({c}x{h}x{w} images)"))
+    } else if let Some(f) = manifest.feature_dim.filter(|&f| f != RECORDED_FEATURES) {
+        Some(format!("observations of {f} features"))
+    } else if let Some(a) = manifest.action_dim.filter(|&a| a != RECORDED_ACTIONS) {
+        Some(format!("actions of {a} dimension(s)"))
+    } else {
+        manifest
+            .commands
+            .filter(|&c| c < RECORDED_COMMANDS)
+            .map(|c| format!("a task of {c} command(s)"))
+    };
+    match held {
+        None => Ok(()),
+        Some(held) => Err(Error::InvalidFile {
+            path: dir.join(MANIFEST),
+            reason: format!(
+                "this dataset holds {held}, but {RECORDS}, so no driven episode could be \
+                 added to it; choose a new --data directory (or one drive-ui wrote)"
+            ),
+        }),
+    }
+}
+
+/// Fails unless the model at `stem` drives on the observations drive-ui records.
+fn check_model_fits(stem: &Path, policy: &NetworkPolicy) -> Result<()> {
+    let shape = policy.shape();
+    let takes = if let Some([c, h, w]) = shape.image {
+        Some(format!("camera observations ({c}x{h}x{w} images)"))
+    } else if shape.features != RECORDED_FEATURES {
+        Some(format!("observations of {} features", shape.features))
+    } else if shape.actions != RECORDED_ACTIONS {
+        Some(format!("actions of {} dimension(s)", shape.actions))
+    } else if policy.config().num_commands < RECORDED_COMMANDS as usize {
+        Some(format!("{} command(s)", policy.config().num_commands))
+    } else {
+        None
+    };
+    match takes {
+        None => Ok(()),
+        Some(takes) => Err(Error::InvalidFile {
+            path: stem.to_path_buf(),
+            reason: format!(
+                "this model is made for {takes}, but {RECORDS}; give a model trained on \
+                 such data (`uail collect --env drive`)"
+            ),
+        }),
+    }
+}
+
+/// What a dataset directory held before a session created its dataset, so
+/// a failed start removes exactly what it made.
+struct Created {
+    dir: PathBuf,
+    /// The directories that did not exist yet, the deepest first.
+    missing: Vec<PathBuf>,
+    had_lock: bool,
+    had_episodes: bool,
+}
+
+impl Created {
+    fn before(dir: &Path) -> Created {
+        let missing = dir
+            .ancestors()
+            .take_while(|d| !d.as_os_str().is_empty() && std::fs::symlink_metadata(d).is_err())
+            .map(Path::to_path_buf)
+            .collect();
+        Created {
+            dir: dir.to_path_buf(),
+            missing,
+            had_lock: std::fs::symlink_metadata(dir.join(LOCK_FILE)).is_ok(),
+            had_episodes: std::fs::symlink_metadata(dir.join("episodes")).is_ok(),
+        }
+    }
+
+    /// Removes the new dataset's files and the directories made for it
+    /// (a directory is only removed while empty).
+    fn undo(&self) {
+        let _ = std::fs::remove_file(self.dir.join(MANIFEST));
+        let _ = std::fs::remove_file(self.dir.join(JOURNAL));
+        if !self.had_lock {
+            let _ = std::fs::remove_file(self.dir.join(LOCK_FILE));
+        }
+        if !self.had_episodes {
+            let _ = std::fs::remove_dir(self.dir.join("episodes"));
+        }
+        for d in &self.missing {
+            let _ = std::fs::remove_dir(d);
+        }
+    }
+}
+
+/// Keeps an episode that could not be appended: first as a dataset of its
+/// own in `DATA/human/unsaved/NNNNNN` (with its log), else as one JSON file
+/// (`{"episode": ..., "log": ...}`) there, else the same in the system's
+/// temporary directory. Returns where it went, or why nothing worked.
+fn keep_aside(
+    dir: &Path,
+    episode: &Episode,
+    log: &EpisodeLog,
+) -> std::result::Result<PathBuf, String> {
+    let bases = [
+        dir.join(LOG_DIR).join(UNSAVED_DIR),
+        std::env::temp_dir().join(format!("uail-drive-ui-unsaved-{}", std::process::id())),
+    ];
+    let mut failures = Vec::new();
+    for base in bases {
+        let free = (0..1000).map(|k| {
+            if k == 0 {
+                format!("{:06}", episode.id)
+            } else {
+                format!("{:06}-{k}", episode.id)
+            }
+        });
+        let Some(name) = free.clone().find(|n| {
+            std::fs::symlink_metadata(base.join(n)).is_err()
+                && std::fs::symlink_metadata(base.join(format!("{n}.json"))).is_err()
+        }) else {
+            failures.push(format!("{}: no free name", base.display()));
+            continue;
+        };
+        let target = base.join(&name);
+        let as_dataset = (|| -> Result<()> {
+            let mut writer = DatasetWriter::create_recording(
+                &target,
+                Some(serde_json::json!({
+                    "source": "uail drive-ui",
+                    "unsaved_from": dir,
+                    "logs": LOG_DIR,
+                })),
+                None,
+            )?;
+            log.write(&target)?;
+            writer.append(episode)?;
+            writer.finish()
+        })();
+        match as_dataset {
+            Ok(()) => return Ok(target),
+            Err(e) => failures.push(format!("{}: {e}", target.display())),
+        }
+        let file = base.join(format!("{name}.json"));
+        let as_json = serde_json::to_vec(&serde_json::json!({ "episode": episode, "log": log }))
+            .map_err(|e| e.to_string())
+            .and_then(|bytes| {
+                std::fs::create_dir_all(&base).map_err(|e| format!("{}: {e}", base.display()))?;
+                crate::files::write_atomic(&file, |w| std::io::Write::write_all(w, &bytes))
+                    .map_err(|e| e.to_string())
+            });
+        match as_json {
+            Ok(()) => return Ok(file),
+            Err(e) => failures.push(format!("{}: {e}", file.display())),
+        }
+    }
+    Err(failures.join("; "))
 }
 
 impl Drop for Session {

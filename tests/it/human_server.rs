@@ -296,3 +296,199 @@ fn killing_the_server_mid_episode_loses_at_most_the_episode_in_flight() {
     }
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// Runs `uail drive-ui` expecting it to refuse to start; returns its stderr.
+/// (`--port 0 --town town2 --npcs 5` unless `extra` names them.)
+fn refused_at_startup(data: &Path, extra: &[&str]) -> String {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_uail"));
+    command.arg("drive-ui");
+    for (flag, value) in [("--port", "0"), ("--town", "town2"), ("--npcs", "5")] {
+        if !extra.contains(&flag) {
+            command.args([flag, value]);
+        }
+    }
+    let mut child = command
+        .arg("--data")
+        .arg(data)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("drive-ui {extra:?} started instead of refusing");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(!out.status.success(), "{extra:?}: {stderr}");
+    assert!(
+        out.stdout.is_empty(),
+        "{extra:?} printed {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    assert!(!stderr.contains("panicked"), "{extra:?}: {stderr}");
+    stderr
+}
+
+#[test]
+fn unbounded_flags_are_refused_before_anything_starts() {
+    let root = temp_dir("flags");
+    let data = root.join("data");
+    let huge = u64::MAX.to_string();
+    for (extra, says) in [
+        (vec!["--samples", huge.as_str()], "--samples"),
+        (vec!["--samples", "100000000"], "--samples"),
+        (vec!["--window", huge.as_str()], "--window"),
+        (vec!["--train-epochs", "0"], "--train-epochs"),
+        (vec!["--train-epochs", "10000"], "--train-epochs"),
+        (vec!["--speed", "0"], "--speed"),
+        (vec!["--eta", "NaN"], "--eta"),
+        (vec!["--npcs", "1000"], "--npcs"),
+    ] {
+        let mut args = extra.clone();
+        args.extend(["--simulated-expert", "--autostart", "--speed", "100"]);
+        if extra[0] == "--speed" {
+            args.truncate(extra.len() + 2);
+        }
+        let stderr = refused_at_startup(&data, &args);
+        assert!(stderr.contains(says), "{extra:?}: {stderr}");
+        assert!(!data.exists(), "{extra:?} created {}", data.display());
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn a_busy_port_or_a_bad_town_leaves_no_dataset_behind() {
+    let root = temp_dir("nostart");
+    let data = root.join("data");
+    let busy = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = busy.local_addr().unwrap().port().to_string();
+    let stderr = refused_at_startup(&data, &["--port", &port]);
+    assert!(stderr.contains(&port), "{stderr}");
+    assert!(!data.exists(), "a busy port left {}", data.display());
+    let stderr = refused_at_startup(&data, &["--town", "town9"]);
+    assert!(stderr.contains("town9"), "{stderr}");
+    assert!(!data.exists(), "a bad town left {}", data.display());
+    let stderr = refused_at_startup(&data, &["--mode", "uail"]);
+    assert!(stderr.contains("needs a model"), "{stderr}");
+    assert!(!data.exists(), "a refused mode left {}", data.display());
+    drop(busy);
+    // The rerun is not blocked by anything the refused starts left.
+    let server = start(&data, &[]);
+    assert!(connect(&server, &server.token).is_ok());
+    drop(server);
+    assert!(Manifest::load(&data).is_ok());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn a_dataset_drive_ui_cannot_append_to_is_refused_at_startup_untouched() {
+    use uail::dataset::{DatasetWriter, Episode, Frame};
+    use uail::env::Observation;
+    let root = temp_dir("pointlane");
+    let data = root.join("pl");
+    let mut writer = DatasetWriter::create_recording(&data, None, Some(1)).unwrap();
+    let mut episode = Episode::new(0);
+    for step in 0..3 {
+        episode.push(Frame::expert(
+            Observation::from_features(vec![0.0; 3]),
+            vec![0.0],
+            step,
+        ));
+    }
+    writer.append(&episode).unwrap();
+    writer.finish().unwrap();
+    let before = listing(&data);
+    let manifest = std::fs::read(data.join("manifest.json")).unwrap();
+    let stderr = refused_at_startup(&data, &["--simulated-expert", "--autostart"]);
+    assert!(
+        stderr.contains("3 features") && stderr.contains("28 features"),
+        "{stderr}"
+    );
+    assert_eq!(listing(&data), before);
+    assert_eq!(std::fs::read(data.join("manifest.json")).unwrap(), manifest);
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn a_failed_append_is_reported_on_the_terminal_and_the_page_and_kept() {
+    let root = temp_dir("aside");
+    let data = root.join("data");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_uail"))
+        .args(["drive-ui", "--port", "0", "--town", "town2", "--npcs", "5"])
+        .arg("--data")
+        .arg(&data)
+        .args([
+            "--simulated-expert",
+            "--speed",
+            "100",
+            "--train-epochs",
+            "7",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    stdout.read_line(&mut line).unwrap();
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("http://"))
+        .unwrap_or_else(|| panic!("no URL in `{line}`"));
+    let (hostport, token) = url
+        .trim_start_matches("http://")
+        .split_once("/?token=")
+        .unwrap();
+    let port: u16 = hostport.rsplit_once(':').unwrap().1.parse().unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let mut server = Server {
+        child,
+        port,
+        token: token.to_string(),
+        host: String::new(),
+    };
+    // Episode 0's file cannot be put in place.
+    std::fs::create_dir_all(data.join("episodes").join("000000.npz")).unwrap();
+    let mut ws = connect(&server, &server.token).unwrap();
+    // The page starts from --train-epochs.
+    assert_eq!(read_until(&mut ws, "status")["train_epochs"], 7);
+    ws.send(Message::text(r#"{"type":"start"}"#)).unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    ws.send(Message::text(r#"{"type":"end_episode"}"#)).unwrap();
+    let error = read_until(&mut ws, "error");
+    let text = error["message"].as_str().unwrap().to_string();
+    assert!(text.contains("kept in"), "{text}");
+    let mut terminal = Vec::new();
+    while !terminal
+        .iter()
+        .any(|l: &String| l.contains("could not be added") && l.contains("kept in"))
+    {
+        match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(line) => terminal.push(line),
+            Err(_) => panic!("the terminal did not hear of it: {terminal:?}"),
+        }
+    }
+    let kept = data.join("human").join("unsaved").join("000000");
+    let aside = Dataset::load(&kept).unwrap();
+    assert_eq!(aside.episodes().len(), 1);
+    assert!(!aside.is_empty());
+    // Still serving a live session.
+    ws.send(Message::text(r#"{"type":"ping","t":7}"#)).unwrap();
+    assert_eq!(read_until(&mut ws, "pong")["t"], 7.0);
+    drop(ws);
+    let _ = server.child.kill();
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -4,7 +4,8 @@
 use std::path::PathBuf;
 
 use uail::aggregation::Controller;
-use uail::dataset::Dataset;
+use uail::dataset::{Dataset, DatasetWriter, Episode, Frame};
+use uail::env::{Image, Observation};
 use uail::human::{
     load_logs, HumanInput, Initiator, InputCell, Mode, Session, SessionConfig, TakeoverStatus,
 };
@@ -246,5 +247,169 @@ fn a_session_appends_to_an_existing_dataset_with_fresh_routes() {
     let dataset = Dataset::load(&dir).unwrap();
     assert_eq!((dataset.episodes().len(), dataset.len()), (2, 10));
     assert_eq!(load_logs(&dir).unwrap().len(), 2);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every file under `dir`, with its bytes (what must not change).
+fn snapshot(dir: &std::path::Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p.clone());
+                out.push((p, Vec::new()));
+            } else {
+                out.push((p.clone(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// A dataset of another task: `features` per observation, a 1-d action,
+/// `commands` commands, optionally with camera images.
+fn foreign_dataset(dir: &std::path::Path, features: usize, image: bool, commands: u32) {
+    let mut writer = DatasetWriter::create_recording(dir, None, Some(commands)).unwrap();
+    let mut episode = Episode::new(0);
+    for step in 0..4 {
+        let mut observation = Observation::from_features(vec![0.5; features]);
+        if image {
+            observation.image = Some(Image::zeros(3, 64, 64));
+        }
+        episode.push(Frame::expert(observation, vec![0.1], step));
+    }
+    writer.append(&episode).unwrap();
+    writer.finish().unwrap();
+}
+
+#[test]
+fn a_dataset_of_other_observations_is_refused_before_anything_is_driven() {
+    let root = temp_dir("foreign");
+    for (name, features, image, says) in [
+        ("point-lane", 3, false, "observations of 3 features"),
+        ("camera", 5, true, "camera observations (3x64x64 images)"),
+    ] {
+        let dir = root.join(name);
+        foreign_dataset(&dir, features, image, 1);
+        let before = snapshot(&dir);
+        let e = match Session::new(
+            SessionConfig {
+                simulated_expert: true,
+                ..config(&dir)
+            },
+            InputCell::new(),
+        ) {
+            Ok(_) => panic!("drive-ui would append 28 features to a {name} dataset"),
+            Err(e) => e.to_string(),
+        };
+        assert!(e.contains(says), "{e}");
+        assert!(
+            e.contains("28 features") && e.contains("manifest.json"),
+            "{e}"
+        );
+        assert_eq!(snapshot(&dir), before, "the {name} dataset was touched");
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn a_session_that_cannot_start_leaves_no_new_directory_behind() {
+    let root = temp_dir("nostart");
+    let fresh = root.join("a").join("b");
+    for (cfg, says) in [
+        (
+            SessionConfig {
+                town: "town9".into(),
+                ..config(&fresh)
+            },
+            "town9",
+        ),
+        (
+            SessionConfig {
+                model: Some(root.join("no-such-model")),
+                ..config(&fresh)
+            },
+            "no-such-model",
+        ),
+        // Fails only after the dataset was created: that is undone.
+        (
+            SessionConfig {
+                mode: Mode::Uail,
+                ..config(&fresh)
+            },
+            "needs a model",
+        ),
+    ] {
+        let e = Session::new(cfg, InputCell::new())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains(says), "{e}");
+        assert!(
+            !root.join("a").exists(),
+            "{says}: left {:?}",
+            snapshot(&root)
+        );
+    }
+    // An empty directory that was there stays, empty.
+    std::fs::create_dir_all(&fresh).unwrap();
+    let cfg = SessionConfig {
+        mode: Mode::Uail,
+        ..config(&fresh)
+    };
+    assert!(Session::new(cfg, InputCell::new()).is_err());
+    assert_eq!(snapshot(&fresh), vec![]);
+    // ... and a rerun that can start, does.
+    assert!(Session::new(config(&fresh), InputCell::new()).is_ok());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn an_episode_that_cannot_be_appended_is_kept_aside_not_lost() {
+    let dir = temp_dir("aside");
+    let mut session = Session::new(
+        SessionConfig {
+            simulated_expert: true,
+            ..config(&dir)
+        },
+        InputCell::new(),
+    )
+    .unwrap();
+    let info = session.ensure_episode().unwrap().unwrap();
+    let mut driven = 0;
+    for k in 0..20 {
+        let frame = session.tick(k as f64 * 100.0).unwrap();
+        driven = frame.labels;
+    }
+    assert!(driven > 0);
+    // The episode's file cannot be put in place (a directory holds its name).
+    let blocker = dir.join("episodes").join(format!("{:06}.npz", info.id));
+    std::fs::create_dir_all(&blocker).unwrap();
+    let e = session.end_episode("ended").unwrap_err().to_string();
+    assert!(
+        e.contains("could not be added") && e.contains("kept in"),
+        "{e}"
+    );
+    let kept = dir
+        .join("human")
+        .join("unsaved")
+        .join(format!("{:06}", info.id));
+    assert!(e.contains(&kept.display().to_string()), "{e}");
+    // The kept episode is a dataset of its own, with its log.
+    let aside = Dataset::load(&kept).unwrap();
+    assert_eq!(aside.episodes().len(), 1);
+    assert_eq!(aside.len(), driven);
+    assert_eq!(load_logs(&kept).unwrap().len(), 1);
+    // The session goes on: the next episode is recorded normally.
+    std::fs::remove_dir(&blocker).unwrap();
+    for k in 0..5 {
+        session.tick(k as f64 * 100.0).unwrap();
+    }
+    session.end_episode("ended").unwrap();
+    drop(session);
+    assert_eq!(Dataset::load(&dir).unwrap().len(), 5);
     let _ = std::fs::remove_dir_all(&dir);
 }
