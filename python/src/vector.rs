@@ -134,6 +134,9 @@ fn copy_features(sim: &Sim, out: &mut [f32]) -> uail::Result<()> {
     Ok(())
 }
 
+/// The most environments of one batch (`uail.vector.MAX_NUM_ENVS`).
+const MAX_NUM_ENVS: usize = 65_536;
+
 /// N driving environments.
 #[pyclass(module = "uail._native")]
 pub struct VecCore {
@@ -216,8 +219,10 @@ impl VecCore {
     /// `num_envs` environments built from the JSON of their keyword arguments.
     #[new]
     fn new(spec_json: &str, num_envs: usize) -> PyResult<Self> {
-        if num_envs == 0 {
-            return Err(UailError::new_err("num_envs must be >= 1"));
+        if !(1..=MAX_NUM_ENVS).contains(&num_envs) {
+            return Err(UailError::new_err(format!(
+                "num_envs must lie in [1, {MAX_NUM_ENVS}], got {num_envs}"
+            )));
         }
         let spec = parse_spec(spec_json)?;
         let template = SimTemplate::new(&spec).py_err()?;

@@ -544,3 +544,12 @@ def test_a_raising_reset_stops_the_collection_at_once(tmp_path):
     with pytest.raises(KeyError, match="reset failed"):
         c.collect(tmp_path / "e", frames=500)
     assert expert.calls == 0
+
+
+def test_num_envs_is_bounded_and_named():
+    with pytest.raises(ValueError, match=r"num_envs must lie in \[1, 65536\]"):
+        uail.DriveVectorEnv(num_envs=2**70)
+    with pytest.raises(ValueError, match="num_envs"):
+        uail.DriveVectorEnv(num_envs=10**7)
+    with pytest.raises(uail.UailError, match="num_envs"):
+        _native.VecCore('{"town": "town2"}', 10**7)

@@ -36,6 +36,11 @@ from gymnasium.vector.utils import batch_space
 from . import _checks, _native
 from .envs import env_spec, spaces_for
 
+#: The most environments one vector environment holds (each takes about
+#: 50 KB; 65 536 of them about 3 GB), so that a mistyped count is an error,
+#: not an allocation abort.
+MAX_NUM_ENVS = 65_536
+
 
 class DriveVectorEnv(VectorEnv):
     """N :class:`~uail.envs.DriveEnv` s in one native batch (see the module docs)."""
@@ -59,6 +64,7 @@ class DriveVectorEnv(VectorEnv):
             raise ValueError("the vector environment does not render; use uail.DriveEnv")
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        _checks.integer("num_envs", num_envs, lo=1, hi=MAX_NUM_ENVS)
         spec = env_spec(
             town, suite, traffic, weather, observation, expert, collision_terminates, difficulty
         )
