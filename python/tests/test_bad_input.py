@@ -553,3 +553,10 @@ def test_num_envs_is_bounded_and_named():
         uail.DriveVectorEnv(num_envs=10**7)
     with pytest.raises(uail.UailError, match="num_envs"):
         _native.VecCore('{"town": "town2"}', 10**7)
+
+
+def test_reprs_of_infinite_parameters_are_valid_python():
+    g = gates.Uail(eta=float("inf"), window=3)
+    assert repr(g) == "Uail(eta=float('inf'), window=3)"
+    again = eval(repr(g), {"Uail": gates.Uail})
+    assert again._params == g._params

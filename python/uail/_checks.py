@@ -89,3 +89,12 @@ def json_safe(name: str, value: Any, path: str = "") -> None:
     elif isinstance(value, (list, tuple)):
         for i, v in enumerate(value):
             json_safe(name, v, f"{path}[{i}]")
+
+
+def literal(value: Any) -> str:
+    """``repr(value)``, with ``float("inf")`` for an infinity (``inf`` is no Python literal)."""
+    if isinstance(value, float) and math.isinf(value):
+        return f"float({str(value)!r})"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{literal(k)}: {literal(v)}" for k, v in value.items()) + "}"
+    return repr(value)

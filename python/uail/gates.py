@@ -112,7 +112,7 @@ class Gate:
         return self.__deepcopy__({})
 
     def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self._params.items())
+        args = ", ".join(f"{k}={_checks.literal(v)}" for k, v in self._params.items())
         return f"{type(self).__name__}({args})"
 
     @property
@@ -336,7 +336,7 @@ class Dart(Gate):
 
     def __repr__(self) -> str:
         (noise, params), = self._params.items()
-        args = "".join(f", {k}={v!r}" for k, v in params.items())
+        args = "".join(f", {k}={_checks.literal(v)}" for k, v in params.items())
         return f"Dart({noise!r}{args})"
 
 

@@ -49,7 +49,7 @@ class Score:
         return (_rebuild, (type(self), self._params))
 
     def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v!r}" for k, v in self._params.items())
+        args = ", ".join(f"{k}={_checks.literal(v)}" for k, v in self._params.items())
         return f"{type(self).__name__}({args})"
 
     def score(self, samples, previous=None) -> float:
