@@ -34,3 +34,16 @@ pub fn check_count(name: &'static str, value: usize, max: usize) -> Result<()> {
         ))
     }
 }
+
+/// Fails unless `value <= max` (0 allowed), naming `name`, the value and the bound.
+pub fn check_at_most(name: &'static str, value: usize, max: usize) -> Result<()> {
+    if value <= max {
+        Ok(())
+    } else {
+        Err(Error::invalid(
+            name,
+            format!("{value} (allowed: 0 ..= {max})"),
+            "is out of its range (docs/LIMITS.md)",
+        ))
+    }
+}

@@ -4,7 +4,9 @@ use clap::{Args, Subcommand};
 
 use crate::aggregation::Speculation;
 use crate::drive::bench::{throughput, ThroughputConfig};
-use crate::policy::network::bench::{training_throughput, TrainBenchConfig};
+use crate::policy::network::bench::{
+    training_throughput, TrainBenchConfig, MAX_BENCH_BATCH, MAX_BENCH_REPEATS, MAX_BENCH_STEPS,
+};
 use crate::reproduce::collect_bench::{collection_throughput, CollectBenchConfig};
 use crate::uncertainty::bench::{decision_latency, LatencyConfig};
 use crate::Result;
@@ -89,16 +91,16 @@ pub enum BenchWhat {
     /// (the GPU in a build with `wgpu` or `cuda`).
     Train {
         /// Timed mini-batch steps per repeat (hand-written path).
-        #[arg(long, default_value_t = 30)]
+        #[arg(long, default_value_t = 30, value_parser = super::bounds::count(MAX_BENCH_STEPS as u64))]
         steps: usize,
         /// Timed steps per repeat on burn's path (0: skip it).
-        #[arg(long, default_value_t = 3)]
+        #[arg(long, default_value_t = 3, value_parser = super::bounds::count0(MAX_BENCH_STEPS as u64))]
         burn_steps: usize,
         /// Frames per mini-batch.
-        #[arg(long, default_value_t = 64)]
+        #[arg(long, default_value_t = 64, value_parser = super::bounds::count(MAX_BENCH_BATCH as u64))]
         batch: usize,
         /// Repeats (the median is reported).
-        #[arg(long, default_value_t = 3)]
+        #[arg(long, default_value_t = 3, value_parser = super::bounds::count(MAX_BENCH_REPEATS as u64))]
         repeats: usize,
         /// Print JSON.
         #[arg(long)]
@@ -139,7 +141,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 return super::print_json(&report);
             }
             for r in &report.rates {
-                println!(
+                outln!(
                     "{} {} (K = {}): {:.0} frames/s ({} frames, {} run, {} episodes, expert drove {:.0}%)",
                     r.observation,
                     r.collector,
@@ -149,12 +151,14 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                     r.frames_run,
                     r.episodes,
                     100.0 * r.expert_share
-                );
+                )?;
             }
-            println!(
+            outln!(
                 "batched equals sequential: {}; targets: {:.0} frames/s (features), {:.0} (camera)",
-                report.identical, report.target_features_fps, report.target_camera_fps
-            );
+                report.identical,
+                report.target_features_fps,
+                report.target_camera_fps
+            )?;
             Ok(())
         }
         BenchWhat::Train {
@@ -175,7 +179,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 return super::print_json(&report);
             }
             for r in &report.rates {
-                println!(
+                outln!(
                     "{} ({}), {} path on {}: {:.0} frames/s ({:.2} ms per batch of {})",
                     r.network,
                     r.architecture,
@@ -184,7 +188,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                     r.frames_per_second,
                     r.ms_per_step,
                     batch
-                );
+                )?;
             }
             Ok(())
         }
@@ -208,7 +212,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 return super::print_json(&report);
             }
             for mode in &report.modes {
-                println!(
+                outln!(
                     "{:?}: {:.0} frames/s ({} frames, {} episodes, {:.2} s, {} NPC cars, {})",
                     mode.mode,
                     mode.frames_per_second,
@@ -217,7 +221,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                     mode.seconds,
                     report.npcs,
                     report.town
-                );
+                )?;
             }
             Ok(())
         }
@@ -234,7 +238,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             if *json {
                 return super::print_json(&report);
             }
-            println!(
+            outln!(
                 "one decision: {:.1} us (target {:.0} us); batched over {}: {:.1} us per decision (target {:.0} us); burn's own forward pass: {:.1} us",
                 report.single_us,
                 report.target_single_us,
@@ -242,15 +246,15 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 report.batched_us_per_decision,
                 report.target_batched_us,
                 report.burn_single_us
-            );
-            println!(
+            )?;
+            outln!(
                 "camera network (3x64x64 + 5 features), one decision: {:.0} us (target {:.0} us); batched over {}: {:.0} us per decision; through burn: {:.0} us",
                 report.camera_single_us,
                 report.target_camera_single_us,
                 batch,
                 report.camera_batched_us_per_decision,
                 report.camera_burn_single_us
-            );
+            )?;
             Ok(())
         }
     }

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::aggregation::{
     find_gate, gate_names, Aggregator, BatchedCollector, BehaviorCloning, BoxedGate, Budget,
-    Collector, GateOptions, RoundStats, ScoreKind,
+    Collector, GateOptions, RoundContext, RoundStats, ScoreKind,
 };
 use crate::dataset::{Dataset, DatasetWriter};
 use crate::drive::{Difficulty, DriveConfig, ExpertConfig, ObservationMode, Town, Weather};
@@ -121,6 +121,19 @@ pub fn run(args: &CollectArgs) -> Result<()> {
             "--obs camera needs --env drive (point-lane has no camera)".into(),
         ));
     }
+    if args.env == Task::PointLane && args.model.is_some() {
+        return Err(Error::Inconsistent(
+            "--model needs --env drive (point-lane's learner is a linear model fitted on \
+             --demonstrations)"
+                .into(),
+        ));
+    }
+    // Everything that can be checked before the directory is created is:
+    // a failing call leaves nothing behind that a corrected one would trip on.
+    let model = match &args.model {
+        Some(path) => Some(super::load_model_for(path, args.obs)?),
+        None => None,
+    };
     // What the run depends on besides its arguments: the model file's bytes.
     let mut recorded_args = args.clone();
     recorded_args.model_sha256 = match &args.model {
@@ -130,17 +143,27 @@ pub fn run(args: &CollectArgs) -> Result<()> {
     let args = &recorded_args;
     // The writer takes the directory's lock first: a second writer (another
     // collect, a resume while one runs) is refused before it reads anything.
+    let fresh = !args.resume && !args.out.exists();
     let (mut writer, progress) = if args.resume {
         let writer = DatasetWriter::open(&args.out)?;
         let manifest = writer.manifest();
-        let saved: CollectArgs = manifest
-            .collection
-            .clone()
-            .and_then(|v| serde_json::from_value(v).ok())
-            .ok_or_else(|| Error::InvalidFile {
-                path: args.out.join("manifest.json"),
-                reason: "no `uail collect` arguments recorded; cannot resume".into(),
-            })?;
+        let invalid = |reason: String| Error::InvalidFile {
+            path: args.out.join("manifest.json"),
+            reason,
+        };
+        let saved: CollectArgs = match manifest.collection.clone() {
+            None => {
+                return Err(invalid(
+                    "no `uail collect` arguments recorded; cannot resume".into(),
+                ))
+            }
+            Some(recorded) => serde_json::from_value(recorded).map_err(|e| {
+                invalid(format!(
+                    "the recorded `uail collect` arguments (`collection`) do not parse: {e}; \
+                     cannot resume"
+                ))
+            })?,
+        };
         // The simulator itself must be the same: the env is always town1 (no
         // --town), so its difficulty preset and observation mode decide.
         if saved.env == args.env && (saved.difficulty != args.difficulty || saved.obs != args.obs) {
@@ -194,19 +217,33 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         frames: args.frames,
         max_episode_steps: None,
     };
-    let (name, stats) = match args.env {
-        Task::PointLane => collect_point_lane(args, &budget, progress, &mut writer)?,
-        Task::Drive => collect_drive(args, &budget, progress, &mut writer)?,
+    let collected = match args.env {
+        Task::PointLane => collect_point_lane(args, &budget, progress, &mut writer),
+        Task::Drive => collect_drive(args, model, &budget, progress, &mut writer),
+    };
+    let (name, stats) = match collected {
+        Ok(done) => done,
+        Err(e) => {
+            // A directory this call created and never stored an episode in
+            // is removed (with its lock released first), so the corrected
+            // call can create it again; anything with episodes stays, for
+            // --resume.
+            if fresh && writer.manifest().episodes.is_empty() {
+                drop(writer);
+                let _ = std::fs::remove_dir_all(&args.out);
+            }
+            return Err(e);
+        }
     };
     writer.finish()?;
     if args.json {
-        println!(
+        outln!(
             "{}",
             serde_json::to_string_pretty(&stats)
                 .map_err(|e| Error::json("the round statistics", e))?
-        );
+        )?;
     } else {
-        println!(
+        outln!(
             "{}: {} frames, {} labels, {} episodes, expert drove {:.1}%, {} infractions -> {}",
             name,
             stats.frames,
@@ -215,7 +252,7 @@ pub fn run(args: &CollectArgs) -> Result<()> {
             100.0 * stats.expert_share(),
             stats.infractions,
             args.out.display()
-        );
+        )?;
     }
     Ok(())
 }
@@ -260,6 +297,7 @@ fn collect_point_lane(
         BatchedCollector::new(envs, experts)?.threads(args.threads)?,
         parts,
         &SampleVariance,
+        &demonstrations,
         args,
         budget,
         progress,
@@ -269,6 +307,7 @@ fn collect_point_lane(
 
 fn collect_drive(
     args: &CollectArgs,
+    model: Option<NetworkPolicy>,
     budget: &Budget,
     progress: RoundStats,
     writer: &mut DatasetWriter,
@@ -280,26 +319,27 @@ fn collect_drive(
         ..DriveConfig::default()
     };
     let world = || WeatherCycle::new(&town, &drive, 20, &Weather::TRAIN);
-    let policy = match &args.model {
-        Some(stem) => NetworkPolicy::load(stem)?,
-        None => {
-            // Deterministic in the seed, so --resume trains the same network.
-            let mut demo_env = world()?;
-            let mut demo_expert = CycleExpert::new(ExpertConfig::default())?;
-            let mut demonstrations = Dataset::new();
-            let mut idle = crate::policy::ZeroPolicy(2);
-            Collector::new(&mut demo_env, &mut demo_expert).collect(
-                &mut idle,
-                None,
-                &mut BehaviorCloning,
-                &Budget::frames(args.demonstrations),
-                crate::dataset::DEMONSTRATION_ROUND,
-                derive_seed(args.seed, 99),
-                &mut demonstrations,
-            )?;
-            NetworkLearner::new(NetworkLearnerConfig::default())?
-                .fit(&demonstrations, derive_seed(args.seed, 1))?
-        }
+    // The expert's demonstrations: the network's training set without
+    // --model, and the data the gate is prepared on either way (SafeDAgger's
+    // classifier, DART's covariance, a calibrated threshold). Deterministic
+    // in the seed, so --resume trains and prepares the same.
+    let mut demo_env = world()?;
+    let mut demo_expert = CycleExpert::new(ExpertConfig::default())?;
+    let mut demonstrations = Dataset::new();
+    let mut idle = crate::policy::ZeroPolicy(2);
+    Collector::new(&mut demo_env, &mut demo_expert).collect(
+        &mut idle,
+        None,
+        &mut BehaviorCloning,
+        &Budget::frames(args.demonstrations),
+        crate::dataset::DEMONSTRATION_ROUND,
+        derive_seed(args.seed, 99),
+        &mut demonstrations,
+    )?;
+    let policy = match model {
+        Some(policy) => policy,
+        None => NetworkLearner::new(NetworkLearnerConfig::default())?
+            .fit(&demonstrations, derive_seed(args.seed, 1))?,
     };
     let envs = (0..args.envs)
         .map(|_| world())
@@ -320,22 +360,42 @@ fn collect_drive(
         &mut estimator as &mut dyn UncertaintyEstimator,
     );
     let collector = BatchedCollector::new(envs, experts)?.threads(args.threads)?;
-    one_round(collector, parts, score, args, budget, progress, writer)
+    one_round(
+        collector,
+        parts,
+        score,
+        &demonstrations,
+        args,
+        budget,
+        progress,
+        writer,
+    )
 }
 
-/// Runs (or resumes) the round with the gate of `args`; the estimator is
-/// sampled only when the gate uses uncertainty. One environment runs the
-/// sequential [`Collector`]; more run the batched one (the same result).
+/// Runs (or resumes) the round with the gate of `args`, prepared as round 0
+/// on `prepared_on` (the expert's demonstrations); the estimator is sampled
+/// only when the gate uses uncertainty. One environment runs the sequential
+/// [`Collector`]; more run the batched one (the same result).
+#[allow(clippy::too_many_arguments)]
 fn one_round<'u, E: Environment + Send, X: Expert<E> + Send>(
     mut collector: BatchedCollector<E, X>,
     (policy, estimator): (&mut dyn Policy, &'u mut dyn UncertaintyEstimator),
     score: &'u (dyn UncertaintyScore + Sync),
+    prepared_on: &Dataset,
     args: &CollectArgs,
     budget: &Budget,
     progress: RoundStats,
     writer: &mut DatasetWriter,
 ) -> Result<(String, RoundStats)> {
     let mut gate = make_gate(args)?;
+    gate.prepare_round(RoundContext {
+        round: 0,
+        dataset: prepared_on,
+        policy: &mut *policy,
+        estimator: Some(&mut *estimator),
+        score: Some(score),
+        seed: derive_seed(args.seed, 3),
+    })?;
     let uncertainty = gate.uses_uncertainty().then_some((estimator, score));
     let stats = if collector.len() == 1 {
         let (env, expert) = collector.first_mut();

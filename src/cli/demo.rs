@@ -95,13 +95,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         });
     }
     if args.json {
-        let json = serde_json::to_string_pretty(&reports)
-            .map_err(|e| crate::Error::json("the report", e))?;
-        println!("{json}");
+        super::print_json(&reports)
     } else {
-        print_tables(&reports);
+        print_tables(&reports)
     }
-    Ok(())
 }
 
 fn evaluate(policy: &mut LinearPolicy, episodes: usize, seed: u64) -> Result<Evaluation> {
@@ -138,14 +135,20 @@ fn evaluate(policy: &mut LinearPolicy, episodes: usize, seed: u64) -> Result<Eva
     Ok(evaluation)
 }
 
-fn print_tables(reports: &[AlgorithmReport]) {
-    println!(
+fn print_tables(reports: &[AlgorithmReport]) -> crate::Result<()> {
+    outln!(
         "{:<8} {:>5} {:>7} {:>7} {:>8} {:>8} {:>11}",
-        "gate", "round", "frames", "labels", "expert%", "switches", "infractions"
-    );
+        "gate",
+        "round",
+        "frames",
+        "labels",
+        "expert%",
+        "switches",
+        "infractions"
+    )?;
     for report in reports {
         for r in &report.rounds {
-            println!(
+            outln!(
                 "{:<8} {:>5} {:>7} {:>7} {:>7.1}% {:>8} {:>11}",
                 report.algorithm,
                 r.round,
@@ -154,19 +157,28 @@ fn print_tables(reports: &[AlgorithmReport]) {
                 100.0 * r.expert_share(),
                 r.switches,
                 r.infractions
-            );
+            )?;
         }
     }
-    println!();
-    println!(
+    outln!("")?;
+    outln!(
         "{:<8} {:>9} {:>8} {:>11} {:>14}",
-        "gate", "episodes", "km", "infractions", "clean episodes"
-    );
+        "gate",
+        "episodes",
+        "km",
+        "infractions",
+        "clean episodes"
+    )?;
     for report in reports {
         let e = &report.evaluation;
-        println!(
+        outln!(
             "{:<8} {:>9} {:>8.2} {:>11} {:>14}",
-            report.algorithm, e.episodes, e.km, e.infractions, e.episodes_without_infraction
-        );
+            report.algorithm,
+            e.episodes,
+            e.km,
+            e.infractions,
+            e.episodes_without_infraction
+        )?;
     }
+    Ok(())
 }

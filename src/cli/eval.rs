@@ -5,7 +5,6 @@ use clap::{Args, ValueEnum};
 use crate::drive::benchmark::{run_suite, Driver, Suite, SuiteConfig, SuiteReport};
 use crate::drive::Difficulty;
 use crate::drive::{run_suite_policy, ExpertConfig, ObservationMode, Style, WeatherSet};
-use crate::policy::network::NetworkPolicy;
 use crate::Result;
 
 /// Who drives in `uail eval`.
@@ -36,8 +35,8 @@ pub struct EvalArgs {
     /// Who drives.
     #[arg(long, value_enum, default_value_t = DriverArg::Expert)]
     pub driver: DriverArg,
-    /// A saved model (STEM of STEM.mpk / STEM.json from `uail train`) drives
-    /// instead of --driver.
+    /// A model file written by `uail train --out` drives instead of --driver
+    /// (with --obs camera for a camera model).
     #[arg(long)]
     pub model: Option<std::path::PathBuf>,
     /// The expert's driving style (with --driver expert).
@@ -121,41 +120,41 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let report = match &args.model {
         None => run_suite(&config)?,
         Some(stem) => {
-            let policy = NetworkPolicy::load(stem)?;
-            let camera = policy.shape().image.is_some();
-            if camera != (args.obs == ObservationMode::Camera) {
-                return Err(crate::Error::Inconsistent(format!(
-                    "{} was trained on {} observations: pass --obs {}",
-                    stem.display(),
-                    if camera { "camera" } else { "feature" },
-                    if camera { "camera" } else { "features" },
-                )));
-            }
+            let policy = super::load_model_for(stem, args.obs)?;
             run_suite_policy(&config, &stem.display().to_string(), &policy)?
         }
     };
     if args.json {
         super::print_json(&report)
     } else {
-        print_report(&report);
-        Ok(())
+        print_report(&report)
     }
 }
 
-fn print_report(report: &SuiteReport) {
+fn print_report(report: &SuiteReport) -> crate::Result<()> {
     let s = &report.report.summary;
-    println!(
+    outln!(
         "{} on {} / {} ({} NPC cars, {} cases, {} episodes)",
-        report.driver, report.town, report.suite, report.npcs, report.cases, s.episodes
-    );
-    println!(
+        report.driver,
+        report.town,
+        report.suite,
+        report.npcs,
+        report.cases,
+        s.episodes
+    )?;
+    outln!(
         "success {:.3}   km {:.2}   infractions {:?}   km per infraction {}",
-        s.success_rate, s.distance_km, s.infractions, s.km_per_infraction_text
-    );
+        s.success_rate,
+        s.distance_km,
+        s.infractions,
+        s.km_per_infraction_text
+    )?;
     for (label, summary) in &report.report.by_label {
-        println!(
+        outln!(
             "  {label:<10} success {:.3}  km per infraction {}",
-            summary.success_rate, summary.km_per_infraction_text
-        );
+            summary.success_rate,
+            summary.km_per_infraction_text
+        )?;
     }
+    Ok(())
 }

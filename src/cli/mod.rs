@@ -1,6 +1,14 @@
 //! The `uail` command line: thin wrappers over the library, each subcommand in
 //! its own file. Every command that reports figures takes `--json`.
 
+/// `println!` that returns an error instead of panicking when standard
+/// output is closed or full (`uail eval > /dev/full`, a closed pipe).
+macro_rules! outln {
+    ($($arg:tt)*) => {
+        $crate::cli::write_stdout(format_args!($($arg)*))
+    };
+}
+
 mod bench;
 mod bounds;
 mod collect;
@@ -111,19 +119,73 @@ pub fn main() -> i32 {
     }
 }
 
+/// Writes one line to standard output and flushes it, as an error naming
+/// standard output when that fails (see `outln!`).
+pub(crate) fn write_stdout(line: std::fmt::Arguments<'_>) -> crate::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "{line}")
+        .and_then(|()| out.flush())
+        .map_err(|source| crate::Error::Io {
+            path: "standard output".into(),
+            source,
+        })
+}
+
+/// The observations a saved model reads: the camera when it has an image input.
+fn model_observation(
+    policy: &crate::policy::network::NetworkPolicy,
+) -> crate::drive::ObservationMode {
+    if policy.shape().image.is_some() {
+        crate::drive::ObservationMode::Camera
+    } else {
+        crate::drive::ObservationMode::Features
+    }
+}
+
+/// Loads the model file `path` for a command that drives with `obs`, and
+/// refuses one trained on the other observations, naming the flag to pass.
+fn load_model_for(
+    path: &std::path::Path,
+    obs: crate::drive::ObservationMode,
+) -> crate::Result<crate::policy::network::NetworkPolicy> {
+    let policy = crate::policy::network::NetworkPolicy::load(path)?;
+    let trained_on = model_observation(&policy);
+    if trained_on != obs {
+        let (what, flag) = match trained_on {
+            crate::drive::ObservationMode::Camera => ("camera", "camera"),
+            crate::drive::ObservationMode::Features => ("feature", "features"),
+        };
+        return Err(crate::Error::Inconsistent(format!(
+            "{} was trained on {what} observations: pass --obs {flag}",
+            path.display()
+        )));
+    }
+    Ok(policy)
+}
+
 /// Prints `value` as pretty JSON on stdout.
 fn print_json(value: &impl serde::Serialize) -> crate::Result<()> {
     let json =
         serde_json::to_string_pretty(value).map_err(|e| crate::Error::json("the report", e))?;
-    println!("{json}");
-    Ok(())
+    outln!("{json}")
 }
 
-/// Reads a JSON file into `T`, naming the file in any error.
+/// The largest JSON file a flag may name (`--config`, `--results`; a full
+/// run's `results.json` is tens of MB).
+pub const MAX_JSON_BYTES: u64 = 1 << 30;
+
+/// Reads a JSON file into `T`, naming the file in any error. Only a regular
+/// file of at most [`MAX_JSON_BYTES`] is read: a FIFO or `/dev/zero` is
+/// refused unopened.
 fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> crate::Result<T> {
-    let text = std::fs::read_to_string(path).map_err(|source| crate::Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text = crate::files::read_text_capped(path, MAX_JSON_BYTES, crate::files::Links::Follow)?;
+    // serde reads a struct from an array too (`[]` would be all defaults).
+    if !text.trim_start().starts_with('{') {
+        return Err(crate::Error::InvalidFile {
+            path: path.to_path_buf(),
+            reason: "is not a JSON object (`{ ... }`)".into(),
+        });
+    }
     serde_json::from_str(&text).map_err(|e| crate::Error::json(path.display().to_string(), e))
 }

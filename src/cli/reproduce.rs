@@ -120,6 +120,9 @@ pub fn run_command(args: &ReproduceArgs) -> Result<()> {
     if args.json {
         super::print_json(&outcome.results)?;
     }
+    for line in table2_summary(&outcome.results) {
+        eprintln!("{line}");
+    }
     if let Some(results) = &outcome.results.efficiency {
         eprintln!("Verdicts (rule in REPORT.md):");
         for line in efficiency::verdict_lines(results) {
@@ -128,6 +131,34 @@ pub fn run_command(args: &ReproduceArgs) -> Result<()> {
     }
     eprintln!("wrote {}", args.out.join("REPORT.md").display());
     Ok(())
+}
+
+/// Table II in a few lines for the terminal: each dataset's success in
+/// both towns (the whole table, with the paper's numbers, is in REPORT.md).
+fn table2_summary(results: &Results) -> Vec<String> {
+    let seeds = results.seeds.len();
+    let mut lines = vec![format!(
+        "Table II, success town1 / town2 (mean ± sd over {seeds} seed{}):",
+        if seeds == 1 { "" } else { "s" }
+    )];
+    let width = results
+        .table2
+        .iter()
+        .chain(&results.table2_extra)
+        .map(|row| row.name.chars().count())
+        .max()
+        .unwrap_or(0);
+    for row in results.table2.iter().chain(&results.table2_extra) {
+        lines.push(format!(
+            "  {:<width$}  {:.3} ± {:.3} / {:.3} ± {:.3}",
+            row.name,
+            row.success_town1.mean,
+            row.success_town1.std,
+            row.success_town2.mean,
+            row.success_town2.std,
+        ));
+    }
+    lines
 }
 
 /// Arguments of `uail report`.
@@ -155,9 +186,9 @@ pub fn report(args: &ReportArgs) -> Result<()> {
             .unwrap_or_default(),
     };
     write_report(&results, &out)?;
-    let rows = results.table2.len();
-    let seeds = results.seeds.len();
-    eprintln!("{rows} Table II rows over {seeds} seed(s)");
+    for line in table2_summary(&results) {
+        eprintln!("{line}");
+    }
     if let Some(efficiency) = &results.efficiency {
         eprintln!("Verdicts (rule in REPORT.md):");
         for line in efficiency::verdict_lines(efficiency) {
@@ -217,15 +248,17 @@ pub fn starter_check(args: &StarterCheckArgs) -> Result<()> {
     if args.json {
         return super::print_json(&check);
     }
-    println!(
+    outln!(
         "difficulty {}, seed {}: starter set {} frames (of {} passive); town2 intersections, {} episodes",
         check.difficulty, check.seed, check.starter_frames, check.passive_frames, check.episodes
-    );
+    )?;
     for (who, d) in [("behaviour cloning", &check.bc), ("expert", &check.expert)] {
-        println!(
+        outln!(
             "  {who}: success {:.3}, {} infractions in {:.2} km",
-            d.success_rate, d.infractions, d.km
-        );
+            d.success_rate,
+            d.infractions,
+            d.km
+        )?;
     }
     Ok(())
 }

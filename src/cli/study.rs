@@ -12,7 +12,8 @@ use crate::Result;
 /// Arguments of `uail roc`.
 #[derive(Debug, Args)]
 pub struct RocArgs {
-    /// The model (STEM of STEM.mpk / STEM.json, as written by `uail train`).
+    /// The model file written by `uail train --out` (features or camera: the
+    /// town is observed the way the model was trained).
     #[arg(long)]
     pub model: PathBuf,
     /// The town the model drives (its `intersections` cases, all weathers).
@@ -44,6 +45,7 @@ pub fn roc(args: &RocArgs) -> Result<()> {
         &policy,
         &town,
         &DriveConfig {
+            observation: super::model_observation(&policy),
             difficulty: args.difficulty,
             ..DriveConfig::default()
         },
@@ -55,12 +57,17 @@ pub fn roc(args: &RocArgs) -> Result<()> {
     if args.json {
         return super::print_json(&curves);
     }
-    println!(
+    outln!(
         "{:<12} {:>6} {:>9} {:>6} {:>9} {:>9}",
-        "signal", "buffer", "command", "AUC", "positive", "negative"
-    );
+        "signal",
+        "buffer",
+        "command",
+        "AUC",
+        "positive",
+        "negative"
+    )?;
     for c in &curves {
-        println!(
+        outln!(
             "{:<12} {:>6} {:>9} {:>6.3} {:>9} {:>9}",
             c.signal,
             c.buffer,
@@ -68,7 +75,7 @@ pub fn roc(args: &RocArgs) -> Result<()> {
             c.roc.auc,
             c.roc.positives,
             c.roc.negatives
-        );
+        )?;
     }
     Ok(())
 }
@@ -76,7 +83,7 @@ pub fn roc(args: &RocArgs) -> Result<()> {
 /// Arguments of `uail uncertainty-table`.
 #[derive(Debug, Args)]
 pub struct TableArgs {
-    /// The model (STEM of STEM.mpk / STEM.json).
+    /// The model file written by `uail train --out` (features or camera).
     #[arg(long)]
     pub model: PathBuf,
     /// Frames per scenario (the paper used 9,600).
@@ -102,6 +109,7 @@ pub fn uncertainty_table(args: &TableArgs) -> Result<()> {
         &policy,
         (&towns.0, &towns.1),
         &DriveConfig {
+            observation: super::model_observation(&policy),
             difficulty: args.difficulty,
             ..DriveConfig::default()
         },
@@ -111,13 +119,19 @@ pub fn uncertainty_table(args: &TableArgs) -> Result<()> {
     if args.json {
         return super::print_json(&table);
     }
-    println!(
+    outln!(
         "{:<6} {:<7} {:<6} {:>8} {:>8} {:>8} {:>8}",
-        "map", "weather", "agents", "follow", "left", "right", "straight"
-    );
+        "map",
+        "weather",
+        "agents",
+        "follow",
+        "left",
+        "right",
+        "straight"
+    )?;
     for row in &table.rows {
         let cell = |c: usize| row.medians[c].map_or("–".to_string(), |v| format!("{v:.4}"));
-        println!(
+        outln!(
             "{:<6} {:<7} {:<6} {:>8} {:>8} {:>8} {:>8}",
             row.town,
             if row.seen_weather { "seen" } else { "unseen" },
@@ -126,11 +140,14 @@ pub fn uncertainty_table(args: &TableArgs) -> Result<()> {
             cell(1),
             cell(2),
             cell(3)
-        );
+        )?;
     }
-    println!(
+    outln!(
         "town1 avg {:.4}  town2 avg {:.4}  seen avg {:.4}  unseen avg {:.4}",
-        table.town1_avg, table.town2_avg, table.seen_avg, table.unseen_avg
-    );
+        table.town1_avg,
+        table.town2_avg,
+        table.seen_avg,
+        table.unseen_avg
+    )?;
     Ok(())
 }

@@ -121,7 +121,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         return super::print_json(&report);
     }
     let last = report.epochs.last();
-    println!(
+    outln!(
         "trained on {} frames ({} episodes), {} epochs, last train loss {:.5}, validation {} -> {}",
         report.frames,
         report.episodes,
@@ -130,6 +130,6 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         last.and_then(|e| e.validation)
             .map_or("–".into(), |v| format!("{v:.5}")),
         args.out.display()
-    );
+    )?;
     Ok(())
 }

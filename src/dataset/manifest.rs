@@ -113,6 +113,21 @@ pub(crate) struct JournalRecord {
     pub progress: Option<RoundStats>,
 }
 
+/// Fails if `dir` exists but is not a directory (a model file given as a
+/// dataset, say), naming what a dataset is instead of the OS's "Not a
+/// directory" on a path inside it.
+pub(crate) fn refuse_non_directory(dir: &Path) -> Result<()> {
+    match std::fs::metadata(dir) {
+        Ok(meta) if !meta.is_dir() => Err(Error::InvalidFile {
+            path: dir.to_path_buf(),
+            reason: "is a file, not a dataset directory (a dataset is a directory holding \
+                     manifest.json and episodes/)"
+                .into(),
+        }),
+        _ => Ok(()),
+    }
+}
+
 impl Manifest {
     pub(crate) fn empty() -> Self {
         Manifest {
@@ -131,6 +146,7 @@ impl Manifest {
     /// Reads and checks `DIR/manifest.json` and replays its journal. The
     /// manifest and the journal must be regular files, not links.
     pub fn load(dir: &Path) -> Result<Manifest> {
+        refuse_non_directory(dir)?;
         let path = dir.join(MANIFEST);
         let text = read_text_capped(&path, MAX_MANIFEST_BYTES, Links::Refuse)?;
         let invalid = |reason| Error::InvalidFile {

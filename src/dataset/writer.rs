@@ -50,6 +50,7 @@ impl DatasetWriter {
         commands: Option<u32>,
     ) -> Result<Self> {
         let dir = dir.as_ref().to_path_buf();
+        super::manifest::refuse_non_directory(&dir)?;
         fs::create_dir_all(&dir).map_err(|source| Error::Io {
             path: dir.clone(),
             source,
@@ -81,6 +82,7 @@ impl DatasetWriter {
     /// journal is folded into the manifest.
     pub fn open(dir: impl AsRef<Path>) -> Result<Self> {
         let dir = dir.as_ref().to_path_buf();
+        super::manifest::refuse_non_directory(&dir)?;
         let lock = DirLock::acquire(&dir)?;
         let manifest = Manifest::load(&dir)?;
         load_with(&dir, &manifest)?;

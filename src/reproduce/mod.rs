@@ -216,12 +216,22 @@ impl ReproduceConfig {
         check_positive("curve_labels", self.curve_labels)?;
         // Bounds before anything is sized from these numbers.
         at_most("seeds", self.seeds.len(), 1_000)?;
+        // A repeated seed would count one run twice in every mean and spread.
+        let mut distinct = self.seeds.clone();
+        distinct.sort_unstable();
+        if let Some(pair) = distinct.windows(2).find(|pair| pair[0] == pair[1]) {
+            return Err(Error::invalid(
+                "seeds",
+                format!("{:?} (seed {} repeats)", self.seeds, pair[0]),
+                "must be distinct: a repeated seed counts one run twice",
+            ));
+        }
         at_most("passive_frames", self.passive_frames, MAX_FRAMES)?;
         at_most("extra_frames", self.extra_frames, MAX_FRAMES)?;
         at_most("eval_episodes", self.eval_episodes, MAX_EPISODES)?;
         at_most("table1_frames", self.table1_frames, MAX_FRAMES)?;
         at_most("roc_episodes", self.roc_episodes, MAX_EPISODES)?;
-        at_most("uail_window", self.uail_window, 1_000_000)?;
+        at_most("uail_window", self.uail_window, crate::limits::MAX_WINDOW)?;
         at_most("curve_rounds", self.curve_rounds, 1_000)?;
         at_most("curve_labels", self.curve_labels, MAX_FRAMES)?;
         if let Some(efficiency) = &self.efficiency {
@@ -401,6 +411,16 @@ pub struct Results {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn repeated_seeds_are_refused() {
+        let mut config = ReproduceConfig::quick();
+        config.seeds = vec![3, 1, 3];
+        let e = config.validate().unwrap_err().to_string();
+        assert!(e.contains("`seeds`") && e.contains("seed 3 repeats"), "{e}");
+        config.seeds = vec![3, 1];
+        config.validate().unwrap();
+    }
 
     /// `--quick --obs camera` is the quick protocol on the camera at
     /// smaller sizes; the feature quick run is untouched; both are valid.

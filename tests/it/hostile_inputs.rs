@@ -529,49 +529,60 @@ fn inconsistent_manifests_are_refused() {
 fn resume_refuses_a_changed_model_file() {
     let root = Root::new("fingerprint");
     let model = root.path("policy.model");
-    std::fs::write(&model, "one").unwrap();
+    drive_model(&model, 1);
     let out = root.path("data");
-    let output = root.uail(&[
-        &"collect",
-        &"--frames",
-        &"300",
-        &"--model",
-        &model,
-        &"--out",
-        &out,
-    ]);
+    let collect = |root: &Root, resume: bool| {
+        let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![
+            &"collect",
+            &"--env",
+            &"drive",
+            &"--frames",
+            &"100",
+            &"--demonstrations",
+            &"50",
+            &"--model",
+            &model,
+            &"--out",
+            &out,
+        ];
+        if resume {
+            args.push(&"--resume");
+        }
+        root.uail(&args)
+    };
+    let output = collect(&root, false);
     assert!(
         output.status.success(),
         "{}",
         String::from_utf8_lossy(&output.stderr)
     );
-    let resume = |root: &Root| {
-        root.uail(&[
-            &"collect",
-            &"--frames",
-            &"300",
-            &"--model",
-            &model,
-            &"--resume",
-            &"--out",
-            &out,
-        ])
-    };
-    assert!(resume(&root).status.success());
-    std::fs::write(&model, "two").unwrap();
-    root.refused(
-        &[
-            &"collect",
-            &"--frames",
-            &"300",
-            &"--model",
-            &model,
-            &"--resume",
-            &"--out",
-            &out,
-        ],
-        "changed since the collection started",
+    assert!(collect(&root, true).status.success());
+    // Another valid model behind the same path.
+    drive_model(&model, 2);
+    let output = collect(&root, true);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("changed since the collection started"),
+        "{stderr}"
     );
+}
+
+/// An untrained model of the driving task's shape (28 features, 2 actions).
+fn drive_model(path: &Path, seed: u64) {
+    let shape = InputShape {
+        features: 28,
+        image: None,
+        actions: 2,
+    };
+    let config = NetworkConfig {
+        hidden: vec![8],
+        ..NetworkConfig::default()
+    };
+    NetworkPolicy::init(config, shape, ActionConfig::default(), seed)
+        .unwrap()
+        .save(path)
+        .unwrap();
 }
 
 // 10. FIFOs, devices and oversized files as episodes and models.
@@ -683,5 +694,134 @@ fn links_inside_a_dataset_are_refused_and_nothing_outside_changes() {
         listing(&outside),
         before,
         "something was written outside the dataset"
+    );
+}
+
+// 12. Found by the stop-29 review: a model's sample count, JSON inputs that
+// are devices or arrays, a full standard output, bench sizes.
+#[test]
+fn counts_files_and_outputs_found_in_review_are_refused_cleanly() {
+    let root = Root::new("review");
+    let path = root.path("m.model");
+    let bytes = model(&path);
+    let huge = edited_model(&bytes, |h| h["action"]["samples"] = u64::MAX.into());
+    std::fs::write(&path, huge).unwrap();
+    root.refused(
+        &[&"eval", &"--episodes", &"1", &"--model", &path],
+        "`samples`",
+    );
+    root.refused(
+        &[&"report", &"--results", &"/dev/zero"],
+        "not a regular file",
+    );
+    let data = root.path("data");
+    dataset(&data);
+    let array = root.path("array.json");
+    std::fs::write(&array, "[]").unwrap();
+    root.refused(
+        &[
+            &"train",
+            &"--data",
+            &data,
+            &"--out",
+            &root.path("t.model"),
+            &"--config",
+            &array,
+        ],
+        "not a JSON object",
+    );
+    root.refused(
+        &[&"bench", &"train", &"--repeats", &u64::MAX.to_string()],
+        "--repeats",
+    );
+    // A file where a dataset directory belongs, both ways round.
+    root.refused(
+        &[&"collect", &"--frames", &"50", &"--out", &path],
+        "not a dataset directory",
+    );
+    root.refused(
+        &[&"train", &"--data", &path, &"--out", &root.path("t.model")],
+        "not a dataset directory",
+    );
+    // Standard output that cannot be written: an error, not a panic.
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .unwrap();
+    let output = Command::new(env!("CARGO_BIN_EXE_uail"))
+        .args(["eval", "--episodes", "1"])
+        .current_dir(root.path("cwd"))
+        .stdout(full)
+        .stderr(Stdio::piped())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(stderr.starts_with("error: standard output"), "{stderr}");
+}
+
+// 13. `uail collect` prepares its gate, and a failing call leaves no
+// directory a corrected call would trip on.
+#[test]
+fn collect_prepares_every_gate_and_cleans_up_after_a_failed_start() {
+    let root = Root::new("collect");
+    // These three learn from data in `prepare_round` (SafeDAgger's and
+    // LazyDAgger's classifier, DART's covariance): they failed before.
+    for gate in ["safe-dagger", "lazy-dagger", "dart-gaussian"] {
+        let out = root.path(gate);
+        let output = root.uail(&[
+            &"collect",
+            &"--frames",
+            &"200",
+            &"--algorithm",
+            &gate,
+            &"--out",
+            &out,
+        ]);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(output.status.success(), "{gate}: {stderr}");
+        let stdout = String::from_utf8_lossy(&output.stdout);
+        assert!(stdout.contains(": 200 frames"), "{gate}: {stdout}");
+        Dataset::load(&out).unwrap();
+    }
+    root.refused(
+        &[
+            &"collect",
+            &"--frames",
+            &"50",
+            &"--model",
+            &root.path("any.model"),
+            &"--out",
+            &root.path("pl"),
+        ],
+        "--model needs --env drive",
+    );
+    // A model the drive task cannot use (3 features, not 28): refused, and
+    // the directory it would have created is not left behind.
+    let path = root.path("small.model");
+    model(&path);
+    let out = root.path("drive");
+    root.refused(
+        &[
+            &"collect",
+            &"--env",
+            &"drive",
+            &"--frames",
+            &"50",
+            &"--demonstrations",
+            &"50",
+            &"--model",
+            &path,
+            &"--out",
+            &out,
+        ],
+        "expected 3, got 28",
+    );
+    assert!(!out.exists(), "a failed start left {}", out.display());
+    let output = root.uail(&[&"collect", &"--frames", &"50", &"--out", &out]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
     );
 }

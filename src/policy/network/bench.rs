@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use super::fast_train::{Batch, FastTrainer};
 use super::model::{BurnMasks, NetInput};
 use super::{BranchedNet, DropoutPlan, InputShape, Layout, Loss, NetworkConfig, TrainingBackend};
-use crate::error::check_positive;
+use crate::limits::{check_at_most, check_count};
 use crate::rng::{rng_from_seed, UailRng};
 use crate::Result;
 
@@ -64,15 +64,25 @@ impl Default for TrainBenchConfig {
     }
 }
 
+/// The largest mini-batch `uail bench train` times.
+pub const MAX_BENCH_BATCH: usize = 4_096;
+/// The most timed steps per repeat, on either path.
+pub const MAX_BENCH_STEPS: usize = 1_000_000;
+/// The most repeats.
+pub const MAX_BENCH_REPEATS: usize = 100;
+
 impl TrainBenchConfig {
     /// Checks every field.
     pub fn validate(&self) -> Result<()> {
-        check_positive("batch", self.batch)?;
-        check_positive("steps", self.steps)?;
-        check_positive("repeats", self.repeats)?;
-        check_positive("features", self.features)?;
+        // Bounds before anything is sized or counted from them (docs/LIMITS.md).
+        check_count("batch", self.batch, MAX_BENCH_BATCH)?;
+        check_count("steps", self.steps, MAX_BENCH_STEPS)?;
+        check_at_most("burn_steps", self.burn_steps, MAX_BENCH_STEPS)?;
+        check_at_most("warmup", self.warmup, MAX_BENCH_STEPS)?;
+        check_count("repeats", self.repeats, MAX_BENCH_REPEATS)?;
+        check_count("features", self.features, crate::dataset::MAX_DIM)?;
         for d in self.image {
-            check_positive("image", d)?;
+            check_count("image", d, 4_096)?;
         }
         Ok(())
     }
