@@ -110,10 +110,27 @@ impl Training {
                 Some(outcome)
             }
             Err(TryRecvError::Empty) => None,
-            Err(TryRecvError::Disconnected) => Some(Err(Error::Internal {
-                what: "drive-ui training",
-                reason: "the training thread stopped without a result".into(),
-            })),
+            Err(TryRecvError::Disconnected) => {
+                // The thread ended without a result: it panicked. Say so,
+                // and show the run as failed rather than running forever.
+                let why = match self.handle.take().map(JoinHandle::join) {
+                    Some(Err(payload)) => payload
+                        .downcast_ref::<&str>()
+                        .map(|s| s.to_string())
+                        .or_else(|| payload.downcast_ref::<String>().cloned())
+                        .unwrap_or_else(|| "a panic without a message".into()),
+                    _ => "it ended without a result".into(),
+                };
+                let reason = format!("the training thread stopped: {why}");
+                if let Ok(mut p) = self.progress.lock() {
+                    p.state = "failed";
+                    p.message = Some(reason.clone());
+                }
+                Some(Err(Error::Internal {
+                    what: "drive-ui training",
+                    reason,
+                }))
+            }
         }
     }
 }
@@ -166,4 +183,37 @@ fn train(
         })?;
     model.save(&path)?;
     Ok((model, path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_training_thread_that_panics_is_reported_as_failed() {
+        let (tx, result) = mpsc::channel::<Result<(NetworkPolicy, PathBuf)>>();
+        let handle = std::thread::spawn(move || {
+            let _tx = tx;
+            panic!("no memory for the batch");
+        });
+        let mut training = Training {
+            progress: Arc::new(Mutex::new(TrainProgress {
+                state: "running",
+                ..Default::default()
+            })),
+            result,
+            handle: Some(handle),
+        };
+        let outcome = loop {
+            if let Some(outcome) = training.poll() {
+                break outcome;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        };
+        let e = outcome.err().unwrap().to_string();
+        assert!(e.contains("no memory for the batch"), "{e}");
+        let progress = training.progress();
+        assert_eq!(progress.state, "failed");
+        assert!(progress.message.unwrap().contains("no memory"));
+    }
 }
