@@ -32,6 +32,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::drive::{Difficulty, ObservationMode};
 use crate::error::{check_positive, check_probability};
+use crate::limits::check_at_most;
 use crate::policy::network::NetworkLearnerConfig;
 use crate::report::{MeanStd, Roc};
 use crate::{Error, Result};
@@ -215,7 +216,7 @@ impl ReproduceConfig {
         check_positive("curve_rounds", self.curve_rounds)?;
         check_positive("curve_labels", self.curve_labels)?;
         // Bounds before anything is sized from these numbers.
-        at_most("seeds", self.seeds.len(), 1_000)?;
+        check_at_most("seeds", self.seeds.len(), 1_000)?;
         // A repeated seed would count one run twice in every mean and spread.
         let mut distinct = self.seeds.clone();
         distinct.sort_unstable();
@@ -226,14 +227,14 @@ impl ReproduceConfig {
                 "must be distinct: a repeated seed counts one run twice",
             ));
         }
-        at_most("passive_frames", self.passive_frames, MAX_FRAMES)?;
-        at_most("extra_frames", self.extra_frames, MAX_FRAMES)?;
-        at_most("eval_episodes", self.eval_episodes, MAX_EPISODES)?;
-        at_most("table1_frames", self.table1_frames, MAX_FRAMES)?;
-        at_most("roc_episodes", self.roc_episodes, MAX_EPISODES)?;
-        at_most("uail_window", self.uail_window, crate::limits::MAX_WINDOW)?;
-        at_most("curve_rounds", self.curve_rounds, 1_000)?;
-        at_most("curve_labels", self.curve_labels, MAX_FRAMES)?;
+        check_at_most("passive_frames", self.passive_frames, MAX_FRAMES)?;
+        check_at_most("extra_frames", self.extra_frames, MAX_FRAMES)?;
+        check_at_most("eval_episodes", self.eval_episodes, MAX_EPISODES)?;
+        check_at_most("table1_frames", self.table1_frames, MAX_FRAMES)?;
+        check_at_most("roc_episodes", self.roc_episodes, MAX_EPISODES)?;
+        check_at_most("uail_window", self.uail_window, crate::limits::MAX_WINDOW)?;
+        check_at_most("curve_rounds", self.curve_rounds, 1_000)?;
+        check_at_most("curve_labels", self.curve_labels, MAX_FRAMES)?;
         if let Some(efficiency) = &self.efficiency {
             efficiency.validate()?;
         }
@@ -249,18 +250,6 @@ fn paper() -> Difficulty {
 const MAX_FRAMES: usize = 100_000_000;
 /// Most episodes a `reproduce` config may ask for in one place.
 const MAX_EPISODES: usize = 1_000_000;
-
-fn at_most(name: &'static str, value: usize, max: usize) -> Result<()> {
-    if value <= max {
-        Ok(())
-    } else {
-        Err(Error::invalid(
-            name,
-            format!("{value} (at most {max})"),
-            "is larger than its bound (docs/LIMITS.md)",
-        ))
-    }
-}
 
 /// A model's driving on the `intersections` suite of one town.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

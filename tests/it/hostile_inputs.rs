@@ -119,16 +119,21 @@ fn load_err(dir: &Path) -> String {
 }
 
 fn model(path: &Path) -> Vec<u8> {
+    model_of(path, 3, 1, 1)
+}
+
+/// An untrained model of `features` inputs and `actions` outputs, saved at `path`.
+fn model_of(path: &Path, features: usize, actions: usize, seed: u64) -> Vec<u8> {
     let shape = InputShape {
-        features: 3,
+        features,
         image: None,
-        actions: 1,
+        actions,
     };
     let config = NetworkConfig {
         hidden: vec![8],
         ..NetworkConfig::default()
     };
-    NetworkPolicy::init(config, shape, ActionConfig::default(), 1)
+    NetworkPolicy::init(config, shape, ActionConfig::default(), seed)
         .unwrap()
         .save(path)
         .unwrap();
@@ -570,19 +575,7 @@ fn resume_refuses_a_changed_model_file() {
 
 /// An untrained model of the driving task's shape (28 features, 2 actions).
 fn drive_model(path: &Path, seed: u64) {
-    let shape = InputShape {
-        features: 28,
-        image: None,
-        actions: 2,
-    };
-    let config = NetworkConfig {
-        hidden: vec![8],
-        ..NetworkConfig::default()
-    };
-    NetworkPolicy::init(config, shape, ActionConfig::default(), seed)
-        .unwrap()
-        .save(path)
-        .unwrap();
+    model_of(path, 28, 2, seed);
 }
 
 // 10. FIFOs, devices and oversized files as episodes and models.
