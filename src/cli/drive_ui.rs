@@ -18,8 +18,8 @@ pub struct DriveUiArgs {
     /// holds no dataset). The page can read and write nothing else.
     #[arg(long)]
     pub data: PathBuf,
-    /// A saved model (STEM of STEM.mpk / STEM.json) that drives in the
-    /// uail, hg-dagger and gate modes.
+    /// A model file written by `uail train --out` that drives in the uail,
+    /// hg-dagger and gate modes.
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// The starting mode (the page can switch).

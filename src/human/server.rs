@@ -329,13 +329,23 @@ async fn serve(cfg: ServerConfig) -> Result<()> {
         IpAddr::V6(ip) => format!("[{ip}]"),
         IpAddr::V4(ip) => ip.to_string(),
     };
-    println!(
-        "uail drive-ui: open http://{host}:{}/?token={token}  (dataset {}; Ctrl-C stops and keeps the episode in flight)",
-        local.port(),
-        cfg.session.dir.display()
-    );
-    use std::io::Write as _;
-    let _ = std::io::stdout().flush();
+    // The URL carries the token: without it nobody can drive, so a standard
+    // output that cannot take it is an error (not println!'s panic).
+    {
+        use std::io::Write as _;
+        let mut out = std::io::stdout().lock();
+        writeln!(
+            out,
+            "uail drive-ui: open http://{host}:{}/?token={token}  (dataset {}; Ctrl-C stops and keeps the episode in flight)",
+            local.port(),
+            cfg.session.dir.display()
+        )
+        .and_then(|()| out.flush())
+        .map_err(|source| Error::Io {
+            path: "standard output".into(),
+            source,
+        })?;
+    }
 
     let app = Router::new()
         .route("/", get(page))

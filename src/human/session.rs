@@ -531,7 +531,7 @@ impl Session {
         let needs_model = !without_model;
         if needs_model && self.model.is_none() {
             return Err(Error::State(format!(
-                "mode `{}` needs a model that drives: start with --model STEM or train on what you drove first",
+                "mode `{}` needs a model that drives: start with --model FILE (from `uail train --out`) or train on what you drove first",
                 mode.name()
             )));
         }
