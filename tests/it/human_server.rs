@@ -114,20 +114,12 @@ fn read_until(socket: &mut Socket, kind: &str) -> serde_json::Value {
     panic!("no `{kind}` message");
 }
 
+/// Every path under `dir`, sorted.
 fn listing(dir: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p.clone());
-            }
-            out.push(p);
-        }
-    }
-    out.sort();
-    out
+    crate::common::snapshot(dir)
+        .into_iter()
+        .map(|(path, _)| path)
+        .collect()
 }
 
 #[test]

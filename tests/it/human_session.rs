@@ -250,25 +250,6 @@ fn a_session_appends_to_an_existing_dataset_with_fresh_routes() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Every file under `dir`, with its bytes (what must not change).
-fn snapshot(dir: &std::path::Path) -> Vec<(PathBuf, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p.clone());
-                out.push((p, Vec::new()));
-            } else {
-                out.push((p.clone(), std::fs::read(&p).unwrap()));
-            }
-        }
-    }
-    out.sort();
-    out
-}
-
 /// A dataset of another task: `features` per observation, a 1-d action,
 /// `commands` commands, optionally with camera images.
 fn foreign_dataset(dir: &std::path::Path, features: usize, image: bool, commands: u32) {
@@ -294,7 +275,7 @@ fn a_dataset_of_other_observations_is_refused_before_anything_is_driven() {
     ] {
         let dir = root.join(name);
         foreign_dataset(&dir, features, image, 1);
-        let before = snapshot(&dir);
+        let before = crate::common::snapshot(&dir);
         let e = match Session::new(
             SessionConfig {
                 simulated_expert: true,
@@ -310,7 +291,11 @@ fn a_dataset_of_other_observations_is_refused_before_anything_is_driven() {
             e.contains("28 features") && e.contains("manifest.json"),
             "{e}"
         );
-        assert_eq!(snapshot(&dir), before, "the {name} dataset was touched");
+        assert_eq!(
+            crate::common::snapshot(&dir),
+            before,
+            "the {name} dataset was touched"
+        );
     }
     let _ = std::fs::remove_dir_all(&root);
 }
@@ -351,7 +336,7 @@ fn a_session_that_cannot_start_leaves_no_new_directory_behind() {
         assert!(
             !root.join("a").exists(),
             "{says}: left {:?}",
-            snapshot(&root)
+            crate::common::snapshot(&root)
         );
     }
     // An empty directory that was there stays, empty.
@@ -361,7 +346,7 @@ fn a_session_that_cannot_start_leaves_no_new_directory_behind() {
         ..config(&fresh)
     };
     assert!(Session::new(cfg, InputCell::new()).is_err());
-    assert_eq!(snapshot(&fresh), vec![]);
+    assert_eq!(crate::common::snapshot(&fresh), vec![]);
     // ... and a rerun that can start, does.
     assert!(Session::new(config(&fresh), InputCell::new()).is_ok());
     let _ = std::fs::remove_dir_all(&root);
