@@ -251,12 +251,21 @@ pub fn check_probability(name: &'static str, value: f64) -> Result<()> {
     }
 }
 
-/// Fails unless `value` is finite and not negative.
+/// Fails unless `value` is >= 0 (not NaN; an infinity passes, as a threshold that is never reached).
 pub fn check_non_negative(name: &'static str, value: f64) -> Result<()> {
     if value >= 0.0 && !value.is_nan() {
         Ok(())
     } else {
         Err(Error::invalid(name, value, "must be >= 0"))
+    }
+}
+
+/// Fails unless `value` is finite and not negative (an infinity refused too).
+pub fn check_finite_non_negative(name: &'static str, value: f64) -> Result<()> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(Error::invalid(name, value, "must be finite and >= 0"))
     }
 }
 
@@ -291,6 +300,9 @@ mod tests {
         assert!(check_non_negative("eta", f64::INFINITY).is_ok());
         assert!(check_non_negative("eta", -1.0).is_err());
         assert!(check_non_negative("eta", f64::NAN).is_err());
+        assert!(check_finite_non_negative("t", 0.0).is_ok());
+        assert!(check_finite_non_negative("t", f64::INFINITY).is_err());
+        assert!(check_finite_non_negative("t", f64::NAN).is_err());
         assert!(check_positive("n", 0).is_err());
         let e = check_finite(|| "x".into(), &[1.0, f32::NAN]).unwrap_err();
         assert!(matches!(e, Error::NonFinite { index: 1, .. }));

@@ -21,7 +21,7 @@ use tokio::sync::broadcast;
 use super::input::InputCell;
 use super::protocol::{ClientMessage, ServerMessage, MAX_MESSAGE_BYTES};
 use super::session::{Mode, Session, SessionConfig};
-use super::train::{TrainProgress, Training, MAX_EPOCHS};
+use super::train::{panic_text, TrainProgress, Training, MAX_EPOCHS};
 use crate::drive::Town;
 use crate::{Error, Result};
 
@@ -185,17 +185,6 @@ pub fn run(cfg: ServerConfig) -> Result<()> {
 
 /// How the session thread ended: `None` when told to stop, else why it stopped.
 type Ending = Option<String>;
-
-/// The text of a panic's payload.
-fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
-    if let Some(s) = payload.downcast_ref::<&str>() {
-        (*s).to_string()
-    } else if let Some(s) = payload.downcast_ref::<String>() {
-        s.clone()
-    } else {
-        "a panic without a message".into()
-    }
-}
 
 /// Runs the session thread's `body`, catching a panic. Unless it ended
 /// because `stop` was set, why it ended is told to every page (the terminal

@@ -29,7 +29,7 @@ use crate::drive::observation::FEATURE_NAMES;
 use crate::drive::traffic::MAX_NPCS;
 use crate::drive::{DriveConfig, DriveEnv, DriveExpert, ExpertConfig, HumanResponse, Weather};
 use crate::env::{Environment, Event, Observation};
-use crate::error::{check_finite, check_len};
+use crate::error::{check_finite, check_finite_non_negative, check_len};
 use crate::expert::Expert;
 use crate::limits::{check_count, MAX_SAMPLES, MAX_WINDOW};
 use crate::policy::network::NetworkPolicy;
@@ -1021,14 +1021,6 @@ pub const RECORDED_ACTIONS: usize = 2;
 pub const RECORDED_COMMANDS: u32 = 4;
 /// Where an episode that could not be appended is kept, inside `DATA/human`.
 pub const UNSAVED_DIR: &str = "unsaved";
-
-fn check_finite_non_negative(name: &'static str, value: f64) -> Result<()> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(())
-    } else {
-        Err(Error::invalid(name, value, "must be finite and >= 0"))
-    }
-}
 
 /// What drive-ui records, for the refusals below.
 const RECORDS: &str = "drive-ui records the driving simulator's feature observations \

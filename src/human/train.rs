@@ -114,11 +114,7 @@ impl Training {
                 // The thread ended without a result: it panicked. Say so,
                 // and show the run as failed rather than running forever.
                 let why = match self.handle.take().map(JoinHandle::join) {
-                    Some(Err(payload)) => payload
-                        .downcast_ref::<&str>()
-                        .map(|s| s.to_string())
-                        .or_else(|| payload.downcast_ref::<String>().cloned())
-                        .unwrap_or_else(|| "a panic without a message".into()),
+                    Some(Err(payload)) => panic_text(payload.as_ref()),
                     _ => "it ended without a result".into(),
                 };
                 let reason = format!("the training thread stopped: {why}");
@@ -183,6 +179,17 @@ fn train(
         })?;
     model.save(&path)?;
     Ok((model, path))
+}
+
+/// The text of a panic's payload (a thread's, after `join` or `catch_unwind`).
+pub(super) fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "a panic without a message".into()
+    }
 }
 
 #[cfg(test)]
