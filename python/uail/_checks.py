@@ -15,8 +15,6 @@ from typing import Any, Optional
 import numpy as np
 
 U64_MAX = 2**64 - 1
-#: The largest ``usize`` of the native module (64-bit platforms).
-USIZE_MAX = 2**64 - 1
 
 
 def _bound(v: int) -> str:
