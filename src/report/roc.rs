@@ -21,6 +21,7 @@ pub fn label_with_buffer(infraction_steps: &[usize], len: usize, buffer: usize) 
 
 /// A receiver operating characteristic curve and its area.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Roc {
     /// False-positive rates, from 0 to 1.
     pub fpr: Vec<f64>,

@@ -4,6 +4,7 @@ use serde::{Deserialize, Serialize};
 
 /// Mean ± sample standard deviation of repeated measurements.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct MeanStd {
     /// The mean.
     pub mean: f64,

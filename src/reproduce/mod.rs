@@ -253,6 +253,7 @@ const MAX_EPISODES: usize = 1_000_000;
 
 /// A model's driving on the `intersections` suite of one town.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Driving {
     /// Share of episodes that reached the goal.
     pub success_rate: f64,
@@ -268,6 +269,7 @@ pub struct Driving {
 
 /// What a collection (Table II's bottom half) cost and how safe it was.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CollectionEffort {
     /// Frames visited.
     pub frames: usize,
@@ -287,6 +289,7 @@ pub struct CollectionEffort {
 
 /// One dataset of Table II under one seed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DatasetResult {
     /// Row name, as in the paper.
     pub name: String,
@@ -302,6 +305,7 @@ pub struct DatasetResult {
 
 /// One seed's repetition of Table II.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SeedResults {
     /// The seed.
     pub seed: u64,
@@ -319,6 +323,7 @@ pub struct SeedResults {
 
 /// A Table II row summarised over seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Table2Row {
     /// Row name.
     pub name: String,
@@ -338,6 +343,7 @@ pub struct Table2Row {
 
 /// A ROC curve of one signal.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RocResult {
     /// The signal (`sd_steer`, `sd_throttle`, `total_u`).
     pub signal: String,
@@ -351,6 +357,7 @@ pub struct RocResult {
 
 /// One point of a learning curve.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CurvePoint {
     /// Aggregation round (0: the starter model).
     pub round: usize,
@@ -364,6 +371,7 @@ pub struct CurvePoint {
 
 /// A learning curve of one algorithm.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Curve {
     /// The algorithm.
     pub algorithm: String,
@@ -373,6 +381,7 @@ pub struct Curve {
 
 /// Everything a run measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Results {
     /// The configuration that produced it.
     pub config: ReproduceConfig,
@@ -395,6 +404,24 @@ pub struct Results {
     /// town2); absent from a `results.json` written before it was kept.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub map: Option<MapTrace>,
+}
+
+impl Results {
+    /// Checks results read back (`uail report`) before anything is drawn from
+    /// them: a valid configuration, and one [`SeedResults`] per configured
+    /// seed, in order (the means and spreads are taken over them).
+    pub fn validate(&self) -> Result<()> {
+        self.config.validate()?;
+        let measured: Vec<u64> = self.seeds.iter().map(|s| s.seed).collect();
+        if measured != self.config.seeds {
+            return Err(Error::invalid(
+                "seeds",
+                format!("{measured:?} (config.seeds {:?})", self.config.seeds),
+                "must hold the results of config.seeds, one per seed, in order",
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]

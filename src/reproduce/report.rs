@@ -71,6 +71,7 @@ pub fn write_outputs(run: &Run, dir: &Path) -> Result<()> {
 /// ([`Results::map`]) and `label_efficiency.png` with the label-efficiency
 /// comparison. `uail report` re-renders a saved run with it.
 pub fn write_report(results: &Results, dir: &Path) -> Result<()> {
+    results.validate()?;
     fs::create_dir_all(dir).map_err(|source| Error::Io {
         path: dir.to_path_buf(),
         source,

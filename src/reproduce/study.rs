@@ -26,6 +26,7 @@ pub(crate) const COMMANDS: [&str; 4] = ["follow", "left", "right", "straight"];
 
 /// One Table I row: a scenario's median total uncertainty per command.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Table1Row {
     /// `town1` or `town2`.
     pub town: String,
@@ -49,6 +50,7 @@ pub struct Table1Row {
 
 /// Table I with the paper's averages.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Table1 {
     /// The five scenarios.
     pub rows: Vec<Table1Row>,
@@ -89,6 +91,7 @@ fn drawn_median(
 
 /// What the starter model's uncertainty looked like at one frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct FrameSignals {
     /// The frame's command code.
     pub command: u8,

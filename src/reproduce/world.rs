@@ -57,6 +57,10 @@ impl Environment for WeatherCycle {
     fn step(&mut self, action: &[f32]) -> Result<Step> {
         self.env.step(action)
     }
+
+    fn clip_action(&self, action: &mut [f32]) {
+        self.env.clip_action(action)
+    }
 }
 
 /// The driving expert, acting on a [`WeatherCycle`].

@@ -97,6 +97,22 @@ fn a_tiny_protocol_writes_every_output_and_repeats_exactly() {
     write_report(&without_map, &older_dir).unwrap();
     assert!(older_dir.join("REPORT.md").exists());
     assert!(!older_dir.join("fig4_town2_map.png").exists());
+    // Results that do not match their configuration, or carry a field no
+    // version wrote, are refused before anything is drawn.
+    let mut no_seeds = results.clone();
+    no_seeds.seeds.clear();
+    let e = write_report(&no_seeds, &dir.join("no-seeds"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("config.seeds"), "{e}");
+    assert!(!dir.join("no-seeds").exists());
+    let mut json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("results.json")).unwrap()).unwrap();
+    json["seeds"][0]["surprise"] = serde_json::json!(1);
+    let e = serde_json::from_value::<Results>(json)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("surprise"), "{e}");
 
     // Same configuration, same bytes.
     let again = run(&config, &|_| {}).unwrap();

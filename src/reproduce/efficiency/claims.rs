@@ -10,6 +10,7 @@ use crate::reproduce::Table1;
 
 /// One claim of the paper and what the run found.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Claim {
     /// The claim, as "A is better than B on a metric".
     pub claim: String,

@@ -197,6 +197,7 @@ impl EfficiencyConfig {
 /// Evaluation episodes of one model in one town, in route order (the same
 /// routes, weathers and traffic for every entrant of a seed).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TownEpisodes {
     /// Whether each episode reached its goal.
     pub success: Vec<bool>,
@@ -215,6 +216,7 @@ impl TownEpisodes {
 
 /// The expert's effort over a collection so far (cumulative over rounds).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Effort {
     /// Labels recorded.
     pub labels: usize,
@@ -246,6 +248,7 @@ impl Effort {
 
 /// One entrant at one budget under one seed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct BudgetResult {
     /// The label budget.
     pub budget: usize,
@@ -262,6 +265,7 @@ pub struct BudgetResult {
 
 /// One entrant's curve under one seed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SeedCurve {
     /// The entrant.
     pub algorithm: String,
@@ -271,6 +275,7 @@ pub struct SeedCurve {
 
 /// Everything one seed measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EfficiencySeed {
     /// The seed.
     pub seed: u64,
@@ -286,6 +291,7 @@ pub struct EfficiencySeed {
 
 /// Per-frame signals of one Fig. 3 episode (5-step labels are derived later).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SignalEpisode {
     /// `SD_steer` per frame.
     pub sd_steer: Vec<f64>,
@@ -299,6 +305,7 @@ pub struct SignalEpisode {
 
 /// The comparison's raw measurements and their summary.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EfficiencyResults {
     /// Per seed, everything measured.
     pub seeds: Vec<EfficiencySeed>,

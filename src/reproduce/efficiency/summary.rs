@@ -15,6 +15,7 @@ use crate::{Error, Result};
 
 /// One entrant at one budget, over seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PointSummary {
     /// The label budget.
     pub budget: usize,
@@ -44,6 +45,7 @@ pub struct PointSummary {
 
 /// One entrant's curve over seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CurveSummary {
     /// The entrant.
     pub algorithm: String,
@@ -64,6 +66,7 @@ pub struct CurveSummary {
 
 /// One signal's Fig. 3 AUC pooled over seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PooledAuc {
     /// `sd_steer`, `sd_throttle` or `total_u`.
     pub signal: String,
@@ -81,6 +84,7 @@ pub struct PooledAuc {
 
 /// Whether the comparison is saturated at the middle budget.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Saturation {
     /// The middle budget.
     pub budget: usize,
@@ -94,6 +98,7 @@ pub struct Saturation {
 
 /// Everything derived from the raw measurements.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EfficiencySummary {
     /// Seeds summarised.
     pub seeds: usize,
