@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 use super::geometry::Vec2;
 use super::town::{ground, Town};
 use crate::env::InfractionKind;
+use crate::error::check_finite_non_negative;
 use crate::{Error, Result};
 
 /// Thresholds and recount windows.
@@ -56,9 +57,7 @@ impl InfractionThresholds {
             ("recount_s", self.recount_s),
             ("collision_recount_s", self.collision_recount_s),
         ] {
-            if !(v >= 0.0 && v.is_finite()) {
-                return Err(Error::invalid(name, v, "must be finite and >= 0"));
-            }
+            check_finite_non_negative(name, v)?;
         }
         Ok(())
     }

@@ -10,6 +10,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::geometry::Vec2;
+use crate::error::check_finite_non_negative;
 use crate::{Error, Result};
 
 /// Physical parameters of a car.
@@ -69,9 +70,7 @@ impl VehicleParams {
         pos("max_accel", self.max_accel)?;
         pos("max_brake", self.max_brake)?;
         pos("max_speed", self.max_speed)?;
-        if !(self.drag >= 0.0 && self.drag.is_finite()) {
-            return Err(Error::invalid("drag", self.drag, "must be finite and >= 0"));
-        }
+        check_finite_non_negative("drag", self.drag)?;
         if !(self.max_steer_deg > 0.0 && self.max_steer_deg < 80.0) {
             return Err(Error::invalid(
                 "max_steer_deg",

@@ -11,6 +11,7 @@ use crate::drive::town::LanePoint;
 use crate::drive::traffic::{IdmParams, MAX_NPCS};
 use crate::drive::vehicle::VehicleParams;
 use crate::drive::weather::Weather;
+use crate::error::check_finite_non_negative;
 use crate::{Error, Result};
 
 /// Most walkers an environment may have.
@@ -145,13 +146,7 @@ impl DriveConfig {
                 "must be finite and > 0",
             ));
         }
-        if !(self.timeout_extra_s >= 0.0 && self.timeout_extra_s.is_finite()) {
-            return Err(Error::invalid(
-                "timeout_extra_s",
-                self.timeout_extra_s,
-                "must be finite and >= 0",
-            ));
-        }
+        check_finite_non_negative("timeout_extra_s", self.timeout_extra_s)?;
         if !(self.goal_radius_m > 0.0 && self.goal_radius_m.is_finite()) {
             return Err(Error::invalid(
                 "goal_radius_m",
