@@ -334,6 +334,10 @@ impl Environment for CollectEnv {
     fn step(&mut self, action: &[f32]) -> Result<Step> {
         self.sim.step_raw(action)
     }
+
+    fn clip_action(&self, action: &mut [f32]) {
+        self.sim.env.clip_action(action)
+    }
 }
 
 /// The bundled expert, or a Python callable `expert(obs, info) -> action`
@@ -631,6 +635,7 @@ fn load_dataset<'py>(py: Python<'py>, dir: PathBuf) -> PyResult<Bound<'py, PyAny
         d.set_item("seed", e.seed)?;
         d.set_item("visited", e.visited)?;
         d.set_item("infractions", e.infractions)?;
+        d.set_item("end", e.end.name())?;
         d.set_item("observations", PyArray1::from_vec(py, obs).reshape([t, f])?)?;
         d.set_item("labels", PyArray1::from_vec(py, labels).reshape([t, a])?)?;
         d.set_item(
@@ -652,11 +657,24 @@ fn load_dataset<'py>(py: Python<'py>, dir: PathBuf) -> PyResult<Bound<'py, PyAny
     Ok(result.into_any())
 }
 
+/// What a dataset directory holds per part and in total (the crate's
+/// `DatasetSummary`, what `uail inspect --json` prints), as JSON.
+#[pyfunction]
+fn dataset_summary(py: Python<'_>, dir: PathBuf) -> PyResult<String> {
+    py.detach(|| -> Result<String> {
+        let dataset = Dataset::load(&dir)?;
+        let summary = uail::dataset::DatasetSummary::of(&dataset);
+        serde_json::to_string(&summary).map_err(|e| Error::json("the dataset summary", e))
+    })
+    .py_err()
+}
+
 use numpy::PyArrayMethods;
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(collect, m)?)?;
     m.add_function(wrap_pyfunction!(merge, m)?)?;
     m.add_function(wrap_pyfunction!(load_dataset, m)?)?;
+    m.add_function(wrap_pyfunction!(dataset_summary, m)?)?;
     Ok(())
 }

@@ -9,9 +9,11 @@
 //! [`BatchedCollector`]'s docs say how it stays identical and how much it
 //! speculates.
 
-use super::collector::{act_decide_step, budget_spent, finish, is_bad_value, tally_frame, Drawn};
+use super::collector::{
+    act_decide_step, budget_spent, episode_end, finish, is_bad_value, tally_frame, Drawn,
+};
 use super::{AggregationPolicy, BoxedGate, Budget, Collector, Controller, OnBadValue, RoundStats};
-use crate::dataset::{Episode, EpisodeSink, Frame};
+use crate::dataset::{Episode, EpisodeEnd, EpisodeSink, Frame};
 use crate::env::{Environment, Event, Observation};
 use crate::error::{check_finite, check_len, check_positive};
 use crate::expert::Expert;
@@ -133,8 +135,9 @@ struct Record {
     perturbed: bool,
     labelled: Option<Frame>,
     events: Vec<Event>,
-    /// The episode ended here (the task, the environment or `max_episode_steps`).
-    done: bool,
+    /// How the episode ended here, if it did (the task, the environment's
+    /// time limit or `max_episode_steps`).
+    end: Option<EpisodeEnd>,
 }
 
 /// How an episode's run ended.
@@ -771,7 +774,7 @@ impl RoundLoop<'_> {
             self.next_id += 1;
             self.stats.episodes += 1;
             let mut previous: Option<Controller> = None;
-            let mut closed = false;
+            let mut closed = None;
             for rec in records {
                 let stats = &mut self.stats;
                 if previous.is_some_and(|p| p != rec.controller) {
@@ -786,22 +789,22 @@ impl RoundLoop<'_> {
                     rec.labelled,
                     &rec.events,
                 );
-                if rec.done || budget_spent(self.budget, &self.stats) {
-                    closed = true;
+                closed = episode_end(rec.end, false, self.budget, &self.stats);
+                if closed.is_some() {
                     break;
                 }
             }
-            if closed {
-                finish(&mut self.stats, sink, episode)?;
+            if let Some(closed) = closed {
+                finish(&mut self.stats, sink, episode, closed)?;
                 continue;
             }
             match end {
                 Some(End::Dropped) => {
                     self.stats.dropped_frames += 1;
-                    finish(&mut self.stats, sink, episode)?;
+                    finish(&mut self.stats, sink, episode, EpisodeEnd::Dropped)?;
                 }
                 Some(End::Failed(e)) => {
-                    finish(&mut self.stats, sink, episode)?;
+                    finish(&mut self.stats, sink, episode, EpisodeEnd::Failed)?;
                     return Err(e);
                 }
                 _ => {
@@ -901,10 +904,12 @@ impl RoundLoop<'_> {
                 Ok(record) => {
                     let step = run.records.len();
                     let truncated_here = budget.max_episode_steps.is_some_and(|m| step + 1 >= m);
-                    let done = record.done || truncated_here;
+                    let end = record
+                        .end
+                        .or(truncated_here.then_some(EpisodeEnd::Truncated));
                     run.labels += usize::from(record.labelled.is_some());
-                    run.records.push(Record { done, ..record });
-                    if done {
+                    run.records.push(Record { end, ..record });
+                    if end.is_some() {
                         run.end = Some(End::Done);
                     }
                 }
@@ -1022,7 +1027,7 @@ fn decide_phase<E: Environment, X: Expert<E>>(
         perturbed: outcome.perturbed,
         labelled: outcome.labelled,
         events: outcome.events,
-        done: outcome.done,
+        end: outcome.end,
     })
 }
 
@@ -1040,7 +1045,7 @@ mod tests {
             perturbed: false,
             labelled: None,
             events: Vec::new(),
-            done: false,
+            end: None,
         };
         Run {
             index,

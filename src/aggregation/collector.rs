@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{AggregationPolicy, Controller, FrameUncertainty, GateInput, RoundStats};
-use crate::dataset::{Episode, EpisodeSink, Frame};
+use crate::dataset::{Episode, EpisodeEnd, EpisodeSink, Frame};
 use crate::env::{Environment, Event};
 use crate::error::{check_finite, check_len, check_positive};
 use crate::expert::Expert;
@@ -185,11 +185,11 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
                     Ok(x) => x,
                     Err(e) if self.on_bad_value == OnBadValue::DropFrame && is_bad_value(&e) => {
                         stats.dropped_frames += 1;
-                        finish(&mut stats, sink, episode)?;
+                        finish(&mut stats, sink, episode, EpisodeEnd::Dropped)?;
                         continue 'episodes;
                     }
                     Err(e) => {
-                        finish(&mut stats, sink, episode)?;
+                        finish(&mut stats, sink, episode, EpisodeEnd::Failed)?;
                         return Err(e);
                     }
                 };
@@ -211,8 +211,8 @@ impl<'a, E: Environment, X: Expert<E>> Collector<'a, E, X> {
                     &outcome.events,
                 );
                 let truncated_here = budget.max_episode_steps.is_some_and(|m| step + 1 >= m);
-                if outcome.done || truncated_here || budget_spent(budget, &stats) {
-                    finish(&mut stats, sink, episode)?;
+                if let Some(end) = episode_end(outcome.end, truncated_here, budget, &stats) {
+                    finish(&mut stats, sink, episode, end)?;
                     continue 'episodes;
                 }
             }
@@ -336,13 +336,16 @@ pub(super) fn act_decide_step<E: Environment + ?Sized>(
         previous,
     };
     let decision = gate.decide(&input, rng)?;
-    let executed = match (&decision.perturbation, decision.controller) {
+    let mut executed = match (&decision.perturbation, decision.controller) {
         (Some(action), _) => action.clone(),
         (None, Controller::Agent) => agent_action,
         (None, Controller::Expert) => expert_action.clone(),
     };
     check_len(|| at("executed action"), action_dim, executed.len())?;
     check_finite(|| at("executed action"), &executed)?;
+    // Record the command as the environment takes it (a perturbation or a
+    // network output past the limits is clipped there anyway).
+    env.clip_action(&mut executed);
     let result = env.step(&executed)?;
     gate.observe(&super::StepFeedback {
         executed: &executed,
@@ -366,7 +369,7 @@ pub(super) fn act_decide_step<E: Environment + ?Sized>(
         labelled,
         perturbed: decision.perturbation.is_some(),
         events: result.events,
-        done: result.terminated || result.truncated,
+        end: EpisodeEnd::of_step(result.terminated, result.truncated),
     };
     Ok((decision, outcome))
 }
@@ -375,7 +378,8 @@ pub(super) struct FrameOutcome {
     pub(super) labelled: Option<Frame>,
     pub(super) perturbed: bool,
     pub(super) events: Vec<Event>,
-    pub(super) done: bool,
+    /// How the step ended its episode, if it did (terminated or truncated).
+    pub(super) end: Option<EpisodeEnd>,
 }
 
 pub(super) fn is_bad_value(error: &Error) -> bool {
@@ -424,17 +428,34 @@ pub(super) fn tally_frame(
     }
 }
 
+/// How an episode ends after a frame, if it does: the step's own end, then
+/// the budget's step limit, then the round's budget (shared by the sequential
+/// and the batched collector).
+pub(super) fn episode_end(
+    step_end: Option<EpisodeEnd>,
+    step_limit_reached: bool,
+    budget: &Budget,
+    stats: &RoundStats,
+) -> Option<EpisodeEnd> {
+    step_end
+        .or(step_limit_reached.then_some(EpisodeEnd::Truncated))
+        .or(budget_spent(budget, stats).then_some(EpisodeEnd::Budget))
+}
+
 pub(super) fn budget_spent(budget: &Budget, stats: &RoundStats) -> bool {
     stats.frames + stats.dropped_frames >= budget.frames
         || budget.labels.is_some_and(|b| stats.labels >= b)
 }
 
-/// Closes an episode and hands it to the sink with the updated statistics.
+/// Closes an episode as `end` and hands it to the sink with the updated
+/// statistics.
 pub(super) fn finish(
     stats: &mut RoundStats,
     sink: &mut dyn EpisodeSink,
-    episode: Episode,
+    mut episode: Episode,
+    end: EpisodeEnd,
 ) -> Result<()> {
+    episode.end = end;
     if episode.infractions > 0 {
         stats.episodes_with_infraction += 1;
     }

@@ -16,6 +16,7 @@ mod demo;
 #[cfg(feature = "ui")]
 mod drive_ui;
 mod eval;
+mod inspect;
 mod reproduce;
 mod study;
 mod train;
@@ -45,6 +46,9 @@ pub enum Command {
     Eval(eval::EvalArgs),
     /// Throughput benchmarks (`uail bench env`).
     Bench(bench::BenchArgs),
+    /// What a dataset directory holds, round by round: episodes, labels, who
+    /// drove, how episodes ended, the uncertainty scores (after checking it whole).
+    Inspect(inspect::InspectArgs),
     /// Trains the branched network on a dataset directory and saves the model.
     Train(train::TrainArgs),
     /// ROC curves (AUC) of uncertainty signals predicting infractions while a
@@ -101,6 +105,7 @@ pub fn main() -> i32 {
         Command::Collect(args) => collect::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Inspect(args) => inspect::run(&args),
         Command::Reproduce(args) => reproduce::run_command(&args),
         Command::Report(args) => reproduce::report(&args),
         Command::StarterCheck(args) => reproduce::starter_check(&args),

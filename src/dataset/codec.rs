@@ -281,6 +281,7 @@ fn decode(
         seed: entry.seed,
         visited: entry.visited,
         infractions: entry.infractions,
+        end: entry.end,
         frames: Vec::with_capacity(t),
     };
     for i in 0..t {

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::Controller;
+use super::{Controller, EpisodeEnd};
 use crate::env::{Action, Observation};
 
 /// One labelled frame.
@@ -12,7 +12,8 @@ pub struct Frame {
     pub observation: Observation,
     /// The expert's action in this state: the training target.
     pub label: Action,
-    /// The action that was actually executed (the agent's, the expert's, or a perturbed one).
+    /// The action that was actually executed (the agent's, the expert's, or a
+    /// perturbed one), as the environment clips it ([`Environment::clip_action`](crate::env::Environment::clip_action)).
     pub executed: Action,
     /// Who was in control.
     pub controller: Controller,
@@ -59,6 +60,9 @@ pub struct Episode {
     pub visited: usize,
     /// Infractions that happened during it.
     pub infractions: usize,
+    /// How its collection ended.
+    #[serde(default)]
+    pub end: EpisodeEnd,
     /// The labelled frames.
     pub frames: Vec<Frame>,
 }

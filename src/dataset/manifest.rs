@@ -16,12 +16,12 @@ use std::path::{Component, Path};
 
 use serde::{Deserialize, Serialize};
 
-use super::RoundStats;
+use super::{EpisodeEnd, RoundStats};
 use crate::files::{read_text_capped, refuse_link, Links};
 use crate::{Error, Result};
 
 /// The schema version this build writes and the newest it reads.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 
 /// The oldest schema version this build reads.
 pub const OLDEST_SCHEMA_VERSION: u32 = 1;
@@ -97,6 +97,10 @@ pub struct EpisodeEntry {
     pub visited: usize,
     /// Infractions during the episode.
     pub infractions: usize,
+    /// How its collection ended (absent in manifests written before
+    /// episodes kept it: [`EpisodeEnd::Unknown`]).
+    #[serde(default, skip_serializing_if = "EpisodeEnd::is_unknown")]
+    pub end: EpisodeEnd,
 }
 
 /// One line of the journal: an episode (when it had labelled frames) and

@@ -29,16 +29,19 @@
 mod codec;
 mod controller;
 mod episode;
+mod episode_end;
 mod lock;
 mod manifest;
 mod npy;
 mod round_stats;
 mod sink;
+mod summary;
 mod writer;
 
 pub use codec::decode_episode;
 pub use controller::Controller;
 pub use episode::{Episode, Frame, DEMONSTRATION_ROUND};
+pub use episode_end::EpisodeEnd;
 pub use lock::LOCK_FILE;
 pub use manifest::{
     EpisodeEntry, Manifest, JOURNAL, MANIFEST, MAX_DIM, MAX_IMAGE_PIXELS, MAX_JOURNAL_BYTES,
@@ -47,6 +50,7 @@ pub use manifest::{
 pub use npy::{parse_npy_header, NpyHeader};
 pub use round_stats::RoundStats;
 pub use sink::{EpisodeSink, Tee};
+pub use summary::{Counts, DatasetSummary, PartSummary, Spread};
 pub use writer::DatasetWriter;
 
 // Where the submodules find who drove and the round statistics.

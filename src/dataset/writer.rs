@@ -15,7 +15,9 @@ use std::path::{Component, Path, PathBuf};
 
 use super::codec::{read_episode, write_episode};
 use super::lock::{DirLock, LOCK_FILE};
-use super::manifest::{EpisodeEntry, JournalRecord, Manifest, EPISODES_DIR, JOURNAL, MANIFEST};
+use super::manifest::{
+    EpisodeEntry, JournalRecord, Manifest, EPISODES_DIR, JOURNAL, MANIFEST, SCHEMA_VERSION,
+};
 use super::RoundStats;
 use super::{Dataset, Episode, EpisodeSink};
 use crate::files::{is_temp_name, refuse_link, sync_parent, write_atomic};
@@ -96,7 +98,12 @@ impl DatasetWriter {
         };
         writer.episodes_dir()?;
         writer.remove_temporaries()?;
-        if writer.manifest.journal.is_some() {
+        // Episodes appended from now on carry this schema's fields: say so
+        // before the first is written, so an older reader refuses the
+        // directory by its version rather than by an unknown field.
+        let upgrade = writer.manifest.schema_version < SCHEMA_VERSION;
+        writer.manifest.schema_version = SCHEMA_VERSION;
+        if upgrade || writer.manifest.journal.is_some() {
             writer.write_snapshot()?;
         }
         Ok(writer)
@@ -213,6 +220,7 @@ impl DatasetWriter {
                 frames: episode.frames.len(),
                 visited: episode.visited,
                 infractions: episode.infractions,
+                end: episode.end,
             });
         } else if progress.is_none() {
             return Ok(());

@@ -69,6 +69,36 @@ pub trait Environment {
 
     /// Advances one control step under `action` (of length [`action_dim`](Self::action_dim)).
     fn step(&mut self, action: &[f32]) -> Result<Step>;
+
+    /// Projects `action` onto the commands the environment takes (Gymnasium's
+    /// `Box(low, high)` clip); the default leaves it as it is.
+    ///
+    /// The collectors call it on the chosen action before [`step`](Self::step)
+    /// and record the result, so a dataset's executed action is the command
+    /// that acted, not a DART perturbation or a network output past the
+    /// limits. An environment that clamps inside `step` should clamp the same
+    /// way here: `step(a)` and `step(clip(a))` must then do the same thing.
+    ///
+    /// ```
+    /// use uail::env::Environment;
+    /// use uail::tasks::{PointLane, PointLaneConfig};
+    ///
+    /// let env = PointLane::new(PointLaneConfig::default())?;
+    /// let mut action = [1.7];
+    /// env.clip_action(&mut action);
+    /// assert_eq!(action, [1.0]);
+    /// # Ok::<(), uail::Error>(())
+    /// ```
+    fn clip_action(&self, action: &mut [f32]) {
+        let _ = action;
+    }
+}
+
+/// Clamps every component into [-1, 1], the box both bundled tasks act in.
+pub(crate) fn clamp_unit(action: &mut [f32]) {
+    for value in action {
+        *value = value.clamp(-1.0, 1.0);
+    }
 }
 
 impl<E: Environment + ?Sized> Environment for &mut E {
@@ -80,5 +110,8 @@ impl<E: Environment + ?Sized> Environment for &mut E {
     }
     fn step(&mut self, action: &[f32]) -> Result<Step> {
         (**self).step(action)
+    }
+    fn clip_action(&self, action: &mut [f32]) {
+        (**self).clip_action(action)
     }
 }

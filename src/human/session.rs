@@ -23,7 +23,8 @@ use crate::aggregation::{
     StepFeedback,
 };
 use crate::dataset::{
-    Dataset, DatasetWriter, Episode, EpisodeSink, Frame, Manifest, JOURNAL, LOCK_FILE, MANIFEST,
+    Dataset, DatasetWriter, Episode, EpisodeEnd, EpisodeSink, Frame, Manifest, JOURNAL, LOCK_FILE,
+    MANIFEST,
 };
 use crate::drive::observation::FEATURE_NAMES;
 use crate::drive::traffic::MAX_NPCS;
@@ -703,12 +704,21 @@ impl Session {
     }
 
     /// Ends the episode in flight (if any), recording it with `outcome`.
+    /// The dataset keeps its [`EpisodeEnd`]: `goal` and `terminated` are
+    /// terminated, `timeout` truncated, `error` failed, anything else
+    /// (`ended`, `shutdown`) stopped.
     pub fn end_episode(&mut self, outcome: &str) -> Result<()> {
         let Some(mut live) = self.live.take() else {
             return Ok(());
         };
         // An open takeover keeps `handed_back_step: None`.
         live.log.outcome = outcome.into();
+        live.episode.end = match outcome {
+            "goal" | "terminated" => EpisodeEnd::Terminated,
+            "timeout" => EpisodeEnd::Truncated,
+            "error" => EpisodeEnd::Failed,
+            _ => EpisodeEnd::Stopped,
+        };
         if live.episode.frames.is_empty() {
             return Ok(());
         }
@@ -897,13 +907,14 @@ impl Session {
             self.expert
                 .on_control_change(controller == Controller::Expert);
         }
-        let executed = match (&decision.perturbation, controller) {
+        let mut executed = match (&decision.perturbation, controller) {
             (Some(action), c) if c == decision.controller => action.clone(),
             (_, Controller::Agent) => agent_action,
             (_, Controller::Expert) => expert_action.clone(),
         };
         check_len(|| at("executed action"), 2, executed.len())?;
         check_finite(|| at("executed action"), &executed)?;
+        self.env.clip_action(&mut executed);
         let result = self.env.step(&executed)?;
         self.gate.as_dyn().observe(&StepFeedback {
             executed: &executed,

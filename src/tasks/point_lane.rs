@@ -177,6 +177,10 @@ impl Environment for PointLane {
         Ok(self.observe())
     }
 
+    fn clip_action(&self, action: &mut [f32]) {
+        crate::env::clamp_unit(action);
+    }
+
     fn step(&mut self, action: &[f32]) -> Result<Step> {
         check_len(|| "PointLane action".into(), 1, action.len())?;
         check_finite(|| "PointLane action".into(), action)?;

@@ -223,7 +223,9 @@ where
 ///
 /// 1. every label equals the action the expert returned at that frame;
 /// 2. the executed action is the agent's (agent control), the expert's
-///    (expert control), or exactly the perturbation the gate declared;
+///    (expert control), or exactly the perturbation the gate declared, as
+///    the environment clips it ([`Environment::clip_action`](crate::env::Environment::clip_action)), and the
+///    environment is stepped with that;
 /// 3. labels are recorded exactly where the gate asked for them, and the
 ///    dataset grows by exactly the labels counted;
 /// 4. the label budget is respected exactly: a round stops at `B` labels, or
@@ -285,13 +287,14 @@ pub fn check_recording(
                 ),
             );
         }
-        if ep.expert_calls.len() != n || ep.executed.len() != n {
+        if ep.expert_calls.len() != n || ep.executed.len() != n || ep.requested.len() != n {
             return fail(
-                "one expert query, one decision and one step per frame",
+                "one expert query, one decision, one clip and one step per frame",
                 at(0),
                 format!(
-                    "{} expert calls, {n} decisions, {} steps",
+                    "{} expert calls, {n} decisions, {} clips, {} steps",
                     ep.expert_calls.len(),
+                    ep.requested.len(),
                     ep.executed.len()
                 ),
             );
@@ -319,11 +322,21 @@ pub fn check_recording(
                 (None, Controller::Agent) => &f.agent_action,
                 (None, Controller::Expert) => &f.expert_action,
             };
-            if &ep.executed[step] != expected {
+            if &ep.requested[step] != expected {
                 return fail(
                     "the executed action is the agent's, the expert's, or the declared perturbation",
                     at(step),
-                    format!("decision {:?}, executed {:?}", f.decision, ep.executed[step]),
+                    format!("decision {:?}, executed {:?}", f.decision, ep.requested[step]),
+                );
+            }
+            if ep.executed[step] != ep.clipped[step] {
+                return fail(
+                    "the environment is stepped with the action as it clips it",
+                    at(step),
+                    format!(
+                        "clipped {:?}, stepped with {:?}",
+                        ep.clipped[step], ep.executed[step]
+                    ),
                 );
             }
         }

@@ -35,6 +35,11 @@ pub struct EpisodeRecord {
     pub expert_calls: Vec<Action>,
     /// The gate's frames.
     pub frames: Vec<FrameRecord>,
+    /// The actions the loop asked the environment to clip
+    /// ([`Environment::clip_action`]), step by step, before clipping.
+    pub requested: Vec<Action>,
+    /// The same after clipping.
+    pub clipped: Vec<Action>,
     /// What the environment executed, step by step.
     pub executed: Vec<Action>,
     /// The executed actions the gate was told of through
@@ -76,6 +81,15 @@ impl<E: Environment> Environment for RecordingEnv<E> {
     fn step(&mut self, action: &[f32]) -> Result<Step> {
         with_current(&self.log, |e| e.executed.push(action.to_vec()));
         self.inner.step(action)
+    }
+
+    fn clip_action(&self, action: &mut [f32]) {
+        let requested = action.to_vec();
+        self.inner.clip_action(action);
+        with_current(&self.log, |e| {
+            e.requested.push(requested);
+            e.clipped.push(action.to_vec());
+        });
     }
 }
 

@@ -265,6 +265,53 @@ fn broken_gates_are_caught() {
     ));
 }
 
+/// A legal gate whose perturbation overshoots the action box: the loop must
+/// step with, and store, the action as the environment clips it.
+struct Overshoot;
+impl AggregationPolicy for Overshoot {
+    fn name(&self) -> &str {
+        "overshoot"
+    }
+    fn decide(&mut self, input: &GateInput<'_>, _: &mut UailRng) -> uail::Result<Decision> {
+        let kick = if input.episode_step.is_multiple_of(2) {
+            3.0
+        } else {
+            -3.0
+        };
+        Ok(Decision::new(Controller::Expert)
+            .perturbed(input.expert_action.iter().map(|a| a + kick).collect()))
+    }
+}
+
+#[test]
+fn executed_actions_are_recorded_as_the_environment_clips_them() {
+    let config = ConformanceConfig::default();
+    let bed = PointLaneBed::default();
+    check_gate(&bed, || Overshoot, &config).unwrap();
+    let rec = uail::testing::record(&bed, &mut || Overshoot, &config).unwrap();
+    let ep = &rec.episodes[0];
+    assert!(ep.requested.iter().any(|a| a[0].abs() > 1.0));
+    assert!(
+        ep.executed.iter().all(|a| a[0].abs() == 1.0),
+        "{:?}",
+        ep.executed
+    );
+    let frames: Vec<_> = rec.dataset.frames().skip(rec.demonstrations).collect();
+    assert!(!frames.is_empty());
+    for frame in frames {
+        assert_eq!(frame.executed[0].abs(), 1.0, "stored {:?}", frame.executed);
+    }
+    // A loop that stepped with something else than the clip is caught.
+    let mut edited = rec.clone();
+    edited.episodes[0].clipped[2][0] = 0.25;
+    let err = uail::testing::check_recording(&edited, &config).unwrap_err();
+    assert!(err.to_string().contains("as it clips it"), "{err}");
+    let mut edited = rec;
+    edited.episodes[0].requested[2][0] = 0.25;
+    let err = uail::testing::check_recording(&edited, &config).unwrap_err();
+    assert!(err.to_string().contains("declared perturbation"), "{err}");
+}
+
 #[test]
 fn the_label_budget_check_bites() {
     // A recording edited after the fact must fail the checks it breaks.

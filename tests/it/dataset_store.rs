@@ -102,6 +102,55 @@ fn camera_images_round_trip() {
 }
 
 #[test]
+fn episodes_keep_how_they_ended_and_schema_2_datasets_upgrade_on_open() {
+    use uail::dataset::{DatasetWriter, EpisodeEnd};
+    let dir = saved("ends");
+    let sample = sample();
+    let ends: Vec<EpisodeEnd> = sample.episodes().iter().map(|e| e.end).collect();
+    // Demonstrations end by the time limit or the budget; the hand-made one is unknown.
+    assert_eq!(ends.last(), Some(&EpisodeEnd::Unknown));
+    assert!(ends.contains(&EpisodeEnd::Budget), "{ends:?}");
+    let loaded = Dataset::load(&dir).unwrap();
+    assert_eq!(
+        loaded.episodes().iter().map(|e| e.end).collect::<Vec<_>>(),
+        ends
+    );
+
+    // What a schema 2 writer left: no `end` anywhere.
+    let path = dir.join("manifest.json");
+    let mut manifest: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(&path).unwrap()).unwrap();
+    manifest["schema_version"] = 2.into();
+    for entry in manifest["episodes"].as_array_mut().unwrap() {
+        entry.as_object_mut().unwrap().remove("end");
+    }
+    fs::write(&path, serde_json::to_string_pretty(&manifest).unwrap()).unwrap();
+    let old = Dataset::load(&dir).unwrap();
+    assert!(old.episodes().iter().all(|e| e.end == EpisodeEnd::Unknown));
+
+    // Appending upgrades the directory before the first new-style entry.
+    let mut writer = DatasetWriter::open(&dir).unwrap();
+    assert_eq!(
+        writer.manifest().schema_version,
+        uail::dataset::SCHEMA_VERSION
+    );
+    let mut episode = sample.episodes()[0].clone();
+    episode.id = 500;
+    episode.end = EpisodeEnd::Terminated;
+    writer.append(&episode).unwrap();
+    writer.finish().unwrap();
+    let text = fs::read_to_string(&path).unwrap();
+    assert!(text.contains(&format!(
+        "\"schema_version\": {}",
+        uail::dataset::SCHEMA_VERSION
+    )));
+    let upgraded = Dataset::load(&dir).unwrap();
+    let last = upgraded.episodes().last().unwrap();
+    assert_eq!((last.id, last.end), (500, EpisodeEnd::Terminated));
+    fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
 fn a_schema_from_the_future_is_refused() {
     let dir = saved("future");
     let path = dir.join("manifest.json");

@@ -229,8 +229,18 @@ fn a_nan_from_the_expert_stops_collection_without_losing_frames() {
         matches!(&err, Error::NonFinite { what, .. } if what == "expert action at round 0, step 50"),
         "{err}"
     );
-    // Two full 200-step episodes plus the 50 good frames of the third are kept.
+    // Two full 200-step episodes plus the 50 good frames of the third are kept,
+    // the third marked as cut by the error.
     assert_eq!(dataset.len(), d0 + 450);
+    let ends: Vec<_> = dataset
+        .episodes()
+        .iter()
+        .rev()
+        .take(3)
+        .map(|e| e.end)
+        .collect();
+    use uail::dataset::EpisodeEnd::{Failed, Truncated};
+    assert_eq!(ends, [Failed, Truncated, Truncated]);
     assert!(dataset.frames().all(|f| f.label[0].is_finite()));
 }
 
@@ -269,6 +279,14 @@ fn bad_values_can_be_dropped_instead() {
     assert!(stats.dropped_frames > 0);
     assert_eq!(stats.frames + stats.dropped_frames, 1_000);
     assert_eq!(dataset.len(), stats.labels);
+    // An episode closed by a dropped frame says so (one dropped at an
+    // episode's first frame leaves nothing to store).
+    let dropped = dataset
+        .episodes()
+        .iter()
+        .filter(|e| e.end == uail::dataset::EpisodeEnd::Dropped)
+        .count();
+    assert!(dropped > 0 && dropped <= stats.dropped_frames, "{dropped}");
     assert!(dataset.frames().all(|f| f.label[0].is_finite()));
 }
 

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use uail::aggregation::Controller;
-use uail::dataset::{Dataset, DatasetWriter, Episode, Frame};
+use uail::dataset::{Dataset, DatasetWriter, Episode, EpisodeEnd, Frame};
 use uail::env::{Image, Observation};
 use uail::human::{
     load_logs, HumanInput, Initiator, InputCell, Mode, Session, SessionConfig, TakeoverStatus,
@@ -90,6 +90,14 @@ fn demonstrate_records_every_frame_as_the_persons_label() {
     let logs = load_logs(&dir).unwrap();
     assert_eq!(logs.len(), 1);
     assert_eq!(logs[0].mode, "demonstrate");
+    // The dataset keeps how the episode ended, as the log's outcome says.
+    let end = match logs[0].outcome.as_str() {
+        "ended" => EpisodeEnd::Stopped,
+        "goal" | "terminated" => EpisodeEnd::Terminated,
+        "timeout" => EpisodeEnd::Truncated,
+        other => panic!("unexpected outcome {other}"),
+    };
+    assert_eq!(dataset.episodes()[0].end, end);
     let logged: Vec<u64> = logs[0].frames.iter().filter_map(|f| f.input_seq).collect();
     assert_eq!(logged, seqs);
     assert!(logs[0].takeovers.is_empty());

@@ -6,14 +6,15 @@ use std::rc::Rc;
 
 use proptest::prelude::*;
 use rand::Rng;
+use uail::aggregation::Collector;
 use uail::aggregation::{
     AggregationConfig, AggregationPolicy, Aggregator, BehaviorCloning, Budget, Controller,
     Decision, GateInput,
 };
-use uail::dataset::Dataset;
+use uail::dataset::{Dataset, EpisodeEnd};
 use uail::env::Environment;
 use uail::expert::Expert;
-use uail::policy::LinearLearner;
+use uail::policy::{LinearLearner, ZeroPolicy};
 use uail::rng::{episode_seed, UailRng};
 use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
 
@@ -95,6 +96,42 @@ fn config(rounds: usize, labels: Option<usize>, frames: usize, seed: u64) -> Agg
 
 proptest! {
     #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+    /// Every episode records how it ended: the task (the zero policy drifts
+    /// off the lane and crashes), a time limit (the environment's 200 steps
+    /// or the budget's), or, for the round's last episode only, the budget.
+    #[test]
+    fn every_episode_records_how_it_ended(
+        seed in any::<u64>(),
+        frames in 1usize..3_000,
+        max_steps in proptest::option::of(20usize..300),
+        p_expert in 0.0f64..=1.0,
+    ) {
+        let mut env = env();
+        let mut expert = PointLaneExpert::default();
+        let budget = Budget { max_episode_steps: max_steps, ..Budget::frames(frames) };
+        let mut dataset = Dataset::new();
+        let mut gate = RandomGate { p_expert, p_label: 1.0 };
+        let stats = Collector::new(&mut env, &mut expert)
+            .collect(&mut ZeroPolicy(1), None, &mut gate, &budget, 0, seed, &mut dataset)
+            .unwrap();
+        let limit = max_steps.map_or(200, |m| m.min(200));
+        let episodes = dataset.episodes();
+        prop_assert_eq!(episodes.len(), stats.episodes);
+        for (k, e) in episodes.iter().enumerate() {
+            let last = k + 1 == episodes.len();
+            match e.end {
+                EpisodeEnd::Terminated => prop_assert!(e.visited <= limit),
+                EpisodeEnd::Truncated => prop_assert_eq!(e.visited, limit),
+                EpisodeEnd::Budget => {
+                    prop_assert!(last, "episode {} of {} cut by the budget", k, episodes.len());
+                    prop_assert!(e.visited < limit);
+                    prop_assert_eq!(stats.frames, frames);
+                }
+                other => prop_assert!(false, "episode {} ended {}", k, other),
+            }
+        }
+    }
 
     #[test]
     fn labels_are_the_experts_actions_and_the_budget_is_exact(

@@ -1,6 +1,7 @@
 //! The integration tests, as one test binary: one link instead of one per file.
 
 mod cli_errors;
+mod cli_inspect;
 mod collect_batched;
 mod collect_resume;
 mod common;

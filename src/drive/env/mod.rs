@@ -373,6 +373,10 @@ impl Environment for DriveEnv {
         Ok(self.observe())
     }
 
+    fn clip_action(&self, action: &mut [f32]) {
+        crate::env::clamp_unit(action);
+    }
+
     fn step(&mut self, action: &[f32]) -> Result<Step> {
         check_len(|| "drive action [steer, throttle]".into(), 2, action.len())?;
         check_finite(|| "drive action".into(), action)?;
