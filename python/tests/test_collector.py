@@ -50,6 +50,18 @@ def test_collector_writes_a_dataset_uail_train_reads(tmp_path, uail_binary):
     assert sum(len(e["labels"]) for e in data["episodes"]) == stats["labels"]
     ep = data["episodes"][0]
     assert ep["observations"].shape[1] == 28 and not np.isnan(ep["uncertainty"]).any()
+    # How each episode ended: the task or a time limit, or the frame budget for the last.
+    ends = [e["end"] for e in data["episodes"]]
+    assert set(ends[:-1]) <= {"terminated", "truncated"}, ends
+    assert ends[-1] in {"terminated", "truncated", "budget"}, ends
+    summary = uail.dataset_summary(tmp_path / "d")
+    assert summary["feature_dim"] == 28 and summary["image_shape"] is None
+    total = summary["total"]
+    assert total["labels"] == stats["labels"] and total["episodes"] == len(ends)
+    assert total["expert_labels"] + total["agent_labels"] == stats["labels"]
+    assert sum(total["ends"].values()) == len(ends)
+    assert total["uncertainty"]["count"] == stats["labels"]
+    assert [p["round"] for p in summary["parts"]] == [0]
     out = subprocess.run(
         [uail_binary, "train", "--data", str(tmp_path / "d"), "--out", str(tmp_path / "model"), "--epochs", "2", "--json"],
         capture_output=True,
@@ -74,6 +86,8 @@ def test_callable_expert_and_episode_budget(tmp_path):
     assert stats["episodes"] == 2 and stats["labels"] == stats["frames"] == len(calls)
     data = uail.load_dataset(tmp_path / "d")
     assert [e["id"] for e in data["episodes"]] == [0, 1]
+    # An episode budget never cuts an episode.
+    assert all(e["end"] in {"terminated", "truncated"} for e in data["episodes"])
     assert [e["seed"] for e in data["episodes"]] == [uail._native.episode_seed(1, 0, k) for k in range(2)]
 
 
@@ -115,6 +129,7 @@ def test_policy_errors_reach_the_caller_and_keep_the_data(tmp_path):
         c.collect(tmp_path / "d", frames=1000)
     data = uail.load_dataset(tmp_path / "d")
     assert sum(len(e["labels"]) for e in data["episodes"]) == 50
+    assert data["episodes"][-1]["end"] == "failed"
 
 
 def test_bad_policy_output_names_the_problem(tmp_path):

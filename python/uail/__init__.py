@@ -21,7 +21,7 @@ from ._native import UailError, __version__
 from . import gates, interop, scores
 from .envs import ENV_IDS, DriveEnv, register_envs
 from .vector import DriveVectorEnv
-from .collector import Collector, load_dataset
+from .collector import Collector, dataset_summary, load_dataset
 
 register_envs()
 
@@ -33,6 +33,7 @@ __all__ = [
     "DriveVectorEnv",
     "Collector",
     "load_dataset",
+    "dataset_summary",
     "gates",
     "interop",
     "scores",

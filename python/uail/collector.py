@@ -201,10 +201,28 @@ def load_dataset(path: Union[str, PathLike]) -> dict:
     """Reads a dataset directory (validated by the crate) as numpy arrays.
 
     Returns ``{"episodes": [...], "progress": [...]}``; each episode is a dict
-    with ``id``, ``round``, ``seed``, ``observations`` (T, F), ``labels``
+    with ``id``, ``round``, ``seed``, ``visited``, ``infractions``, ``end``
+    (how it ended: ``"terminated"``, ``"truncated"``, ``"budget"``,
+    ``"dropped"``, ``"failed"``, ``"stopped"``, or ``"unknown"`` for datasets
+    written before it was kept), ``observations`` (T, F), ``labels``
     (T, A), ``executed`` (T, A), ``expert_in_control`` (T,), ``uncertainty``
     (T,, NaN where none), ``steps`` (T,), ``commands`` (T,).
     """
     d = _native.load_dataset(str(path))
     d["progress"] = json.loads(d["progress"])
     return d
+
+
+def dataset_summary(path: Union[str, PathLike]) -> dict:
+    """What a dataset directory holds, checked whole as ``load_dataset`` reads it.
+
+    Returns ``{"feature_dim", "action_dim", "image_shape", "parts", "total"}``
+    (the crate's ``DatasetSummary``, what ``uail inspect --json`` prints under
+    ``summary``): ``parts`` lists the initial demonstrations (``round`` None)
+    and then each round; each part and ``total`` count ``episodes``,
+    ``labels``, ``visited``, ``expert_labels``, ``agent_labels``,
+    ``perturbed_labels``, ``infractions``, ``ends`` (episodes by how they
+    ended), ``labels_by_command`` and ``uncertainty`` (``count``, ``min``,
+    ``median``, ``p90``, ``max`` of the scores, or None).
+    """
+    return json.loads(_native.dataset_summary(str(path)))
