@@ -25,11 +25,18 @@
 //! ```
 //!
 //! See the guide [`custom_gate`](crate::guide::custom_gate) for a walk-through with a gate of your own.
+//!
+//! [`check_estimator`] does the same for uncertainty estimators: sample
+//! counts, the same seed giving the same samples (`sample_batch` included),
+//! `sample_each` equal to the single calls, and the independence that
+//! batched collection relies on; see the guide
+//! [`custom_estimator`](crate::guide::custom_estimator).
 
 mod bed;
 mod conformance;
 #[cfg(all(feature = "drive", feature = "nn"))]
 mod drive_bed;
+mod estimator;
 mod recording;
 pub mod strategies;
 
@@ -40,4 +47,5 @@ pub use conformance::{
 };
 #[cfg(all(feature = "drive", feature = "nn"))]
 pub use drive_bed::DriveBed;
+pub use estimator::{check_estimator, EstimatorError, EstimatorReport};
 pub use recording::{EpisodeRecord, FrameRecord};

@@ -60,7 +60,11 @@ pub trait UncertaintyEstimator {
     /// `N` samples for `observation`; all randomness (dropout masks) from `rng`.
     fn sample(&mut self, observation: &Observation, rng: &mut UailRng) -> Result<Samples>;
 
-    /// Samples for many observations; override to batch them in one pass.
+    /// Samples for many observations from one generator; override to batch
+    /// them in one pass. Like `sample`, a function of the observations and
+    /// the generator's state; the draws may be ordered differently from the
+    /// `sample` calls' (MC-Dropout draws all the observations' masks at once),
+    /// so the sets need not equal them.
     fn sample_batch(
         &mut self,
         observations: &[Observation],

@@ -17,6 +17,7 @@ mod drive_learning;
 mod drive_pedestrians;
 mod drive_suites;
 mod errors;
+mod estimator_conformance;
 mod gates_drive;
 mod gates_family;
 mod gates_paper;
