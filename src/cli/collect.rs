@@ -83,6 +83,14 @@ pub struct CollectArgs {
     /// Master seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The aggregation round this collection is (Algorithm 1's i): it picks
+    /// the episodes' seeds (each round drives new episodes), a schedule's
+    /// round (DAgger's β_i) and the round the dataset records. Collect round
+    /// i with --model trained on the demonstrations and rounds 0 .. i-1
+    /// (`uail train --data D0 --data R0 ...`).
+    #[arg(long, default_value_t = 0, value_parser = super::bounds::count0(super::bounds::MAX_ROUNDS))]
+    #[serde(default)]
+    pub round: usize,
     /// Environments stepped in lockstep (the batched collector: the same
     /// dataset and statistics as one environment, see
     /// `uail::aggregation::BatchedCollector`). 1, the default, runs the
@@ -209,7 +217,11 @@ pub fn run(args: &CollectArgs) -> Result<()> {
             Task::Drive => 4,
         };
         let writer = DatasetWriter::create_recording(&args.out, Some(recorded), Some(commands))?;
-        (writer, RoundStats::default())
+        let start = RoundStats {
+            round: args.round,
+            ..RoundStats::default()
+        };
+        (writer, start)
     };
 
     let budget = Budget {
@@ -372,8 +384,8 @@ fn collect_drive(
     )
 }
 
-/// Runs (or resumes) the round with the gate of `args`, prepared as round 0
-/// on `prepared_on` (the expert's demonstrations); the estimator is sampled
+/// Runs (or resumes) the round with the gate of `args`, prepared as round
+/// `args.round` on `prepared_on` (the expert's demonstrations); the estimator is sampled
 /// only when the gate uses uncertainty. One environment runs the sequential
 /// [`Collector`]; more run the batched one (the same result).
 #[allow(clippy::too_many_arguments)]
@@ -389,7 +401,7 @@ fn one_round<'u, E: Environment + Send, X: Expert<E> + Send>(
 ) -> Result<(String, RoundStats)> {
     let mut gate = make_gate(args)?;
     gate.prepare_round(RoundContext {
-        round: 0,
+        round: args.round,
         dataset: prepared_on,
         policy: &mut *policy,
         estimator: Some(&mut *estimator),
@@ -433,5 +445,6 @@ fn same_run(saved: &CollectArgs, now: &CollectArgs) -> bool {
         && saved.demonstrations == now.demonstrations
         && saved.eta == now.eta
         && saved.seed == now.seed
+        && saved.round == now.round
         && saved.model_sha256 == now.model_sha256
 }

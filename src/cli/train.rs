@@ -16,9 +16,11 @@ use crate::{Error, Result};
 /// Arguments of `uail train`.
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// Dataset directory (as written by `uail collect`).
-    #[arg(long)]
-    pub data: PathBuf,
+    /// Dataset directory (as written by `uail collect`); repeat it to train
+    /// on several (Algorithm 1's aggregate D = D_0 ∪ D_1 ∪ ...: the
+    /// demonstrations and every round so far).
+    #[arg(long, required = true)]
+    pub data: Vec<PathBuf>,
     /// The model file to write, taken literally (one file, written
     /// atomically). An existing file that is not a uail model is not
     /// overwritten without --force.
@@ -48,6 +50,8 @@ pub struct TrainArgs {
 
 #[derive(Debug, Serialize)]
 struct TrainReport {
+    /// The dataset directories trained on, in order.
+    datasets: Vec<PathBuf>,
     frames: usize,
     episodes: usize,
     epochs: Vec<EpochLoss>,
@@ -79,6 +83,55 @@ fn check_out(args: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
+/// The union of the datasets in `dirs`, each loaded and checked whole; they
+/// must hold the same task's observations and actions, and none may be named
+/// twice (its frames would count double).
+fn load_union(dirs: &[PathBuf]) -> Result<Dataset> {
+    let mut union = Dataset::new();
+    let mut seen: Vec<(PathBuf, &PathBuf)> = Vec::with_capacity(dirs.len());
+    let mut shape: Option<(&PathBuf, (usize, usize, bool))> = None;
+    for dir in dirs {
+        let canonical = std::fs::canonicalize(dir).map_err(|source| Error::Io {
+            path: dir.clone(),
+            source,
+        })?;
+        if let Some((_, earlier)) = seen.iter().find(|(c, _)| *c == canonical) {
+            return Err(Error::Inconsistent(format!(
+                "--data {} names the same directory as --data {}: its frames would count twice",
+                dir.display(),
+                earlier.display()
+            )));
+        }
+        seen.push((canonical, dir));
+        let dataset = Dataset::load(dir)?;
+        if let (Some(f), Some(a)) = (dataset.feature_dim(), dataset.action_dim()) {
+            let camera = dataset.frames().any(|fr| fr.observation.image.is_some());
+            let this = (f, a, camera);
+            match shape {
+                None => shape = Some((dir, this)),
+                Some((first, expected)) if expected != this => {
+                    let describe = |(f, a, camera): (usize, usize, bool)| {
+                        format!(
+                            "{f} features{}, {a} actions",
+                            if camera { " and camera images" } else { "" }
+                        )
+                    };
+                    return Err(Error::Inconsistent(format!(
+                        "--data {} holds {}, --data {} holds {}: train on datasets of one task",
+                        dir.display(),
+                        describe(this),
+                        first.display(),
+                        describe(expected)
+                    )));
+                }
+                Some(_) => {}
+            }
+        }
+        union.extend(dataset)?;
+    }
+    Ok(union)
+}
+
 /// Runs `uail train`.
 pub fn run(args: &TrainArgs) -> Result<()> {
     let mut config: NetworkLearnerConfig = match &args.config {
@@ -89,15 +142,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         config.epochs = epochs;
     }
     check_out(args)?;
-    let dataset = Dataset::load(&args.data)?;
+    let dataset = load_union(&args.data)?;
     if let Some(obs) = args.obs {
         let has_images = dataset.frames().any(|f| f.observation.image.is_some());
         let wanted = obs == ObservationMode::Camera;
         if has_images != wanted {
+            let dirs: Vec<String> = args.data.iter().map(|d| d.display().to_string()).collect();
             return Err(Error::Inconsistent(format!(
                 "--obs {}: the dataset in {} holds {} observations (collect with `--obs {}`)",
                 if wanted { "camera" } else { "features" },
-                args.data.display(),
+                dirs.join(", "),
                 if has_images { "camera" } else { "feature" },
                 if wanted { "camera" } else { "features" },
             )));
@@ -107,6 +161,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let model = learner.fit(&dataset, args.seed)?;
     model.save(&args.out)?;
     let report = TrainReport {
+        datasets: args.data.clone(),
         frames: dataset.len(),
         episodes: dataset.episodes().len(),
         epochs: learner.history().to_vec(),
@@ -122,9 +177,13 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     }
     let last = report.epochs.last();
     outln!(
-        "trained on {} frames ({} episodes), {} epochs, last train loss {:.5}, validation {} -> {}",
+        "trained on {} frames ({} episodes{}), {} epochs, last train loss {:.5}, validation {} -> {}",
         report.frames,
         report.episodes,
+        match report.datasets.len() {
+            1 => String::new(),
+            k => format!(" of {k} datasets"),
+        },
         report.epochs.len(),
         last.map_or(f64::NAN, |e| e.train),
         last.and_then(|e| e.validation)

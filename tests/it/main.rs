@@ -2,6 +2,7 @@
 
 mod cli_errors;
 mod cli_inspect;
+mod cli_rounds;
 mod collect_batched;
 mod collect_resume;
 mod common;
