@@ -147,3 +147,22 @@ pub fn gate_inputs(features: usize, action_dim: usize) -> impl Strategy<Value = 
             },
         )
 }
+
+/// Sets of 1–`max_len` feature observations (`features` values in [-3, 3],
+/// commands below `commands`), for [`check_estimator`](super::check_estimator)
+/// under proptest.
+pub fn observation_sets(
+    features: usize,
+    commands: u8,
+    max_len: usize,
+) -> impl Strategy<Value = Vec<Observation>> {
+    let observation = (
+        prop::collection::vec(-3.0f32..3.0, features),
+        0..commands.max(1),
+    )
+        .prop_map(|(x, command)| Observation {
+            command,
+            ..Observation::from_features(x)
+        });
+    prop::collection::vec(observation, 1..=max_len.max(1))
+}

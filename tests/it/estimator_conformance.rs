@@ -3,6 +3,7 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use proptest::prelude::*;
 use rand::Rng;
 use uail::dataset::{Dataset, Episode, Frame};
 use uail::env::{Environment, Image, Observation};
@@ -11,6 +12,7 @@ use uail::policy::network::{ActionConfig, InputShape, NetworkConfig, NetworkPoli
 use uail::policy::{LinearLearner, NetworkLearnerConfig};
 use uail::rng::{rng_from_seed, UailRng};
 use uail::tasks::{PointLane, PointLaneConfig, PointLaneExpert};
+use uail::testing::strategies::observation_sets;
 use uail::testing::{check_estimator, EstimatorError};
 use uail::uncertainty::{
     bootstrapped_trees, Bootstrap, DeepEnsemble, McDropout, Samples, TreeConfig,
@@ -98,6 +100,33 @@ fn builtin_estimators_pass() {
     .unwrap();
     let report = check_estimator(|| Ok(members.clone()), &obs, 6).unwrap();
     assert_eq!(report.samples, 3);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+    /// MC-Dropout's batched fast path (`sample_each`, one forward pass for
+    /// every lane) equals its single calls on any observations, commands,
+    /// sample counts, dropout rates and seeds.
+    #[test]
+    fn mc_dropout_passes_on_any_observations(
+        observations in observation_sets(5, 3, 12),
+        samples in 1usize..40,
+        dropout in 0.0f64..0.9,
+        init in any::<u64>(),
+        seed in any::<u64>(),
+    ) {
+        let shape = InputShape { features: 5, image: None, actions: 2 };
+        let config = NetworkConfig {
+            hidden: vec![24, 16],
+            num_commands: 3,
+            dropout_fc: dropout,
+            ..NetworkConfig::default()
+        };
+        let policy = NetworkPolicy::init(config, shape, ActionConfig::default(), init).unwrap();
+        let report = check_estimator(|| McDropout::new(policy.clone(), samples), &observations, seed);
+        prop_assert!(report.is_ok(), "{:?}", report);
+    }
 }
 
 #[test]
