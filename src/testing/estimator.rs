@@ -80,6 +80,29 @@ fn generator(seed: u64, i: usize) -> UailRng {
     rng_from_seed(derive_seed(seed, i as u64))
 }
 
+/// Draws the observations of `order` from `estimator`, each from its own
+/// generator, and requires the reference sets; `(rule, detail)` name a miss.
+fn replays<U: UncertaintyEstimator>(
+    estimator: &mut U,
+    observations: &[Observation],
+    order: impl Iterator<Item = usize>,
+    seed: u64,
+    reference: &[Samples],
+    (rule, detail): (&'static str, &str),
+) -> Checked<()> {
+    for i in order {
+        let samples = ran(
+            "sample",
+            i,
+            estimator.sample(&observations[i], &mut generator(seed, i)),
+        )?;
+        if samples != reference[i] {
+            return violation(rule, i, detail.into());
+        }
+    }
+    Ok(())
+}
+
 /// Checks estimators from `make` (called once for every fresh copy a rule
 /// needs) on `observations`, all randomness from `seed`:
 ///
@@ -175,21 +198,17 @@ where
     }
 
     // Rule 2: a fresh estimator replays them.
-    let mut again = fresh()?;
-    for (i, observation) in observations.iter().enumerate() {
-        let samples = ran(
-            "sample",
-            i,
-            again.sample(observation, &mut generator(seed, i)),
-        )?;
-        if samples != reference[i] {
-            return violation(
-                "the same seed gives the same samples",
-                i,
-                "a fresh estimator with the same generator drew other samples".into(),
-            );
-        }
-    }
+    replays(
+        &mut fresh()?,
+        observations,
+        0..observations.len(),
+        seed,
+        &reference,
+        (
+            "the same seed gives the same samples",
+            "a fresh estimator with the same generator drew other samples",
+        ),
+    )?;
 
     // Rule 3: `sample_batch` is reproducible, one set of N per observation.
     // (Its draws need not be the `sample` loop's: MC-Dropout draws all the
@@ -281,21 +300,17 @@ where
 
     // Rule 5: independent draws do not depend on the calls before them.
     if independent {
-        let mut shuffled = fresh()?;
-        for (i, observation) in observations.iter().enumerate().rev() {
-            let samples = ran(
-                "sample",
-                i,
-                shuffled.sample(observation, &mut generator(seed, i)),
-            )?;
-            if samples != reference[i] {
-                return violation(
-                    "with independent_draws(), a sample set depends only on its observation and generator",
-                    i,
-                    "drawn after other calls, the samples differ".into(),
-                );
-            }
-        }
+        replays(
+            &mut fresh()?,
+            observations,
+            (0..observations.len()).rev(),
+            seed,
+            &reference,
+            (
+                "with independent_draws(), a sample set depends only on its observation and generator",
+                "drawn after other calls, the samples differ",
+            ),
+        )?;
     }
 
     Ok(EstimatorReport {

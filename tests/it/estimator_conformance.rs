@@ -5,9 +5,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use proptest::prelude::*;
 use rand::Rng;
-use uail::dataset::{Dataset, Episode, Frame};
-use uail::env::{Environment, Image, Observation};
-use uail::expert::Expert;
+use uail::aggregation::{Aggregator, BehaviorCloning, Budget};
+use uail::dataset::Dataset;
+use uail::env::{Image, Observation};
 use uail::policy::network::{ActionConfig, InputShape, NetworkConfig, NetworkPolicy};
 use uail::policy::{LinearLearner, NetworkLearnerConfig};
 use uail::rng::{rng_from_seed, UailRng};
@@ -20,24 +20,14 @@ use uail::uncertainty::{
 };
 
 fn demonstrations() -> Dataset {
-    let mut env = PointLane::new(PointLaneConfig::default()).unwrap();
-    let mut expert = PointLaneExpert::default();
-    let mut episodes = Vec::new();
-    for seed in 0..3 {
-        let mut obs = env.reset(seed).unwrap();
-        let mut episode = Episode::new(seed);
-        for step in 0..120 {
-            let action = expert.act(&env).unwrap();
-            episode.push(Frame::expert(obs, action.clone(), step));
-            let s = env.step(&action).unwrap();
-            obs = s.observation;
-            if s.terminated || s.truncated {
-                break;
-            }
-        }
-        episodes.push(episode);
-    }
-    Dataset::from_episodes(episodes).unwrap()
+    Aggregator::new(
+        PointLane::new(PointLaneConfig::default()).unwrap(),
+        PointLaneExpert::default(),
+        LinearLearner::default(),
+        BehaviorCloning,
+    )
+    .demonstrations(Budget::frames(360), 0)
+    .unwrap()
 }
 
 fn lane_observations() -> Vec<Observation> {
@@ -171,141 +161,114 @@ fn draw(observation: &Observation, n: usize, rng: &mut UailRng, offset: f32) -> 
     .unwrap()
 }
 
-/// The rule a broken estimator is caught by.
-fn caught<U: UncertaintyEstimator>(make: impl FnMut() -> uail::Result<U>) -> &'static str {
-    match check_estimator(make, &lane_observations(), 1) {
-        Err(EstimatorError::Violation { rule, .. }) => rule,
-        other => panic!("a broken estimator passed: {other:?}"),
-    }
+/// What a test estimator gets wrong.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Fault {
+    /// Nothing: it must pass.
+    None,
+    /// `sample` draws from a counter shared by every copy: not reproducible.
+    DriftingSample,
+    /// Claims independent draws but keeps a generator of its own.
+    OwnGenerator,
+    /// `sample_each` shares the first generator among all observations.
+    SharedEach,
+    /// `sample_batch` forgets the last observation.
+    ShortBatch,
+    /// `sample_batch` draws from a counter shared by every copy.
+    DriftingBatch,
+    /// Says five samples, gives four.
+    Miscounted,
 }
 
-struct Honest;
-impl UncertaintyEstimator for Honest {
-    fn num_samples(&self) -> usize {
-        4
-    }
-    fn sample(&mut self, o: &Observation, rng: &mut UailRng) -> uail::Result<Samples> {
-        Ok(draw(o, 4, rng, 0.0))
-    }
-    fn independent_draws(&self) -> bool {
-        true
-    }
-}
-
-/// Draws from a counter shared by every copy: not reproducible.
 static DRIFT: AtomicU64 = AtomicU64::new(0);
-struct Drifting;
-impl UncertaintyEstimator for Drifting {
-    fn num_samples(&self) -> usize {
-        4
-    }
-    fn sample(&mut self, o: &Observation, rng: &mut UailRng) -> uail::Result<Samples> {
-        let offset = DRIFT.fetch_add(1, Ordering::Relaxed) as f32;
-        Ok(draw(o, 4, rng, offset))
+
+struct Faulty {
+    fault: Fault,
+    own: UailRng,
+}
+
+fn faulty(fault: Fault) -> impl FnMut() -> uail::Result<Faulty> {
+    move || {
+        Ok(Faulty {
+            fault,
+            own: rng_from_seed(3),
+        })
     }
 }
 
-/// Claims independent draws but keeps a generator of its own.
-struct OwnGenerator(UailRng);
-impl UncertaintyEstimator for OwnGenerator {
+impl UncertaintyEstimator for Faulty {
     fn num_samples(&self) -> usize {
-        4
-    }
-    fn sample(&mut self, o: &Observation, _: &mut UailRng) -> uail::Result<Samples> {
-        Ok(draw(o, 4, &mut self.0, 0.0))
-    }
-    fn independent_draws(&self) -> bool {
-        true
-    }
-}
-
-/// A `sample_each` that shares the first generator among all observations.
-struct SharedEach;
-impl UncertaintyEstimator for SharedEach {
-    fn num_samples(&self) -> usize {
-        4
+        if self.fault == Fault::Miscounted {
+            5
+        } else {
+            4
+        }
     }
     fn sample(&mut self, o: &Observation, rng: &mut UailRng) -> uail::Result<Samples> {
-        Ok(draw(o, 4, rng, 0.0))
+        Ok(match self.fault {
+            Fault::DriftingSample => {
+                let offset = DRIFT.fetch_add(1, Ordering::Relaxed) as f32;
+                draw(o, 4, rng, offset)
+            }
+            Fault::OwnGenerator => draw(o, 4, &mut self.own, 0.0),
+            _ => draw(o, 4, rng, 0.0),
+        })
+    }
+    fn sample_batch(
+        &mut self,
+        observations: &[Observation],
+        rng: &mut UailRng,
+    ) -> uail::Result<Vec<Samples>> {
+        let (kept, offset) = match self.fault {
+            Fault::ShortBatch => (&observations[..observations.len() - 1], 0.0),
+            Fault::DriftingBatch => (observations, DRIFT.fetch_add(1, Ordering::Relaxed) as f32),
+            _ => (observations, 0.0),
+        };
+        Ok(kept.iter().map(|o| draw(o, 4, rng, offset)).collect())
     }
     fn sample_each(
         &mut self,
         observations: &[&Observation],
         rngs: &mut [&mut UailRng],
     ) -> Vec<uail::Result<Samples>> {
-        let first = &mut *rngs[0];
+        if self.fault == Fault::SharedEach {
+            let first = &mut *rngs[0];
+            return observations
+                .iter()
+                .map(|o| Ok(draw(o, 4, first, 0.0)))
+                .collect();
+        }
         observations
             .iter()
-            .map(|o| Ok(draw(o, 4, first, 0.0)))
+            .zip(rngs.iter_mut())
+            .map(|(o, rng)| self.sample(o, rng))
             .collect()
     }
-}
-
-/// A `sample_batch` that forgets the last observation.
-struct ShortBatch;
-impl UncertaintyEstimator for ShortBatch {
-    fn num_samples(&self) -> usize {
-        4
-    }
-    fn sample(&mut self, o: &Observation, rng: &mut UailRng) -> uail::Result<Samples> {
-        Ok(draw(o, 4, rng, 0.0))
-    }
-    fn sample_batch(
-        &mut self,
-        observations: &[Observation],
-        rng: &mut UailRng,
-    ) -> uail::Result<Vec<Samples>> {
-        let kept = &observations[..observations.len() - 1];
-        kept.iter().map(|o| self.sample(o, rng)).collect()
+    fn independent_draws(&self) -> bool {
+        matches!(self.fault, Fault::None | Fault::OwnGenerator)
     }
 }
 
-/// A `sample_batch` that draws from a counter shared by every copy.
-struct DriftingBatch;
-impl UncertaintyEstimator for DriftingBatch {
-    fn num_samples(&self) -> usize {
-        4
-    }
-    fn sample(&mut self, o: &Observation, rng: &mut UailRng) -> uail::Result<Samples> {
-        Ok(draw(o, 4, rng, 0.0))
-    }
-    fn sample_batch(
-        &mut self,
-        observations: &[Observation],
-        rng: &mut UailRng,
-    ) -> uail::Result<Vec<Samples>> {
-        let offset = BATCH_DRIFT.fetch_add(1, Ordering::Relaxed) as f32;
-        Ok(observations
-            .iter()
-            .map(|o| draw(o, 4, rng, offset))
-            .collect())
-    }
-}
-static BATCH_DRIFT: AtomicU64 = AtomicU64::new(0);
-
-/// Says five samples, gives four.
-struct Miscounted;
-impl UncertaintyEstimator for Miscounted {
-    fn num_samples(&self) -> usize {
-        5
-    }
-    fn sample(&mut self, o: &Observation, rng: &mut UailRng) -> uail::Result<Samples> {
-        Ok(draw(o, 4, rng, 0.0))
+/// The rule a broken estimator is caught by.
+fn caught(fault: Fault) -> &'static str {
+    match check_estimator(faulty(fault), &lane_observations(), 1) {
+        Err(EstimatorError::Violation { rule, .. }) => rule,
+        other => panic!("{fault:?} passed: {other:?}"),
     }
 }
 
 #[test]
 fn broken_estimators_are_caught_by_the_rule_they_break() {
-    check_estimator(|| Ok(Honest), &lane_observations(), 1).unwrap();
-    assert!(caught(|| Ok(Drifting)).contains("same seed"));
-    assert!(caught(|| Ok(OwnGenerator(rng_from_seed(3)))).contains("independent_draws"));
-    assert!(caught(|| Ok(SharedEach)).contains("`sample_each`"));
-    assert!(caught(|| Ok(ShortBatch)).contains("one sample set per observation"));
-    assert!(caught(|| Ok(DriftingBatch)).contains("same seed"));
-    assert!(caught(|| Ok(Miscounted)).contains("num_samples()"));
+    check_estimator(faulty(Fault::None), &lane_observations(), 1).unwrap();
+    assert!(caught(Fault::DriftingSample).contains("same seed"));
+    assert!(caught(Fault::OwnGenerator).contains("independent_draws"));
+    assert!(caught(Fault::SharedEach).contains("`sample_each`"));
+    assert!(caught(Fault::ShortBatch).contains("one sample set per observation"));
+    assert!(caught(Fault::DriftingBatch).contains("same seed"));
+    assert!(caught(Fault::Miscounted).contains("num_samples()"));
     // A failing build is reported as such.
     let e = check_estimator(
-        || -> uail::Result<Honest> { Err(uail::Error::State("no model".into())) },
+        || -> uail::Result<Faulty> { Err(uail::Error::State("no model".into())) },
         &lane_observations(),
         1,
     )
