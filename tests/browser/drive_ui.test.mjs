@@ -103,8 +103,13 @@ test("the page needs the token, loads with it and renders a non-empty canvas", a
   assert.equal((await page.goto(base + "?token=" + "0".repeat(32))).status(), 403);
   assert.equal((await page.goto(url)).status(), 200);
   await waitFor(() => window.uail.mapReady && window.uail.status && window.uail.connected, "map and status");
+  // --train-epochs fills the epochs field once; afterwards the field is the person's.
+  await waitFor(() => document.getElementById("epochs").value === "3", "the epochs field from --train-epochs 3");
+  await page.fill("#epochs", "5");
   await page.click("#start");
   await waitFor(() => window.uail.states >= 5, "frames");
+  assert.equal(await page.inputValue("#epochs"), "5", "a status message overwrote the person's epochs");
+  await page.fill("#epochs", "3");
   await page.click("#pause");
   await sleep(300);
   const shot = await page.locator("#view").screenshot({ path: path.join(OUT, "drive-ui.png") });
