@@ -342,10 +342,11 @@ pub(super) fn act_decide_step<E: Environment + ?Sized>(
         (None, Controller::Expert) => expert_action.clone(),
     };
     check_len(|| at("executed action"), action_dim, executed.len())?;
-    check_finite(|| at("executed action"), &executed)?;
     // Record the command as the environment takes it (a perturbation or a
-    // network output past the limits is clipped there anyway).
+    // network output past the limits is clipped there anyway); checked after
+    // the clip, which is the environment's code.
     env.clip_action(&mut executed);
+    check_finite(|| at("executed action"), &executed)?;
     let result = env.step(&executed)?;
     gate.observe(&super::StepFeedback {
         executed: &executed,

@@ -84,10 +84,10 @@ pub struct CollectArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// The aggregation round this collection is (Algorithm 1's i): it picks
-    /// the episodes' seeds (each round drives new episodes), a schedule's
-    /// round (DAgger's β_i) and the round the dataset records. Collect round
-    /// i with --model trained on the demonstrations and rounds 0 .. i-1
-    /// (`uail train --data D0 --data R0 ...`).
+    /// the episodes' seeds (each round drives new episodes), the round the
+    /// gate is prepared for and the round the dataset records. Collect round
+    /// i with --model trained on every earlier round's directory (`uail
+    /// train --data r0 --data r1 ...`; README, "Set up and run").
     #[arg(long, default_value_t = 0, value_parser = super::bounds::count0(super::bounds::MAX_ROUNDS))]
     #[serde(default)]
     pub round: usize,
@@ -206,7 +206,12 @@ pub fn run(args: &CollectArgs) -> Result<()> {
                 )
             }));
         }
-        let progress = manifest.progress.first().cloned().unwrap_or_default();
+        // Killed before its first episode ended, a round has no progress yet:
+        // it starts again as the round it was.
+        let progress = manifest.progress.first().cloned().unwrap_or(RoundStats {
+            round: args.round,
+            ..RoundStats::default()
+        });
         (writer, progress)
     } else {
         // The arguments go into the very first manifest written.

@@ -32,8 +32,7 @@ struct InspectReport<'a> {
 
 /// Runs `uail inspect`.
 pub fn run(args: &InspectArgs) -> Result<()> {
-    let dataset = Dataset::load(&args.data)?;
-    let manifest = Manifest::load(&args.data)?;
+    let (dataset, manifest) = Dataset::load_with_manifest(&args.data)?;
     let summary = DatasetSummary::of(&dataset);
     if args.json {
         let report = InspectReport {

@@ -84,12 +84,34 @@ fn check_out(args: &TrainArgs) -> Result<()> {
 }
 
 /// The union of the datasets in `dirs`, each loaded and checked whole; they
-/// must hold the same task's observations and actions, and none may be named
-/// twice (its frames would count double).
+/// must hold the same task's observations, images, commands and actions,
+/// and none may be named twice (its frames would count double). Episodes of
+/// the same round and seed in two directories (a copied directory, two
+/// collections with the same --seed and --round) draw a warning.
 fn load_union(dirs: &[PathBuf]) -> Result<Dataset> {
+    type Task = (
+        Option<usize>,
+        Option<usize>,
+        Option<[usize; 3]>,
+        Option<u32>,
+    );
+    let describe = |(f, a, image, commands): Task| {
+        let dim = |d: Option<usize>| d.map_or("-".into(), |d| d.to_string());
+        format!(
+            "{} features, {} actions, {}, {} commands",
+            dim(f),
+            dim(a),
+            image.map_or("no camera".into(), |[c, h, w]| format!(
+                "camera {c}×{h}×{w}"
+            )),
+            commands.map_or("any".into(), |c| c.to_string())
+        )
+    };
     let mut union = Dataset::new();
     let mut seen: Vec<(PathBuf, &PathBuf)> = Vec::with_capacity(dirs.len());
-    let mut shape: Option<(&PathBuf, (usize, usize, bool))> = None;
+    let mut first: Option<(&PathBuf, Task)> = None;
+    let mut episodes: std::collections::HashMap<(usize, u64), &PathBuf> =
+        std::collections::HashMap::new();
     for dir in dirs {
         let canonical = std::fs::canonicalize(dir).map_err(|source| Error::Io {
             path: dir.clone(),
@@ -103,29 +125,49 @@ fn load_union(dirs: &[PathBuf]) -> Result<Dataset> {
             )));
         }
         seen.push((canonical, dir));
-        let dataset = Dataset::load(dir)?;
-        if let (Some(f), Some(a)) = (dataset.feature_dim(), dataset.action_dim()) {
-            let camera = dataset.frames().any(|fr| fr.observation.image.is_some());
-            let this = (f, a, camera);
-            match shape {
-                None => shape = Some((dir, this)),
-                Some((first, expected)) if expected != this => {
-                    let describe = |(f, a, camera): (usize, usize, bool)| {
-                        format!(
-                            "{f} features{}, {a} actions",
-                            if camera { " and camera images" } else { "" }
-                        )
-                    };
+        let (dataset, manifest) = Dataset::load_with_manifest(dir)?;
+        // An empty dataset holds no task to compare.
+        if manifest.feature_dim.is_some() {
+            let task = (
+                manifest.feature_dim,
+                manifest.action_dim,
+                manifest.image_shape,
+                manifest.commands,
+            );
+            match first {
+                None => first = Some((dir, task)),
+                Some((earlier, expected)) if expected != task => {
                     return Err(Error::Inconsistent(format!(
                         "--data {} holds {}, --data {} holds {}: train on datasets of one task",
                         dir.display(),
-                        describe(this),
-                        first.display(),
+                        describe(task),
+                        earlier.display(),
                         describe(expected)
                     )));
                 }
                 Some(_) => {}
             }
+        }
+        let mut repeated = 0;
+        let mut with: Option<&PathBuf> = None;
+        for e in dataset.episodes() {
+            match episodes.get(&(e.round, e.seed)) {
+                Some(earlier) => {
+                    repeated += 1;
+                    with.get_or_insert(earlier);
+                }
+                None => {
+                    episodes.insert((e.round, e.seed), dir);
+                }
+            }
+        }
+        if let Some(earlier) = with {
+            eprintln!(
+                "warning: {repeated} episodes of --data {} have the round and seed of episodes of \
+                 --data {} (the same episodes driven twice? collect each round with its own --round)",
+                dir.display(),
+                earlier.display()
+            );
         }
         union.extend(dataset)?;
     }

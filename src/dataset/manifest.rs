@@ -220,6 +220,14 @@ impl Manifest {
                 "schema version {version} has no `journal` or `commands` fields"
             ));
         }
+        if version < 3 {
+            if let Some(e) = manifest.episodes.iter().find(|e| !e.end.is_unknown()) {
+                return Err(format!(
+                    "schema version {version} has no `end` field (episode {} has one)",
+                    e.id
+                ));
+            }
+        }
         if let Some(journal) = &manifest.journal {
             if journal != JOURNAL {
                 return Err(format!("`journal` must be `{JOURNAL}`, not `{journal}`"));

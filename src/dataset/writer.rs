@@ -98,12 +98,7 @@ impl DatasetWriter {
         };
         writer.episodes_dir()?;
         writer.remove_temporaries()?;
-        // Episodes appended from now on carry this schema's fields: say so
-        // before the first is written, so an older reader refuses the
-        // directory by its version rather than by an unknown field.
-        let upgrade = writer.manifest.schema_version < SCHEMA_VERSION;
-        writer.manifest.schema_version = SCHEMA_VERSION;
-        if upgrade || writer.manifest.journal.is_some() {
+        if writer.manifest.journal.is_some() {
             writer.write_snapshot()?;
         }
         Ok(writer)
@@ -225,7 +220,15 @@ impl DatasetWriter {
         } else if progress.is_none() {
             return Ok(());
         }
-        if dims_changed {
+        // An older dataset's first new entry carries this schema's fields
+        // (`end`): it goes out in a snapshot of this version, so an older
+        // reader refuses the directory by its version, not an unknown field.
+        // Opening alone (a refused resume) leaves the directory as it was.
+        let upgrade = record.episode.is_some() && self.manifest.schema_version < SCHEMA_VERSION;
+        if upgrade {
+            self.manifest.schema_version = SCHEMA_VERSION;
+        }
+        if dims_changed || upgrade {
             // Once per dataset: the header changes, so write a snapshot.
             self.commit(record);
             return self.write_snapshot();
@@ -415,9 +418,16 @@ impl Dataset {
     /// episode files must be regular files inside it: symbolic links are
     /// refused.
     pub fn load(dir: impl AsRef<Path>) -> Result<Dataset> {
+        Ok(Dataset::load_with_manifest(dir)?.0)
+    }
+
+    /// [`load`](Self::load), with the manifest it read: the two describe the
+    /// same moment even while a collection appends to the directory.
+    pub fn load_with_manifest(dir: impl AsRef<Path>) -> Result<(Dataset, Manifest)> {
         let dir = dir.as_ref();
         let manifest = Manifest::load(dir)?;
-        load_with(dir, &manifest)
+        let dataset = load_with(dir, &manifest)?;
+        Ok((dataset, manifest))
     }
 }
 

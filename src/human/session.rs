@@ -913,8 +913,8 @@ impl Session {
             (_, Controller::Expert) => expert_action.clone(),
         };
         check_len(|| at("executed action"), 2, executed.len())?;
-        check_finite(|| at("executed action"), &executed)?;
         self.env.clip_action(&mut executed);
+        check_finite(|| at("executed action"), &executed)?;
         let result = self.env.step(&executed)?;
         self.gate.as_dyn().observe(&StepFeedback {
             executed: &executed,

@@ -408,8 +408,10 @@ pub struct Results {
 
 impl Results {
     /// Checks results read back (`uail report`) before anything is drawn from
-    /// them: a valid configuration, and one [`SeedResults`] per configured
-    /// seed, in order (the means and spreads are taken over them).
+    /// them: a valid configuration, one [`SeedResults`] per configured seed,
+    /// in order (the means and spreads are taken over them), and the
+    /// label-efficiency comparison exactly when it is configured, with one
+    /// seed's measurements per configured seed.
     pub fn validate(&self) -> Result<()> {
         self.config.validate()?;
         let measured: Vec<u64> = self.seeds.iter().map(|s| s.seed).collect();
@@ -419,6 +421,30 @@ impl Results {
                 format!("{measured:?} (config.seeds {:?})", self.config.seeds),
                 "must hold the results of config.seeds, one per seed, in order",
             ));
+        }
+        match (&self.config.efficiency, &self.efficiency) {
+            (None, None) => {}
+            (Some(config), Some(efficiency)) => {
+                let measured: Vec<u64> = efficiency.seeds.iter().map(|s| s.seed).collect();
+                if measured != config.seeds {
+                    return Err(Error::invalid(
+                        "efficiency.seeds",
+                        format!("{measured:?} (config.efficiency.seeds {:?})", config.seeds),
+                        "must hold the results of config.efficiency.seeds, one per seed, in order",
+                    ));
+                }
+            }
+            (configured, _) => {
+                return Err(Error::invalid(
+                    "efficiency",
+                    if configured.is_some() {
+                        "configured, not measured"
+                    } else {
+                        "measured, not configured"
+                    },
+                    "results hold the label-efficiency comparison exactly when config.efficiency asks for it",
+                ));
+            }
         }
         Ok(())
     }

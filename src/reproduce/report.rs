@@ -49,6 +49,7 @@ pub const OUTPUTS: [&str; 6] = [
 /// Writes `results.json`, `REPORT.md` and the PNG figures into `dir`
 /// (created if needed).
 pub fn write_outputs(run: &Run, dir: &Path) -> Result<()> {
+    run.results.validate()?;
     fs::create_dir_all(dir).map_err(|source| Error::Io {
         path: dir.to_path_buf(),
         source,

@@ -30,6 +30,13 @@ pub enum EstimatorError {
         #[source]
         source: Error,
     },
+    /// Fewer than two observations to check on: the rules about the order
+    /// of calls could not bite.
+    #[error("check_estimator needs at least 2 observations, got {given}")]
+    TooFewObservations {
+        /// How many were given.
+        given: usize,
+    },
     /// A rule was broken.
     #[error("estimator breaks \"{rule}\" at observation {index}: {detail}")]
     Violation {
@@ -104,7 +111,7 @@ fn replays<U: UncertaintyEstimator>(
 }
 
 /// Checks estimators from `make` (called once for every fresh copy a rule
-/// needs) on `observations`, all randomness from `seed`:
+/// needs) on `observations` (at least two), all randomness from `seed`:
 ///
 /// 1. `sample` gives `num_samples()` samples of one dimension for every
 ///    observation (finite: a [`Samples`] holds nothing else);
@@ -119,7 +126,8 @@ fn replays<U: UncertaintyEstimator>(
 ///    that call does;
 /// 5. when `independent_draws()` is true, a sample set depends only on its
 ///    observation and generator: drawn after the other observations' calls,
-///    in reverse order, each set is the one a fresh estimator draws;
+///    in reverse order, each set is the one a fresh estimator draws, and so
+///    is each set of a second `sample_each` call on a subset of them;
 /// 6. `action_from_samples`, where it gives an action, gives a finite one of
 ///    the samples' dimension.
 ///
@@ -154,6 +162,11 @@ where
     U: UncertaintyEstimator,
     F: FnMut() -> crate::Result<U>,
 {
+    if observations.len() < 2 {
+        return Err(EstimatorError::TooFewObservations {
+            given: observations.len(),
+        });
+    }
     let mut fresh = || ran("make", 0, make());
     let mut estimator = fresh()?;
     let n = estimator.num_samples();
@@ -298,8 +311,24 @@ where
         }
     }
 
-    // Rule 5: independent draws do not depend on the calls before them.
+    // Rule 5: independent draws do not depend on the calls before them:
+    // neither `sample`'s (a fresh estimator, in reverse order) nor
+    // `sample_each`'s (a second call on the same estimator, on a subset in
+    // reverse order, as the batched collector makes them step after step).
     if independent {
+        let subset: Vec<usize> = (1..observations.len()).rev().collect();
+        let views: Vec<&Observation> = subset.iter().map(|&i| &observations[i]).collect();
+        let mut rngs: Vec<UailRng> = subset.iter().map(|&i| generator(seed, i)).collect();
+        let mut handles: Vec<&mut UailRng> = rngs.iter_mut().collect();
+        for (&i, result) in subset.iter().zip(each.sample_each(&views, &mut handles)) {
+            if ran("sample_each", i, result)? != reference[i] {
+                return violation(
+                    "with independent_draws(), a sample set depends only on its observation and generator",
+                    i,
+                    "a second `sample_each` call, on other lanes, drew other samples".into(),
+                );
+            }
+        }
         replays(
             &mut fresh()?,
             observations,

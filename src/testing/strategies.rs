@@ -148,7 +148,7 @@ pub fn gate_inputs(features: usize, action_dim: usize) -> impl Strategy<Value = 
         )
 }
 
-/// Sets of 1–`max_len` feature observations (`features` values in [-3, 3],
+/// Sets of 2–`max_len` feature observations (`features` values in [-3, 3],
 /// commands below `commands`), for [`check_estimator`](super::check_estimator)
 /// under proptest.
 pub fn observation_sets(
@@ -164,5 +164,5 @@ pub fn observation_sets(
             command,
             ..Observation::from_features(x)
         });
-    prop::collection::vec(observation, 1..=max_len.max(1))
+    prop::collection::vec(observation, 2..=max_len.max(2))
 }

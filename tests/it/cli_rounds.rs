@@ -1,5 +1,5 @@
 //! Aggregation rounds from the command line: `uail collect --round i` drives
-//! round i's own episodes, `uail train --data D0 --data R1 ...` trains on
+//! round i's own episodes, `uail train --data r0 --data r1 ...` trains on
 //! their union (Algorithm 1's D), and what cannot be aggregated is refused.
 
 use std::path::Path;

@@ -102,7 +102,7 @@ fn camera_images_round_trip() {
 }
 
 #[test]
-fn episodes_keep_how_they_ended_and_schema_2_datasets_upgrade_on_open() {
+fn episodes_keep_how_they_ended_and_schema_2_datasets_upgrade_on_append() {
     use uail::dataset::{DatasetWriter, EpisodeEnd};
     let dir = saved("ends");
     let sample = sample();
@@ -128,25 +128,33 @@ fn episodes_keep_how_they_ended_and_schema_2_datasets_upgrade_on_open() {
     let old = Dataset::load(&dir).unwrap();
     assert!(old.episodes().iter().all(|e| e.end == EpisodeEnd::Unknown));
 
-    // Appending upgrades the directory before the first new-style entry.
+    // Opening alone changes nothing; the first appended entry goes out in a
+    // snapshot of this schema (read before the writer finishes).
+    let before = fs::read(&path).unwrap();
     let mut writer = DatasetWriter::open(&dir).unwrap();
-    assert_eq!(
-        writer.manifest().schema_version,
-        uail::dataset::SCHEMA_VERSION
-    );
+    assert_eq!(fs::read(&path).unwrap(), before);
     let mut episode = sample.episodes()[0].clone();
     episode.id = 500;
     episode.end = EpisodeEnd::Terminated;
     writer.append(&episode).unwrap();
-    writer.finish().unwrap();
+    let current = format!("\"schema_version\": {}", uail::dataset::SCHEMA_VERSION);
     let text = fs::read_to_string(&path).unwrap();
-    assert!(text.contains(&format!(
-        "\"schema_version\": {}",
-        uail::dataset::SCHEMA_VERSION
-    )));
+    assert!(
+        text.contains(&current) && text.contains("\"terminated\""),
+        "{text}"
+    );
+    writer.finish().unwrap();
+    assert!(fs::read_to_string(&path).unwrap().contains(&current));
     let upgraded = Dataset::load(&dir).unwrap();
     let last = upgraded.episodes().last().unwrap();
     assert_eq!((last.id, last.end), (500, EpisodeEnd::Terminated));
+    // A schema 2 manifest with an `end` is refused: no writer of schema 2 wrote one.
+    let mut forged = manifest.clone();
+    forged["episodes"][0]["end"] = "budget".into();
+    fs::write(&path, serde_json::to_string_pretty(&forged).unwrap()).unwrap();
+    let (file, reason) = invalid_reason(&dir);
+    assert_eq!(file, path);
+    assert!(reason.contains("no `end` field"), "{reason}");
     fs::remove_dir_all(dir).unwrap();
 }
 

@@ -178,6 +178,9 @@ enum Fault {
     DriftingBatch,
     /// Says five samples, gives four.
     Miscounted,
+    /// Claims independent draws, but each `sample_each` call shifts the
+    /// samples of the next (state kept across lockstep steps).
+    EachCarries,
 }
 
 static DRIFT: AtomicU64 = AtomicU64::new(0);
@@ -185,6 +188,7 @@ static DRIFT: AtomicU64 = AtomicU64::new(0);
 struct Faulty {
     fault: Fault,
     own: UailRng,
+    each_calls: usize,
 }
 
 fn faulty(fault: Fault) -> impl FnMut() -> uail::Result<Faulty> {
@@ -192,6 +196,7 @@ fn faulty(fault: Fault) -> impl FnMut() -> uail::Result<Faulty> {
         Ok(Faulty {
             fault,
             own: rng_from_seed(3),
+            each_calls: 0,
         })
     }
 }
@@ -238,6 +243,15 @@ impl UncertaintyEstimator for Faulty {
                 .map(|o| Ok(draw(o, 4, first, 0.0)))
                 .collect();
         }
+        if self.fault == Fault::EachCarries {
+            let offset = self.each_calls as f32;
+            self.each_calls += 1;
+            return observations
+                .iter()
+                .zip(rngs.iter_mut())
+                .map(|(o, rng)| Ok(draw(o, 4, rng, offset)))
+                .collect();
+        }
         observations
             .iter()
             .zip(rngs.iter_mut())
@@ -245,7 +259,10 @@ impl UncertaintyEstimator for Faulty {
             .collect()
     }
     fn independent_draws(&self) -> bool {
-        matches!(self.fault, Fault::None | Fault::OwnGenerator)
+        matches!(
+            self.fault,
+            Fault::None | Fault::OwnGenerator | Fault::EachCarries
+        )
     }
 }
 
@@ -266,6 +283,13 @@ fn broken_estimators_are_caught_by_the_rule_they_break() {
     assert!(caught(Fault::ShortBatch).contains("one sample set per observation"));
     assert!(caught(Fault::DriftingBatch).contains("same seed"));
     assert!(caught(Fault::Miscounted).contains("num_samples()"));
+    assert!(caught(Fault::EachCarries).contains("independent_draws"));
+    // One observation could not show an order's effect.
+    let e = check_estimator(faulty(Fault::None), &lane_observations()[..1], 1).unwrap_err();
+    assert!(
+        matches!(e, EstimatorError::TooFewObservations { given: 1 }),
+        "{e}"
+    );
     // A failing build is reported as such.
     let e = check_estimator(
         || -> uail::Result<Faulty> { Err(uail::Error::State("no model".into())) },

@@ -106,6 +106,13 @@ fn a_tiny_protocol_writes_every_output_and_repeats_exactly() {
         .to_string();
     assert!(e.contains("config.seeds"), "{e}");
     assert!(!dir.join("no-seeds").exists());
+    assert!(results.efficiency.is_none());
+    let mut unmeasured = results.clone();
+    unmeasured.config.efficiency = Some(EfficiencyConfig::quick());
+    let e = write_report(&unmeasured, &dir.join("unmeasured"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("configured, not measured"), "{e}");
     let mut json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.join("results.json")).unwrap()).unwrap();
     json["seeds"][0]["surprise"] = serde_json::json!(1);
