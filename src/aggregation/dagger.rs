@@ -75,6 +75,53 @@ impl BetaSchedule {
     }
 }
 
+/// A schedule as written on a command line: `0.6` or `constant:0.6` (β
+/// every round), `linear:15` (β ramps to 0 over 15 rounds),
+/// `exponential:0.9` (β = 0.9^round).
+///
+/// ```
+/// use uail::aggregation::BetaSchedule;
+///
+/// let schedule: BetaSchedule = "linear:4".parse()?;
+/// assert_eq!(schedule.beta(1)?, 0.75);
+/// assert!("linear:0".parse::<BetaSchedule>().is_err());
+/// # Ok::<(), uail::Error>(())
+/// ```
+impl std::str::FromStr for BetaSchedule {
+    type Err = Error;
+
+    fn from_str(spec: &str) -> Result<Self> {
+        let (kind, value) = spec.split_once(':').unwrap_or(("constant", spec));
+        let number = |what: &'static str| -> Result<f64> {
+            value.trim().parse::<f64>().map_err(|_| {
+                Error::invalid(
+                    what,
+                    value,
+                    "must be a number (constant:β, linear:R, exponential:p)",
+                )
+            })
+        };
+        let schedule = match kind.trim() {
+            "constant" => BetaSchedule::Constant(number("beta")?),
+            "linear" => BetaSchedule::Linear {
+                rounds: value.trim().parse::<usize>().map_err(|_| {
+                    Error::invalid("rounds", value, "must be a whole number of rounds >= 1")
+                })?,
+            },
+            "exponential" => BetaSchedule::Exponential { p: number("p")? },
+            _ => {
+                return Err(Error::invalid(
+                    "beta schedule",
+                    spec,
+                    "must be β, constant:β, linear:R or exponential:p",
+                ))
+            }
+        };
+        schedule.validate()?;
+        Ok(schedule)
+    }
+}
+
 /// DAgger (Ross, Gordon & Bagnell, AISTATS 2011) with stochastic mixing.
 ///
 /// **Gating rule**: at every frame, independently (per environment, per step),
@@ -169,5 +216,29 @@ mod tests {
             }
         }
         assert!(Dagger::stochastic_mixing(1.5).is_err());
+    }
+
+    #[test]
+    fn schedules_parse_from_their_command_line_form() {
+        let beta = |spec: &str, round| spec.parse::<BetaSchedule>().unwrap().beta(round).unwrap();
+        assert_eq!(beta("0.6", 3), 0.6);
+        assert_eq!(beta("constant:0.25", 0), 0.25);
+        assert_eq!(beta("linear:4", 2), 0.5);
+        assert_eq!(beta("exponential:0.5", 2), 0.25);
+        for (spec, field) in [
+            ("1.5", "beta"),
+            ("NaN", "beta"),
+            ("linear:0", "rounds"),
+            ("linear:2.5", "rounds"),
+            ("exponential:0", "p"),
+            ("exponential:inf", "p"),
+            ("cosine:3", "beta schedule"),
+            ("", "beta"),
+        ] {
+            match spec.parse::<BetaSchedule>() {
+                Err(Error::InvalidParameter { name, .. }) => assert_eq!(name, field, "{spec}"),
+                other => panic!("{spec:?} parsed: {other:?}"),
+            }
+        }
     }
 }

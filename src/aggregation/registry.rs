@@ -19,9 +19,10 @@
 //! ```
 
 use super::{
-    AggregationPolicy, BehaviorCloning, Dagger, Dart, EnsembleDagger, EnsembleDaggerConfig,
-    GaussianNoise, HeadingNoise, HeldOut, HgDagger, HgDaggerConfig, LazyDagger, LazyDaggerConfig,
-    SafeDagger, SafeDaggerConfig, ThriftyDagger, ThriftyDaggerConfig, Uail, UailConfig,
+    AggregationPolicy, BehaviorCloning, BetaSchedule, Dagger, Dart, EnsembleDagger,
+    EnsembleDaggerConfig, GaussianNoise, HeadingNoise, HeldOut, HgDagger, HgDaggerConfig,
+    LazyDagger, LazyDaggerConfig, SafeDagger, SafeDaggerConfig, ThriftyDagger, ThriftyDaggerConfig,
+    Uail, UailConfig,
 };
 use crate::{Error, Result};
 
@@ -45,6 +46,9 @@ pub struct GateOptions {
     /// Where LazyDAgger fits its discrepancy classifier when not on
     /// `held_out` (its reference code reads all offline data).
     pub offline: Option<HeldOut>,
+    /// DAgger's β schedule over rounds (default: the paper's stochastic
+    /// mixing, β = 0.6 every round). Only `dagger` reads it.
+    pub beta: Option<BetaSchedule>,
 }
 
 /// The uncertainty score a gate reads, which decides the estimator the
@@ -111,7 +115,12 @@ pub static BUILTIN_GATES: &[GateSpec] = &[
         label: "Stochastic mix",
         summary: "DAgger's stochastic mixing with 40% agent control",
         score: ScoreKind::None,
-        build: |_| Ok(Box::new(Dagger::stochastic_mixing(0.4)?)),
+        build: |options| {
+            Ok(Box::new(match &options.beta {
+                Some(schedule) => Dagger::new(schedule.clone())?,
+                None => Dagger::stochastic_mixing(0.4)?,
+            }))
+        },
     },
     GateSpec {
         name: "dart",

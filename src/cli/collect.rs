@@ -80,6 +80,12 @@ pub struct CollectArgs {
     /// UAIL's threshold on the windowed ensemble variance.
     #[arg(long, default_value_t = 0.002, value_parser = super::bounds::finite_non_negative())]
     pub eta: f64,
+    /// DAgger's expert share β over rounds, read at --round: `0.6` (every
+    /// round; the default), `linear:R` (down to 0 over R rounds) or
+    /// `exponential:p` (p^round). Only with --algorithm dagger.
+    #[arg(long, value_parser = parse_beta)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub beta: Option<String>,
     /// Master seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -135,6 +141,12 @@ pub fn run(args: &CollectArgs) -> Result<()> {
              --demonstrations)"
                 .into(),
         ));
+    }
+    if let (Some(spec), false) = (&args.beta, args.algorithm == "dagger") {
+        return Err(Error::Inconsistent(format!(
+            "--beta {spec} is DAgger's schedule; --algorithm {} does not read it",
+            args.algorithm
+        )));
     }
     // Everything that can be checked before the directory is created is:
     // a failing call leaves nothing behind that a corrected one would trip on.
@@ -274,9 +286,18 @@ pub fn run(args: &CollectArgs) -> Result<()> {
     Ok(())
 }
 
+/// A `--beta` that parses as a [`BetaSchedule`](crate::aggregation::BetaSchedule), kept as written.
+fn parse_beta(spec: &str) -> std::result::Result<String, String> {
+    spec.parse::<crate::aggregation::BetaSchedule>()
+        .map(|_| spec.to_string())
+        .map_err(|e| e.to_string())
+}
+
 fn make_gate(args: &CollectArgs) -> Result<BoxedGate> {
+    let beta = args.beta.as_deref().map(str::parse).transpose()?;
     find_gate(&args.algorithm)?.build(&GateOptions {
         eta: Some(args.eta),
+        beta,
         ..Default::default()
     })
 }
@@ -451,5 +472,6 @@ fn same_run(saved: &CollectArgs, now: &CollectArgs) -> bool {
         && saved.eta == now.eta
         && saved.seed == now.seed
         && saved.round == now.round
+        && saved.beta == now.beta
         && saved.model_sha256 == now.model_sha256
 }

@@ -659,6 +659,8 @@ pub(super) fn make_gate(
         target_rate: Some(config.uail_target_rate),
         held_out: HeldOut::Given(held_out.clone()),
         offline: Some(HeldOut::Given(offline.clone())),
+        // The paper's one-step stochastic mixing.
+        beta: None,
     };
     Ok(find_gate(name)?.build(&options)?)
 }

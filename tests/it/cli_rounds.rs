@@ -100,6 +100,51 @@ fn rounds_collect_their_own_episodes_and_train_on_the_union() {
         serde_json::from_str(&ok(&["inspect", "--data", &r1, "--json"])).unwrap();
     assert_eq!(inspected["summary"]["parts"][0]["round"], 1);
 
+    // A β schedule read at the round: linear:2 gives β = 0 at round 2, so the
+    // model drives every frame (the dataset labels them all).
+    let r2 = path("r2");
+    ok(&[
+        &[
+            "collect",
+            "--algorithm",
+            "dagger",
+            "--beta",
+            "linear:2",
+            "--model",
+            &m0,
+            "--round",
+            "2",
+            "--out",
+            &r2,
+        ][..],
+        &drive,
+    ]
+    .concat());
+    let r2_progress = &manifest(Path::new(&r2))["progress"][0];
+    assert_eq!(r2_progress["expert_frames"], 0, "{r2_progress}");
+    assert_eq!(r2_progress["agent_frames"], r2_progress["frames"]);
+    refused(
+        &[
+            &[
+                "collect",
+                "--algorithm",
+                "uail",
+                "--beta",
+                "0.5",
+                "--out",
+                &path("x"),
+            ][..],
+            &drive,
+        ]
+        .concat(),
+        "does not read it",
+    );
+    refused(
+        &["collect", "--beta", "linear:0", "--out", &path("y")],
+        "rounds",
+    );
+    assert!(!Path::new(&path("x")).exists() && !Path::new(&path("y")).exists());
+
     // D = D_0 ∪ D_1.
     let report: serde_json::Value = serde_json::from_str(&ok(&[
         "train", "--data", &d0, "--data", &r1, "--out", &m1, "--epochs", "1", "--json",
