@@ -54,16 +54,11 @@ pub fn run(args: &InspectArgs) -> Result<()> {
 
 /// The report as lines of text.
 fn text(dir: &std::path::Path, manifest: &Manifest, summary: &DatasetSummary) -> Vec<String> {
-    let dim = |d: Option<usize>| d.map_or("-".into(), |d| d.to_string());
-    let camera = summary.image_shape.map_or("no camera".into(), |[c, h, w]| {
-        format!("camera {c}×{h}×{w}")
-    });
     let mut lines = vec![format!(
-        "{}: schema {}, {} features, {} actions, {camera}",
+        "{}: schema {}, {}",
         dir.display(),
         manifest.schema_version,
-        dim(summary.feature_dim),
-        dim(summary.action_dim),
+        super::shape_text(summary.feature_dim, summary.action_dim, summary.image_shape),
     )];
     lines.push(format!(
         "{:<6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>11}  ends",
@@ -94,7 +89,8 @@ fn text(dir: &std::path::Path, manifest: &Manifest, summary: &DatasetSummary) ->
         if let Some(u) = part.counts.uncertainty {
             lines.push(format!(
                 "uncertainty, {}: {} scored labels, min {:.4}, median {:.4}, p90 {:.4}, max {:.4}",
-                part_name(part.round).replace("D0", "D0 (demonstrations)"),
+                part.round
+                    .map_or("D0 (demonstrations)".into(), |r| format!("round {r}")),
                 u.count,
                 u.min,
                 u.median,

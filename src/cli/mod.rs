@@ -137,6 +137,24 @@ pub(crate) fn write_stdout(line: std::fmt::Arguments<'_>) -> crate::Result<()> {
         })
 }
 
+/// A dataset's shape in words: `28 features, 2 actions, no camera` (`-` for
+/// a dimension an empty dataset does not have yet).
+fn shape_text(
+    feature_dim: Option<usize>,
+    action_dim: Option<usize>,
+    image_shape: Option<[usize; 3]>,
+) -> String {
+    let dim = |d: Option<usize>| d.map_or("-".into(), |d| d.to_string());
+    let camera = image_shape.map_or("no camera".into(), |[c, h, w]| {
+        format!("camera {c}×{h}×{w}")
+    });
+    format!(
+        "{} features, {} actions, {camera}",
+        dim(feature_dim),
+        dim(action_dim)
+    )
+}
+
 /// The observations a saved model reads: the camera when it has an image input.
 fn model_observation(
     policy: &crate::policy::network::NetworkPolicy,

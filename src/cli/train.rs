@@ -96,14 +96,9 @@ fn load_union(dirs: &[PathBuf]) -> Result<Dataset> {
         Option<u32>,
     );
     let describe = |(f, a, image, commands): Task| {
-        let dim = |d: Option<usize>| d.map_or("-".into(), |d| d.to_string());
         format!(
-            "{} features, {} actions, {}, {} commands",
-            dim(f),
-            dim(a),
-            image.map_or("no camera".into(), |[c, h, w]| format!(
-                "camera {c}×{h}×{w}"
-            )),
+            "{}, {} commands",
+            super::shape_text(f, a, image),
             commands.map_or("any".into(), |c| c.to_string())
         )
     };
